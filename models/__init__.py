@@ -1,0 +1,1 @@
+"""The templates shipped with slipgen (one file each; see slipgen.model.Template)."""

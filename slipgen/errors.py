@@ -1,0 +1,25 @@
+"""Errors a user can cause; the command line turns each into one line on stderr."""
+
+
+class SlipgenError(Exception):
+    """Base class: bad input or a failed computation that is reported, not traced."""
+
+
+class ModelError(SlipgenError):
+    """A model file, a model name or a parameter is wrong."""
+
+
+class CodegenError(SlipgenError):
+    """Generating or compiling C code failed."""
+
+
+class SimulationError(SlipgenError):
+    """A stride cannot be simulated from the given state (invalid start, no event reached)."""
+
+
+class SolveError(SlipgenError):
+    """A periodic-orbit solve did not converge; carries the statistics."""
+
+    def __init__(self, message: str, stats: dict | None = None):
+        super().__init__(message)
+        self.stats = stats or {}
