@@ -1,0 +1,163 @@
+"""Hybrid patterns: a gait's ordered phases, the guard ending each and the reset after it.
+
+A phase is a mode (which feet are pinned, which legs have thrust on) and ends at one event:
+
+    touchdown(leg):  foot height y_f = 0, reached moving down         reset: impulse map (3.11)
+    thrust(leg):     leg length rate dl = 0, reached from compression  reset: rest l_0 -> l_0 + l_thrust
+    liftoff(leg):    vertical contact force lambda_y = 0, from above   reset: rest back to l_0
+                                                                      (massless legs: held length)
+    apex:            body vertical velocity dy = 0, falling next       (the Poincare section)
+
+An event may name several legs that switch together (in-phase gaits). A pattern is written as
+its event list; the phases follow by applying the events in turn from the apex mode (all legs in
+flight, no thrust). Symmetry:
+
+    'swap'  the pattern is a half stride; periodicity is x_end = S x_start with S swapping legs R
+            and L (single-stance symmetric gaits, MODELS.md)
+    'tied'  legs R and L move identically (in-phase gaits): L's states equal R's
+"""
+from __future__ import annotations
+
+import dataclasses
+import re
+
+from .errors import ModelError
+from .model import Model
+
+KINDS = ("touchdown", "thrust", "liftoff", "apex")
+_SHORT = {"TD": "touchdown", "Thrust": "thrust", "LO": "liftoff", "Apex": "apex"}
+_LONG = {v: k for k, v in _SHORT.items()}
+
+
+@dataclasses.dataclass(frozen=True)
+class Event:
+    kind: str
+    legs: tuple[str, ...] = ()
+
+    @property
+    def name(self) -> str:
+        if self.kind == "apex":
+            return "Apex"
+        return _LONG[self.kind] + ("_" + "".join(self.legs) if self.legs else "")
+
+
+@dataclasses.dataclass(frozen=True)
+class Phase:
+    contact: frozenset
+    thrust: frozenset
+    end: Event
+
+    def flags(self, leg_names: list[str]) -> tuple[list[float], list[float]]:
+        return ([1.0 if n in self.contact else 0.0 for n in leg_names],
+                [1.0 if n in self.thrust else 0.0 for n in leg_names])
+
+
+@dataclasses.dataclass
+class HybridPattern:
+    """A gait's event sequence for one model, from apex to apex (or half-stride)."""
+
+    name: str
+    model: Model
+    phases: list[Phase]
+    symmetry: str | None = None
+
+    @property
+    def events(self) -> list[Event]:
+        return [ph.end for ph in self.phases]
+
+    @property
+    def event_names(self) -> list[str]:
+        """Event names; a one-leg model's names drop the leg suffix (TD, Thrust, LO, Apex)."""
+        names = [e.name for e in self.events]
+        if len(self.model.legs) == 1:
+            names = [n.split("_")[0] for n in names]
+        return names
+
+    @classmethod
+    def from_events(cls, model: Model, name: str, events: list[str],
+                    symmetry: str | None = None) -> "HybridPattern":
+        """Build phases from event names like 'TD_R', 'Thrust_R', 'LO_RL', 'Apex'.
+
+        For a one-leg model the leg suffix may be left out ('TD', 'Thrust', 'LO').
+        """
+        legs = model.leg_names
+        contact: set = set()
+        thrust: set = set()
+        phases = []
+        for token in events:
+            ev = _parse_event(token, legs)
+            phases.append(Phase(frozenset(contact), frozenset(thrust), ev))
+            for leg in ev.legs:
+                if ev.kind == "touchdown":
+                    if leg in contact:
+                        raise ModelError(f"pattern {name}: {token}: leg {leg} already in stance")
+                    contact.add(leg)
+                elif ev.kind == "thrust":
+                    if leg not in contact or leg in thrust:
+                        raise ModelError(f"pattern {name}: {token}: leg {leg} not in stance "
+                                         "or thrust already on")
+                    if not model.control_names:
+                        raise ModelError(f"pattern {name}: model {model.name} has no thrust")
+                    thrust.add(leg)
+                elif ev.kind == "liftoff":
+                    if leg not in contact:
+                        raise ModelError(f"pattern {name}: {token}: leg {leg} not in stance")
+                    contact.discard(leg)
+                    thrust.discard(leg)
+        if not phases or phases[-1].end.kind != "apex":
+            raise ModelError(f"pattern {name}: must end at Apex")
+        if contact:
+            raise ModelError(f"pattern {name}: legs {sorted(contact)} still in stance at apex")
+        if symmetry not in (None, "swap", "tied"):
+            raise ModelError(f"pattern {name}: unknown symmetry {symmetry!r}")
+        if symmetry is not None:
+            model.leg_swap()  # raises if the legs have no partners
+        return cls(name, model, phases, symmetry)
+
+
+def _parse_event(token: str, legs: list[str]) -> Event:
+    m = re.match(r"^(TD|Thrust|LO|Apex)(?:_(\w+))?$", token)
+    if not m:
+        raise ModelError(f"unknown event {token!r} (use TD_<leg>, Thrust_<leg>, LO_<leg>, Apex)")
+    kind = _SHORT[m.group(1)]
+    if kind == "apex":
+        return Event("apex")
+    suffix = m.group(2)
+    if suffix is None:
+        if len(legs) != 1:
+            raise ModelError(f"event {token!r} must name a leg of {', '.join(legs)}")
+        return Event(kind, (legs[0],))
+    if suffix in legs:
+        return Event(kind, (suffix,))
+    # several one-letter legs written together: LO_RL
+    chosen = [c for c in suffix]
+    if all(c in legs for c in chosen) and len(set(chosen)) == len(chosen):
+        return Event(kind, tuple(chosen))
+    raise ModelError(f"event {token!r}: unknown leg {suffix!r} (legs: {', '.join(legs)})")
+
+
+def standard_events(model: Model, legs: str) -> list[str]:
+    """Touchdown, (thrust,) liftoff for the given leg token, then apex."""
+    ev = [f"TD_{legs}"]
+    if model.control_names:
+        ev.append(f"Thrust_{legs}")
+    ev += [f"LO_{legs}", "Apex"]
+    return ev
+
+
+def pattern_for(model: Model, kind: str) -> HybridPattern:
+    """Named pattern families: 'hop' (one leg or legs in phase), 'single_stance' (symmetric)."""
+    if kind == "hop":
+        if len(model.legs) == 1:
+            return HybridPattern.from_events(model, "hop", standard_events(model, model.leg_names[0]))
+        return HybridPattern.from_events(model, "in_phase", standard_events(model, "RL"), "tied")
+    if kind == "single_stance":
+        return HybridPattern.from_events(model, "single_stance", standard_events(model, "R"),
+                                         "swap")
+    if kind.startswith("events:"):
+        tokens = kind[len("events:"):].split()
+        sym = None
+        if tokens and tokens[-1] in ("swap", "tied"):
+            sym = tokens.pop()
+        return HybridPattern.from_events(model, "custom", tokens, sym)
+    raise ModelError(f"unknown pattern {kind!r}")
