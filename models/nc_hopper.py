@@ -46,3 +46,6 @@ model.spring("leg_spring", k_l, l, rest=l_0 + leg.thrust * l_thrust)
 model.spring("hip_spring", k_alpha, alpha, rest=alpha_0)
 model.damper("leg_damper", b_l, l)
 model.damper("hip_damper", b_alpha, alpha)
+
+model.gait("HP", "hop", summary="hopping in place",
+           seed={"apex": {"y": 1.5}, "controls": {"l_thrust": 0.2}, "fix": {"y": 1.5}})

@@ -1,0 +1,335 @@
+"""The slipgen command line (contract in DESIGN.md).
+
+Every command takes --json (the result on stdout, nothing else there). Bad input or a failed
+computation gives one line on stderr and a non-zero exit: 2 for bad input, 1 for a computation
+that did not succeed (e.g. a solve that did not converge).
+"""
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import click
+import numpy as np
+
+from .errors import ModelError, SlipgenError, SolveError
+
+
+def parse_pairs(values: tuple[str, ...], what: str) -> dict[str, float]:
+    """'a=1,b=2' (repeatable) -> {'a': 1.0, 'b': 2.0}."""
+    out: dict[str, float] = {}
+    for chunk in values:
+        for item in chunk.split(","):
+            item = item.strip()
+            if not item:
+                continue
+            if "=" not in item:
+                raise ModelError(f"{what}: expected NAME=VALUE, got {item!r}")
+            k, v = item.split("=", 1)
+            try:
+                out[k.strip()] = float(v)
+            except ValueError:
+                raise ModelError(f"{what}: value of {k.strip()!r} is not a number: {v!r}") from None
+    return out
+
+
+def emit(data, as_json: bool, text: str | None = None) -> None:
+    from .io import dumps
+
+    if as_json:
+        click.echo(dumps(data))
+    elif text is not None:
+        click.echo(text)
+
+
+def _load(name: str, models_dir: tuple[str, ...] = ()):
+    from .model import load_model
+
+    return load_model(name, models_dir)
+
+
+def _compiled(model):
+    from .codegen import compile_model
+
+    return compile_model(model)
+
+
+json_opt = click.option("--json", "as_json", is_flag=True, help="machine-readable output")
+models_opt = click.option("--models-dir", multiple=True, type=click.Path(),
+                          help="extra directory of model files (searched first)")
+
+
+@click.group(context_settings={"help_option_names": ["-h", "--help"]})
+@click.version_option(package_name="slipgen")
+def cli():
+    """slipgen: gaits of compliant legged templates, from a Lagrangian to Floquet multipliers."""
+
+
+@cli.command()
+@json_opt
+@models_opt
+def models(as_json, models_dir):
+    """List the templates (name, dof, legs, summary, gaits)."""
+    from .model import available_models, load_model_file
+
+    rows = []
+    for name, path in available_models(models_dir).items():
+        m = load_model_file(path)
+        rows.append({"name": m.name, "dof": m.nq, "legs": m.leg_names, "summary": m.summary,
+                     "gaits": list(m.gaits), "parameters": m.param_names,
+                     "controls": m.control_names, "file": str(path)})
+    text = "\n".join(f"{r['name']:22s} dof={r['dof']}  legs={','.join(r['legs']):5s}  "
+                     f"{r['summary']}  [gaits: {', '.join(r['gaits']) or '-'}]" for r in rows)
+    emit(rows, as_json, text)
+
+
+@cli.command()
+@click.argument("names", nargs=-1)
+@click.option("--opt", default="-O1", show_default=True, help="compiler optimisation flag")
+@json_opt
+@models_opt
+def generate(names, opt, as_json, models_dir):
+    """Derive, emit and compile models (all when none are named); cached by content hash."""
+    from .codegen import CompiledModel, DEFAULT_OPTIONS
+    from .model import available_models
+
+    names = names or tuple(available_models(models_dir))
+    out = []
+    for name in names:
+        m = _load(name, models_dir)
+        flags = [f for f in DEFAULT_OPTIONS["cflags"] if not f.startswith("-O")] + [opt]
+        cm = CompiledModel(m, {"cflags": flags})
+        out.append({"model": m.name, "library": str(cm.library), "built": cm.built,
+                    "timings_s": cm.timings, "key": cm.key})
+    text = "\n".join(f"{r['model']:22s} {'built' if r['built'] else 'cached'}  {r['library']}  "
+                     + " ".join(f"{k}={v:.2f}s" for k, v in r["timings_s"].items()) for r in out)
+    emit(out, as_json, text)
+
+
+@cli.command()
+@click.argument("name")
+@click.option("--latex", is_flag=True, help="print LaTeX instead of plain text")
+@json_opt
+@models_opt
+def show(name, latex, as_json, models_dir):
+    """Print M, b, dUe/dq, d, J and Jd*qd per leg, and the energies."""
+    import sympy as sp
+
+    from .mechanics import Mechanics
+
+    m = _load(name, models_dir)
+    me = Mechanics(m)
+    fmt = sp.latex if latex else sp.sstr
+    terms = {"M": me.M, "b": me.b, "dUe_dq": me.dUe, "d": me.damping,
+             "T": me.kinetic, "U_g": me.gravitational, "U_e": me.elastic}
+    for t in me.legs:
+        terms[f"J_{t.leg.name}"] = t.J
+        terms[f"Jdqd_{t.leg.name}"] = t.Jdqd
+        if t.flight_rows is not None:
+            terms[f"flight_rows_{t.leg.name}"] = t.flight_rows
+            terms[f"flight_rhs_{t.leg.name}"] = t.flight_rhs
+    data = {"model": m.name, "q": [str(s) for s in m.q], "terms": {k: fmt(v) for k, v in
+                                                                    terms.items()}}
+    lines = [f"model {m.name}: q = ({', '.join(data['q'])})"]
+    for k, v in data["terms"].items():
+        lines.append(f"\n{k} =\n{v}" if latex else f"\n{k} =\n{sp.pretty(terms[k], use_unicode=False)}")
+    emit(data, as_json, "\n".join(lines))
+
+
+def _pattern(m, gait):
+    from .hybrid import pattern_for
+    from .orbit import gait_pattern
+
+    if gait:
+        return gait_pattern(m, gait)
+    if m.gaits:
+        return gait_pattern(m, next(iter(m.gaits)))
+    return pattern_for(m, "hop")
+
+
+@cli.command()
+@click.argument("name")
+@click.option("--apex", multiple=True, help="apex state, e.g. y=1.3,l=1.0 (others 0, lengths l_0)")
+@click.option("--set", "set_", multiple=True, help="parameters, e.g. k_l=12")
+@click.option("--control", multiple=True, help="controls, e.g. l_thrust=0.2")
+@click.option("--gait", default=None, help="event pattern of this gait (default: the first)")
+@click.option("--strides", default=1, show_default=True, type=click.IntRange(1, 10000))
+@click.option("--tol", default=1e-12, show_default=True, type=float, help="integrator tolerance")
+@click.option("--plot", type=click.Path(), help="energy and state figure (PNG/PDF)")
+@click.option("--animate", type=click.Path(), help="stick-figure animation (GIF)")
+@json_opt
+@models_opt
+def simulate(name, apex, set_, control, gait, strides, tol, plot, animate, as_json, models_dir):
+    """Simulate strides from an apex state with event detection."""
+    from .orbit import apex_state
+    from .simulate import Simulator, mirrored, simulate_strides
+
+    m = _load(name, models_dir)
+    params = parse_pairs(set_, "--set")
+    controls = parse_pairs(control, "--control")
+    for k in controls:
+        if k not in m.control_names:
+            raise ModelError(f"unknown control {k!r}; controls of {m.name}: "
+                             f"{', '.join(m.control_names) or 'none'}")
+    for k in params:
+        if k in m.control_names:
+            raise ModelError(f"{k} is a control: use --control")
+    pattern = _pattern(m, gait)
+    p = np.array(m.param_vector({**params, **controls}), float)
+    x0 = apex_state(m, parse_pairs(apex, "--apex"), p)
+    cm = _compiled(m)
+    result = simulate_strides(cm, pattern, x0, p, strides, tol)
+    sims = [Simulator(cm, pattern, tol)]
+    if pattern.symmetry == "swap":
+        sims.append(Simulator(cm, mirrored(pattern), tol))
+    names = m.state_names
+    out = {"model": m.name, "model_hash": m.hash, "pattern": pattern.name,
+           "params": dict(zip(m.param_names, p.tolist())), "strides": []}
+    for st in result:
+        out["strides"].append({
+            "events": [{"name": e.name, "time": e.time, "state": dict(zip(names, e.state.tolist())),
+                        "state_after": dict(zip(names, e.state_after.tolist()))}
+                       for e in st.events],
+            "apex_end": dict(zip(names, st.end.tolist())),
+            "period": st.period, "energy": st.energy})
+    pairs = [(st, sims[i % len(sims)]) for i, st in enumerate(result)]
+    if plot:
+        from .plot import plot_strides
+
+        plot_strides(cm, pairs, p, plot)
+        out["plot"] = plot
+    if animate:
+        from .plot import animate_strides
+
+        animate_strides(cm, pairs, p, animate)
+        out["animation"] = animate
+    lines = []
+    for i, s in enumerate(out["strides"]):
+        ev = ", ".join(f"{e['name']}@{e['time']:.4f}" for e in s["events"])
+        en = s["energy"]
+        lines.append(f"stride {i + 1}: {ev}\n  apex_end: " +
+                     " ".join(f"{k}={v:.6g}" for k, v in s["apex_end"].items()) +
+                     f"\n  energy {en['start']:.6g} -> {en['end']:.6g}  (touchdown loss "
+                     f"{en['touchdown_loss']:.3g}, dissipated {en['dissipated']:.3g}, thrust "
+                     f"{en['thrust_input']:.3g}, liftoff {en['liftoff_input']:.3g}; balance "
+                     f"residual {en['balance_residual']:.2g})")
+    emit(out, as_json, "\n".join(lines))
+
+
+@cli.command()
+@click.argument("name")
+@click.option("--gait", required=True)
+@click.option("--fix", multiple=True, help="select the orbit: a section state, control or energy")
+@click.option("--set", "set_", multiple=True, help="parameters, e.g. b_l=0.5")
+@click.option("--seed", "seed_file", type=click.Path(), help="start from this orbit file")
+@click.option("--out", type=click.Path(), help="write the orbit file here")
+@click.option("--no-floquet", is_flag=True, help="skip the exact Floquet analysis")
+@click.option("--check/--no-check", default=True, show_default=True,
+              help="re-simulate the orbit event-based and report the periodicity residual")
+@json_opt
+@models_opt
+def solve(name, gait, fix, set_, seed_file, out, no_floquet, check, as_json, models_dir):
+    """Solve for a periodic orbit of a gait (multiple shooting, exact Newton)."""
+    from .floquet import attach, floquet
+    from .io import read_json, write_json
+    from .orbit import Orbit, OrbitSolver, solve_gait
+
+    m = _load(name, models_dir)
+    fixes = parse_pairs(fix, "--fix") or None
+    params = parse_pairs(set_, "--set")
+    for k in params:
+        m.param(k)
+    seed = Orbit.from_dict(read_json(seed_file)) if seed_file else None
+    if seed is not None and seed.model != m.name:
+        raise ModelError(f"seed orbit is of model {seed.model}, not {m.name}")
+    cm = _compiled(m)
+    orbit = solve_gait(cm, gait, fixes, params, seed)
+    solver = OrbitSolver(cm, gait)
+    if not no_floquet:
+        attach(orbit, floquet(solver, orbit, "exact"))
+    if check:
+        orbit.resimulation_residual = solver.resimulate(orbit)
+    if out:
+        write_json(out, orbit.to_dict())
+    d = orbit.to_dict()
+    text = (f"{m.name} {gait}: converged in {orbit.stats['iterations']} Newton iterations "
+            f"({orbit.stats['time_s'] * 1e3:.1f} ms), residual {orbit.residual:.2g}\n  apex: " +
+            " ".join(f"{k}={v:.8g}" for k, v in orbit.apex.items()) +
+            "\n  controls: " + (" ".join(f"{k}={v:.8g}" for k, v in orbit.controls.items()) or "-")
+            + f"\n  period {orbit.period:.8g}, energy {orbit.energy:.8g}")
+    if orbit.multipliers is not None:
+        text += "\n  multipliers: " + ", ".join(
+            _fmt_mu(mu, lab) for mu, lab in zip(orbit.multipliers, orbit.multiplier_labels)) + \
+            f"\n  {'stable' if orbit.stable else 'unstable'}"
+    if orbit.resimulation_residual is not None:
+        text += f"\n  re-simulated periodicity residual {orbit.resimulation_residual:.2g}"
+    if out:
+        text += f"\n  wrote {out}"
+    emit(d, as_json, text)
+
+
+def _fmt_mu(mu, label):
+    re_, im = mu
+    s = f"{re_:.6g}" + (f"{im:+.6g}i" if abs(im) > 1e-12 else "")
+    return s + (f" ({label})" if label else "")
+
+
+@cli.command("floquet")
+@click.argument("orbit_file", type=click.Path())
+@click.option("--method", type=click.Choice(["exact", "fd"]), default="exact", show_default=True)
+@click.option("--step", default=1e-6, show_default=True, type=float, help="finite-difference step")
+@json_opt
+@models_opt
+def floquet_cmd(orbit_file, method, step, as_json, models_dir):
+    """Monodromy matrix and Floquet multipliers of an orbit's stride map."""
+    from .floquet import floquet
+    from .io import read_json
+    from .orbit import Orbit, OrbitSolver
+
+    orbit = Orbit.from_dict(read_json(orbit_file))
+    m = _load(orbit.model, models_dir)
+    if orbit.model_hash != m.hash:
+        click.echo(f"slipgen: warning: {orbit_file} was solved with another version of model "
+                   f"{m.name}", err=True)
+    cm = _compiled(m)
+    if step <= 0:
+        raise ModelError("--step must be positive")
+    fl = floquet(OrbitSolver(cm, orbit.gait), orbit, method, step)
+    d = fl.to_dict()
+    d.update(model=m.name, gait=orbit.gait)
+    text = f"{m.name} {orbit.gait} ({method}, {fl.time * 1e3:.1f} ms): " + ", ".join(
+        _fmt_mu(mu, lab) for mu, lab in zip(d["multipliers"], fl.labels)) + \
+        f"\n  {'stable' if fl.stable else 'unstable'}"
+    emit(d, as_json, text)
+
+
+def main(argv=None) -> int:
+    try:
+        cli.main(args=argv, prog_name="slipgen", standalone_mode=False)
+        return 0
+    except click.exceptions.Exit as e:
+        return e.exit_code
+    except click.exceptions.Abort:
+        click.echo("slipgen: aborted", err=True)
+        return 130
+    except click.ClickException as e:
+        click.echo(f"slipgen: error: {e.format_message()}", err=True)
+        return 2
+    except SolveError as e:
+        click.echo(f"slipgen: error: {e}", err=True)
+        return 1
+    except SlipgenError as e:
+        click.echo(f"slipgen: error: {e}", err=True)
+        return 2
+    except KeyboardInterrupt:
+        click.echo("slipgen: interrupted", err=True)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())
+
+
+def run() -> None:
+    """Console-script entry point."""
+    sys.exit(main())

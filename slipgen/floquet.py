@@ -1,0 +1,115 @@
+"""Monodromy and Floquet multipliers of the stride map P on the apex section.
+
+P maps the section state z (all states but x, with dy = 0) to the section state at the next
+apex (for 'swap' gaits: the half stride followed by the leg swap S). Controls are held fixed in
+P, which gives non-conservative gaits isolated fixed points and a well-defined monodromy.
+
+exact:  implicit differentiation of the shooting system. With G(z, v) = 0 the continuity and
+        guard equations in the internal unknowns v (nodes, durations) and Z(z, v) the section
+        state at the end,  dP/dz = Z_z - Z_v G_v^-1 G_z. The event-time sensitivities (the
+        saltation terms) come from the guard rows of G; all Jacobians are exact.
+fd:     central differences of the event-based stride map (thesis eq. 2.6),
+        column i = (P(z + h e_i) - P(z - h e_i)) / (2 h).
+
+Trivial multipliers: +1 of the energy first integral (conservative models), and zeros of
+states that a reset sets to a fixed value (held leg length, fixed angle of attack).
+"""
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from .orbit import Orbit, OrbitSolver
+from .simulate import Simulator
+
+
+@dataclasses.dataclass
+class FloquetResult:
+    method: str
+    monodromy: np.ndarray
+    multipliers: np.ndarray
+    labels: list[str]
+    stable: bool
+    states: list[str]
+    time: float
+
+    def to_dict(self) -> dict:
+        return {"method": self.method, "states": self.states,
+                "monodromy": self.monodromy.tolist(),
+                "multipliers": [[float(m.real), float(m.imag)] for m in self.multipliers],
+                "multiplier_labels": self.labels, "stable": self.stable, "time_s": self.time}
+
+
+def monodromy_exact(solver: OrbitSolver, orbit: Orbit) -> np.ndarray:
+    prob = solver.problem_of(orbit)
+    w = np.array(orbit.unknowns, float)
+    p = orbit.param_vector(solver.model)
+    G, Z, JG, JZ = (np.array(a, float) for a in prob.stride_map_function(w, p))
+    iz = np.arange(prob.i_z.start, prob.i_z.stop)
+    iv = np.r_[np.arange(prob.i_T.start, prob.i_T.stop),
+               np.arange(prob.i_nodes.start, prob.i_nodes.stop)].astype(int)
+    dv_dz = -np.linalg.solve(JG[:, iv], JG[:, iz])
+    return JZ[:, iz] + JZ[:, iv] @ dv_dz
+
+
+def monodromy_fd(solver: OrbitSolver, orbit: Orbit, step: float = 1e-6,
+                 tol: float = 1e-12) -> np.ndarray:
+    prob = solver.problem_of(orbit)
+    p = orbit.param_vector(solver.model)
+    sim = Simulator(solver.cm, solver.pattern, tol=tol)
+    z0 = np.array(orbit.unknowns, float)[prob.i_z]
+
+    def P(z):
+        st = sim.stride(prob.start_state(z), p)
+        return st.end[prob.swap][prob.free_section]
+
+    cols = []
+    for i in range(z0.size):
+        e = np.zeros_like(z0)
+        e[i] = step
+        cols.append((P(z0 + e) - P(z0 - e)) / (2 * step))
+    return np.column_stack(cols)
+
+
+def classify(model, prob, Mono: np.ndarray) -> tuple[np.ndarray, list[str], bool]:
+    mu = np.linalg.eigvals(Mono)
+    order = np.argsort(-np.abs(mu))
+    mu = mu[order]
+    labels = [""] * mu.size
+    scale = max(1.0, float(np.max(np.abs(mu))))
+    for i, m in enumerate(mu):
+        if abs(m) < 1e-8 * scale:
+            labels[i] = "trivial: reset"
+    if model.conservative:
+        cand = [i for i in range(mu.size) if not labels[i]]
+        if cand:
+            i = min(cand, key=lambda k: abs(mu[k] - 1))
+            labels[i] = "trivial: energy"
+    nontrivial = [abs(m) for m, l in zip(mu, labels) if not l]
+    stable = bool(max(nontrivial, default=0.0) < 1.0)
+    return mu, labels, stable
+
+
+def floquet(solver: OrbitSolver, orbit: Orbit, method: str = "exact",
+            step: float = 1e-6) -> FloquetResult:
+    import time
+
+    t0 = time.perf_counter()
+    if method == "exact":
+        Mono = monodromy_exact(solver, orbit)
+    elif method == "fd":
+        Mono = monodromy_fd(solver, orbit, step)
+    else:
+        raise ValueError(f"unknown method {method!r} (exact or fd)")
+    dt = time.perf_counter() - t0
+    prob = solver.problem_of(orbit)
+    mu, labels, stable = classify(solver.model, prob, Mono)
+    return FloquetResult(method, Mono, mu, labels, stable, prob.z_names, dt)
+
+
+def attach(orbit: Orbit, fl: FloquetResult) -> Orbit:
+    orbit.multipliers = [[float(m.real), float(m.imag)] for m in fl.multipliers]
+    orbit.multiplier_labels = fl.labels
+    orbit.stable = fl.stable
+    return orbit

@@ -1,0 +1,73 @@
+"""Result files: JSON, written atomically (temporary file + rename), schema-tagged.
+
+Orbit files carry "schema": "slipgen.orbit/1"; branch files "slipgen.branch/1". Both are plain
+JSON (readable from MATLAB with jsondecode and from Python with json); docs/file-formats.md
+describes every field.
+"""
+from __future__ import annotations
+
+import json
+import math
+import os
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from .errors import ModelError
+
+
+def _default(o):
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, (np.floating, np.integer)):
+        return o.item()
+    if isinstance(o, np.bool_):
+        return bool(o)
+    raise TypeError(f"not JSON serialisable: {type(o).__name__}")
+
+
+def _clean(o):
+    """NaN/inf are not JSON: write them as null."""
+    if isinstance(o, float) and not math.isfinite(o):
+        return None
+    if isinstance(o, dict):
+        return {k: _clean(v) for k, v in o.items()}
+    if isinstance(o, (list, tuple)):
+        return [_clean(v) for v in o]
+    return o
+
+
+def dumps(data) -> str:
+    return json.dumps(_clean(json.loads(json.dumps(data, default=_default))), indent=1)
+
+
+def write_json(path: str | Path, data) -> Path:
+    """Write JSON atomically: readers see the old file or the whole new one, never a part."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    text = dumps(data)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w") as f:
+            f.write(text)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except OSError:
+            pass
+        raise
+    return path
+
+
+def read_json(path: str | Path) -> dict:
+    path = Path(path)
+    try:
+        return json.loads(path.read_text())
+    except FileNotFoundError:
+        raise ModelError(f"no such file: {path}") from None
+    except json.JSONDecodeError as e:
+        raise ModelError(f"{path} is not valid JSON (line {e.lineno}: {e.msg})") from None

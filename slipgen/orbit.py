@@ -1,0 +1,241 @@
+"""Periodic orbits: the solve driver (seeds, fixes, two-stage transfer) and the Orbit record.
+
+A gait family is one-dimensional: the shooting system has one unknown more than equations, and
+each --fix NAME=V adds one equation (a section state, a control, a freed parameter, or the apex
+energy). The solve is damped Newton on the square system with the exact Jacobian.
+"""
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+import numpy as np
+
+from . import __version__
+from .codegen import CompiledModel
+from .errors import ModelError, SimulationError, SolveError
+from .hybrid import HybridPattern, pattern_for
+from .model import Model
+from .shooting import Discretisation, ShootingProblem, choose_discretisation, newton
+from .simulate import Simulator
+
+SCHEMA = "slipgen.orbit/1"
+
+DEFAULT_STEP = 0.05       # DOP853 step, in units of the model's time scale sqrt(l/g)
+DEFAULT_SEGMENTS = 0.5    # shooting segments per unit time scale (at least one per phase)
+
+
+def gait_pattern(model: Model, gait: str) -> HybridPattern:
+    if gait not in model.gaits:
+        raise ModelError(f"unknown gait {gait!r} for model {model.name}; known: "
+                         f"{', '.join(model.gaits) or 'none'}")
+    return pattern_for(model, model.gaits[gait]["pattern"])
+
+
+@dataclasses.dataclass
+class Orbit:
+    """A periodic orbit with everything needed to re-simulate, continue or analyse it."""
+
+    model: str
+    model_hash: str
+    gait: str
+    pattern: str
+    params: dict[str, float]
+    controls: dict[str, float]
+    apex: dict[str, float]
+    events: list[dict]
+    period: float
+    residual: float
+    energy: float
+    stats: dict[str, Any]
+    unknowns: list[float]
+    discretisation: dict
+    fixes: dict[str, float]
+    multipliers: list[list[float]] | None = None
+    stable: bool | None = None
+    multiplier_labels: list[str] | None = None
+    resimulation_residual: float | None = None
+
+    def to_dict(self) -> dict:
+        d = dataclasses.asdict(self)
+        d["schema"] = SCHEMA
+        d["slipgen_version"] = __version__
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "Orbit":
+        if d.get("schema") != SCHEMA:
+            raise ModelError(f"not an orbit file (schema {d.get('schema')!r}, "
+                             f"expected {SCHEMA!r})")
+        fields = {f.name for f in dataclasses.fields(cls)}
+        missing = [f for f in ("model", "gait", "params", "apex", "unknowns") if f not in d]
+        if missing:
+            raise ModelError(f"orbit file lacks {', '.join(missing)}")
+        return cls(**{k: v for k, v in d.items() if k in fields})
+
+    def apex_vector(self, model: Model) -> np.ndarray:
+        return np.array([self.apex[n] for n in model.state_names], float)
+
+    def param_vector(self, model: Model) -> np.ndarray:
+        values = {**self.params, **self.controls}
+        return np.array([values[n] for n in model.param_names], float)
+
+
+class OrbitSolver:
+    """Builds shooting problems for a gait and solves them from seeds or neighbours."""
+
+    def __init__(self, cm: CompiledModel, gait: str, step: float = DEFAULT_STEP,
+                 segments: float = DEFAULT_SEGMENTS, method: str = "dop853",
+                 free_params: tuple[str, ...] = (), pattern: HybridPattern | None = None):
+        self.cm = cm
+        self.model = cm.model
+        self.gait = gait
+        self.pattern = pattern or gait_pattern(self.model, gait)
+        self.step, self.segments, self.method = step, segments, method
+        self.free_params = tuple(free_params)
+        self._problems: dict = {}
+        self._functions: dict = {}
+        self.sim = Simulator(cm, self.pattern)
+
+    def timescale(self, p: np.ndarray) -> float:
+        names = self.model.param_names
+        g = p[names.index(str(self.model.gravity))] if str(self.model.gravity) in names else 1.0
+        L = p[names.index("l_0")] if "l_0" in names else 1.0
+        return float(np.sqrt(L / g))
+
+    def problem(self, disc: Discretisation) -> ShootingProblem:
+        key = disc.key()
+        if key not in self._problems:
+            self._problems[key] = ShootingProblem(self.cm, self.pattern, disc, self.free_params)
+        return self._problems[key]
+
+    def residual(self, prob: ShootingProblem, fixes: list[str]):
+        key = (prob.disc.key(), tuple(fixes))
+        if key not in self._functions:
+            self._functions[key] = prob.residual_function(fixes)
+        return self._functions[key]
+
+    def discretisation_for(self, durations, p) -> Discretisation:
+        ts = self.timescale(p)
+        return choose_discretisation(np.asarray(durations) / ts, self.segments, self.step,
+                                     self.method)
+
+    def from_state(self, x0: np.ndarray, p: np.ndarray):
+        """Problem and unknowns from an apex state by one event-based stride."""
+        try:
+            stride = self.sim.stride(x0, p)
+        except SimulationError as e:
+            raise SolveError(f"seed does not complete the {self.pattern.name} pattern: {e}")
+        T = np.diff([0.0] + [e.time for e in stride.events])
+        prob = self.problem(self.discretisation_for(T, p))
+        return prob, prob.guess_from_stride(stride, p)
+
+    def solve(self, w0: np.ndarray, prob: ShootingProblem, p: np.ndarray,
+              fixes: dict[str, float], tol: float = 1e-10, max_iter: int = 30) -> Orbit:
+        names = list(fixes)
+        n_eq = prob.n_eq_base + len(names)
+        if n_eq != prob.nw:
+            need = prob.nw - prob.n_eq_base
+            raise SolveError(f"gait {self.gait} needs exactly {need} --fix "
+                             f"(got {len(names)}: {', '.join(names) or 'none'}); "
+                             f"choose from {', '.join(prob.z_names + prob.free + ['energy'])}")
+        F = self.residual(prob, names)
+        v = [fixes[n] for n in names]
+        res = newton(lambda w: F(w, p, v), w0, tol=tol, max_iter=max_iter,
+                     names=prob.equation_names(names))
+        stats = {"iterations": res.iterations, "residual_history": res.history,
+                 "time_s": res.time, "converged": res.converged, "unknowns": prob.nw,
+                 "method": "newton (exact Jacobian, Armijo backtracking)"}
+        if not res.converged:
+            raise SolveError(f"solve did not converge: residual {res.residual:.3g} after "
+                             f"{res.iterations} iterations ({res.message})", stats)
+        w = res.w
+        T = w[prob.i_T]
+        if np.any(T <= 0):
+            k = int(np.argmin(T))
+            raise SolveError(f"solve converged to a negative duration of phase {k + 1} "
+                             f"(ending at {self.pattern.event_names[k]}): not a valid orbit",
+                             stats)
+        return self.make_orbit(prob, w, p, names, v, stats)
+
+    def make_orbit(self, prob, w, p_fixed, fix_names, fix_values, stats) -> Orbit:
+        m = self.model
+        p = prob.full_params(w, p_fixed)
+        energy, _, periodic, x0 = (np.array(a, float).ravel()
+                                   for a in prob.info_function(w, p_fixed))
+        times = np.cumsum(w[prob.i_T])
+        pd = dict(zip(m.param_names, map(float, p)))
+        controls = {n: pd.pop(n) for n in m.control_names}
+        return Orbit(
+            model=m.name, model_hash=m.hash, gait=self.gait, pattern=self.pattern.name,
+            params=pd, controls=controls,
+            apex=dict(zip(m.state_names, map(float, x0))),
+            events=[{"name": n, "time": float(t)} for n, t in zip(self.pattern.event_names, times)],
+            period=float(times[-1]), residual=float(np.max(np.abs(periodic))) if periodic.size
+            else 0.0, energy=float(energy[0]), stats=stats, unknowns=[float(a) for a in w],
+            discretisation=dataclasses.asdict(prob.disc),
+            fixes=dict(zip(fix_names, map(float, fix_values))))
+
+    def problem_of(self, orbit: Orbit) -> ShootingProblem:
+        return self.problem(Discretisation(**orbit.discretisation))
+
+    def resimulate(self, orbit: Orbit, tol: float = 1e-12) -> float:
+        """Max abs periodicity residual of the orbit re-simulated event-based at tight tolerance."""
+        prob = self.problem_of(orbit)
+        x0 = orbit.apex_vector(self.model)
+        p = orbit.param_vector(self.model)
+        sim = Simulator(self.cm, self.pattern, tol=tol)
+        st = sim.stride(x0, p)
+        xe = st.end[prob.swap]
+        return float(np.max(np.abs(xe[prob.section] - x0[prob.section])))
+
+
+def solve_gait(cm: CompiledModel, gait: str, fixes: dict[str, float] | None = None,
+               params: dict[str, float] | None = None, seed: Orbit | None = None,
+               **options) -> Orbit:
+    """Solve a shipped gait from its seed (or from a given neighbouring orbit)."""
+    model = cm.model
+    solver = OrbitSolver(cm, gait, **options)
+    if gait not in model.gaits:
+        raise ModelError(f"unknown gait {gait!r} for model {model.name}; known: "
+                         f"{', '.join(model.gaits) or 'none'}")
+    spec = model.gaits[gait]
+    fixes = dict(spec["seed"].get("fix", {})) if fixes is None else dict(fixes)
+    overrides = dict(params or {})
+    if seed is not None:
+        base = {**seed.params, **seed.controls}
+        p = np.array(model.param_vector({**base, **overrides}), float)
+        prob = solver.problem_of(seed)
+        w0 = np.array(seed.unknowns, float)
+        w0[prob.i_u] = p[prob.free_idx]
+    else:
+        seed_spec = spec["seed"]
+        p = np.array(model.param_vector({**seed_spec.get("controls", {}), **overrides}), float)
+        x0 = apex_state(model, seed_spec["apex"], p)
+        prob, w0 = solver.from_state(x0, p)
+    # a fixed value that is also an unknown starts at its target
+    for name, val in fixes.items():
+        if name in prob.z_names:
+            w0[prob.i_z.start + prob.z_names.index(name)] = val
+        elif name in prob.free:
+            w0[prob.i_u.start + prob.free.index(name)] = val
+    return solver.solve(w0, prob, p, fixes)
+
+
+def apex_state(model: Model, given: dict[str, float], p: np.ndarray) -> np.ndarray:
+    """Full state from named values; unnamed states are 0 except leg lengths (rest length)."""
+    names = model.state_names
+    for k in given:
+        if k not in names:
+            raise ModelError(f"unknown state {k!r} for model {model.name}; "
+                             f"states: {', '.join(names)}")
+    pd = dict(zip(model.param_names, p))
+    x = np.zeros(model.nx)
+    lengths = {str(leg.length) for leg in model.legs if leg.length in model.q}
+    rest = pd.get("l_0", 1.0)
+    for i, n in enumerate(names):
+        if n in given:
+            x[i] = float(given[n])
+        elif n in lengths:
+            x[i] = rest
+    return x

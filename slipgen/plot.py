@@ -1,0 +1,112 @@
+"""Figures: stride energies and states (thesis Fig. 3.3), stick-figure animations."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from .codegen import LEG_FIELDS, CompiledModel  # noqa: E402
+
+NF = len(LEG_FIELDS)
+
+
+def _stride_series(cm: CompiledModel, strides, p):
+    legs = cm.model.leg_names
+    T, X, E = [], [], []
+    t_off = 0.0
+    for st, sim in strides:
+        for t, x, k in zip(st.times, st.states, st.modes):
+            _, s = sim.pattern.phases[k].flags(legs)
+            T.append(t_off + t)
+            X.append(x)
+            E.append(cm.call("energy", x, p, s))
+        t_off += st.period
+    return np.array(T), np.array(X), np.array(E)
+
+
+def plot_strides(cm: CompiledModel, strides, p, path: str | Path) -> Path:
+    """Energies (kinetic, gravitational, elastic, total) and states over the strides."""
+    T, X, E = _stride_series(cm, strides, p)
+    names = cm.model.state_names
+    n = cm.model.nq
+    fig, axes = plt.subplots(3, 1, figsize=(8, 9), sharex=True)
+    ax = axes[0]
+    for k, lab in enumerate(("kinetic", "gravitational", "elastic")):
+        ax.plot(T, E[:, k], label=lab)
+    ax.plot(T, E.sum(axis=1), "k", lw=2, label="total")
+    t_off = 0.0
+    for st, _ in strides:
+        for ev in st.events:
+            ax.axvline(t_off + ev.time, color="0.8", lw=0.8)
+            ax.text(t_off + ev.time, ax.get_ylim()[1], ev.name, rotation=90, va="top",
+                    fontsize=7, color="0.4")
+        t_off += st.period
+    ax.set_ylabel("energy")
+    ax.legend(fontsize=8, loc="center right")
+    ax.set_title(f"{cm.model.name}: energy over {len(strides)} (half-)stride(s)")
+    for i in range(1, n):
+        axes[1].plot(T, X[:, i], label=names[i])
+        axes[2].plot(T, X[:, n + i], label=names[n + i])
+    axes[2].plot(T, X[:, n], label=names[n])
+    axes[1].set_ylabel("coordinates")
+    axes[2].set_ylabel("velocities")
+    axes[2].set_xlabel("time")
+    for a in axes[1:]:
+        a.legend(fontsize=8, ncol=3)
+    fig.tight_layout()
+    path = Path(path)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def animate_strides(cm: CompiledModel, strides, p, path: str | Path, fps: int = 25) -> Path:
+    """Stick-figure GIF of the strides (body, legs, feet), resampled uniformly in time."""
+    from matplotlib.animation import FuncAnimation, PillowWriter
+
+    T, X, _ = _stride_series(cm, strides, p)
+    tt = np.linspace(T[0], T[-1], max(2, int((T[-1] - T[0]) * fps / _timescale(cm, p) / 2)))
+    tt = tt[:400]
+    Xi = np.column_stack([np.interp(tt, T, X[:, j]) for j in range(X.shape[1])])
+    L = len(cm.model.legs)
+    legs = np.array([cm.call("legs", x, p) for x in Xi])
+    ix, iy = cm.model.q.index(cm.model.forward), cm.model.q.index(cm.model.vertical)
+    xmin = min(Xi[:, ix].min(), legs[:, 0::NF].min()) - 0.5
+    xmax = max(Xi[:, ix].max(), legs[:, 0::NF].max()) + 0.5
+    ymax = Xi[:, iy].max() + 0.3
+    fig, ax = plt.subplots(figsize=(6, 4))
+    ax.set_xlim(xmin, xmax)
+    ax.set_ylim(-0.1 * ymax, ymax)
+    ax.set_aspect("equal")
+    ax.axhline(0, color="k", lw=1)
+    body, = ax.plot([], [], "o", ms=12, color="tab:blue")
+    lines = [ax.plot([], [], "-", lw=2)[0] for _ in range(L)]
+    feet = [ax.plot([], [], "s", ms=5, color="k")[0] for _ in range(L)]
+    title = ax.set_title("")
+
+    def draw(k):
+        x = Xi[k]
+        body.set_data([x[ix]], [x[iy]])
+        for j in range(L):
+            fx, fy = legs[k, NF * j], legs[k, NF * j + 1]
+            lines[j].set_data([x[ix], fx], [x[iy], fy])
+            feet[j].set_data([fx], [fy])
+        title.set_text(f"{cm.model.name}  t = {tt[k]:.2f}")
+        return [body, *lines, *feet, title]
+
+    anim = FuncAnimation(fig, draw, frames=len(tt), blit=False)
+    path = Path(path)
+    anim.save(path, writer=PillowWriter(fps=fps))
+    plt.close(fig)
+    return path
+
+
+def _timescale(cm, p) -> float:
+    names = cm.model.param_names
+    g = p[names.index(str(cm.model.gravity))] if str(cm.model.gravity) in names else 1.0
+    L = p[names.index("l_0")] if "l_0" in names else 1.0
+    return float(np.sqrt(L / g))

@@ -1,0 +1,392 @@
+"""Multiple shooting with timing variables: periodic orbits of any HybridPattern.
+
+Unknowns w = (z0, T_1..T_P, nodes, u, free parameters):
+
+    z0      the apex state on the Poincare section (all states but x and dy; dy = 0 there);
+            with symmetry 'tied' only the body and leg-R states (leg L copies leg R)
+    T_k     phase durations (timing variables, thesis 3.3.3)
+    nodes   the full state at the start of every shooting segment but the first; phase k is
+            split into m_k segments of duration T_k / m_k
+    u       the controls (l_thrust) and any parameter freed for continuation
+
+Equations R(w) = 0:
+
+    continuity    node_{j+1} - Phi(node_j, T_k / m_k) = 0      inside a phase
+                  node_{j+1} - Delta(Phi(node_j, T_k / m_k)) = 0  across an event (reset Delta)
+    guards        g_k(x(end of phase k)) = 0                    one per phase
+    periodicity   section(S x_end) - z0 = 0                     S = leg swap for 'swap' gaits
+    fixes         y - v, energy(x0) - v, u - v, ...             one per --fix
+
+Conservative models have energy as a first integral, so one periodicity row (y) is implied by
+the others and is dropped. Phi is a fixed-step explicit Runge-Kutta integration over normalised
+time inside the CasADi graph (folded steps calling the compiled dynamics), so R and its exact
+Jacobian are CasADi functions.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from functools import cached_property
+
+import casadi as ca
+import numpy as np
+
+from .codegen import CompiledModel
+from .errors import ModelError, SolveError
+from .hybrid import HybridPattern
+from .simulate import Simulator
+
+# Butcher tableaux (a, b, c) of explicit Runge-Kutta methods
+TABLEAUX = {
+    "rk4": ([[], [0.5], [0.0, 0.5], [0.0, 0.0, 1.0]], [1 / 6, 1 / 3, 1 / 3, 1 / 6],
+            [0.0, 0.5, 0.5, 1.0]),
+}
+
+
+def _dop853():
+    """Dormand-Prince 8th-order tableau (12 stages), taken from scipy's DOP853 coefficients."""
+    from scipy.integrate._ivp import dop853_coefficients as dc
+
+    s = dc.N_STAGES
+    A = [list(dc.A[i, :i]) for i in range(s)]
+    return A, list(dc.B), list(dc.C[:s])
+
+
+@dataclasses.dataclass
+class Discretisation:
+    """Shooting segments per phase and Runge-Kutta steps per segment."""
+
+    segments: list[int]
+    steps: list[int]
+    method: str = "rk4"
+
+    def key(self) -> tuple:
+        return (tuple(self.segments), tuple(self.steps), self.method)
+
+
+class ShootingProblem:
+    """The shooting system of one model and pattern, with its unknown layout."""
+
+    def __init__(self, cm: CompiledModel, pattern: HybridPattern, disc: Discretisation,
+                 free_params: tuple[str, ...] = ()):
+        self.cm = cm
+        self.model = m = cm.model
+        self.pattern = pattern
+        self.disc = disc
+        self.n, self.nx = m.nq, m.nx
+        self.np = len(m.params)
+        self.legs = m.leg_names
+        self.P = len(pattern.phases)
+        if len(disc.segments) != self.P or len(disc.steps) != self.P:
+            raise ModelError("discretisation must give segments and steps for every phase")
+        names = m.state_names
+        ix = m.q.index(m.forward)
+        iy = m.q.index(m.vertical)
+        self.section = [i for i in range(self.nx) if i not in (ix, self.n + iy)]
+        self.swap = m.leg_swap() if pattern.symmetry else list(range(self.nx))
+        if pattern.symmetry == "tied":
+            self.free_section = [i for i in self.section if not names[i].endswith("_L")]
+        else:
+            self.free_section = list(self.section)
+        self.section_names = [names[i] for i in self.section]
+        self.z_names = [names[i] for i in self.free_section]
+        self.controls = list(m.control_names)
+        for fp in free_params:
+            m.param(fp)  # raises for unknown names
+        self.free = self.controls + [fp for fp in free_params if fp not in self.controls]
+        self.free_idx = [m.param_names.index(f) for f in self.free]
+        self.periodic_rows = list(self.free_section)
+        if m.conservative:
+            self.periodic_rows.remove(iy)  # implied by energy conservation
+        self._layout()
+
+    # -- layout -------------------------------------------------------------------------------
+    def _layout(self):
+        nz, P = len(self.free_section), self.P
+        self.S = sum(self.disc.segments)
+        self.i_z = slice(0, nz)
+        self.i_T = slice(nz, nz + P)
+        off = nz + P
+        self.i_nodes = slice(off, off + self.nx * (self.S - 1))
+        off += self.nx * (self.S - 1)
+        self.i_u = slice(off, off + len(self.free))
+        self.nw = off + len(self.free)
+        self.n_eq_base = self.nx * (self.S - 1) + P + len(self.periodic_rows)
+
+    def unknown_names(self) -> list[str]:
+        names = list(self.z_names) + [f"T_{e}" for e in self.pattern.event_names]
+        for j in range(self.S - 1):
+            names += [f"node{j + 1}.{s}" for s in self.model.state_names]
+        return names + self.free
+
+    def equation_names(self, fixes: list[str]) -> list[str]:
+        names = []
+        seg = 0
+        ev = self.pattern.event_names
+        for k, mk in enumerate(self.disc.segments):
+            for j in range(mk):
+                seg += 1
+                if seg < self.S:
+                    where = f"after {ev[k]}" if j == mk - 1 else f"in phase {k + 1}"
+                    names += [f"continuity {where}: {s}" for s in self.model.state_names]
+        names += [f"guard {e}" for e in ev]
+        st = self.model.state_names
+        names += [f"periodicity {st[i]}" for i in self.periodic_rows]
+        return names + [f"fix {f}" for f in fixes]
+
+    def start_state(self, z):
+        """Full apex state from section unknowns (x = 0, dy = 0; tied legs copied)."""
+        lib = ca if isinstance(z, (ca.MX, ca.SX)) else np
+        names = self.model.state_names
+        parts = []
+        zi = {i: k for k, i in enumerate(self.free_section)}
+        for i in range(self.nx):
+            if i in zi:
+                parts.append(z[zi[i]])
+            elif i in self.section:  # tied: copy the R partner
+                parts.append(z[zi[names.index(names[i][:-2] + "_R")]])
+            else:
+                parts.append(0.0 if lib is np else ca.MX(0))
+        return ca.vertcat(*parts) if lib is ca else np.array(parts, float)
+
+    def full_params(self, w, p_fixed):
+        """Parameter vector with the free entries (controls, freed parameters) from w."""
+        if isinstance(w, ca.MX):
+            parts = [p_fixed[i] for i in range(self.np)]
+            for k, i in enumerate(self.free_idx):
+                parts[i] = w[self.i_u][k]
+            return ca.vertcat(*parts)
+        p = np.array(p_fixed, float).copy()
+        p[self.free_idx] = np.asarray(w)[self.i_u]
+        return p
+
+    # -- integration ----------------------------------------------------------------------------
+    def _step(self, c, s):
+        """One explicit RK step of h: x -> x + h sum b_i k_i, inputs (x, [p; h])."""
+        if self.disc.method == "rk4":
+            A, B, C = TABLEAUX["rk4"]
+        elif self.disc.method == "dop853":
+            A, B, C = _dop853()
+        else:
+            raise ModelError(f"unknown integration method {self.disc.method!r}")
+        x = ca.MX.sym("x", self.nx)
+        ph = ca.MX.sym("ph", self.np + 1)
+        p, h = ph[:self.np], ph[self.np]
+        f = self.cm.functions["dynamics"]
+        ks = []
+        for i in range(len(B)):
+            xi = x
+            for j, a in enumerate(A[i]):
+                if a != 0:
+                    xi = xi + h * a * ks[j]
+            ks.append(f(xi, p, c, s))
+        xn = x + h * sum(b * k for b, k in zip(B, ks) if b != 0)
+        return ca.Function("rkstep", [x, ph], [xn])
+
+    @cached_property
+    def _segment_funcs(self):
+        funcs = []
+        for k, phase in enumerate(self.pattern.phases):
+            c, s = phase.flags(self.legs)
+            N = self.disc.steps[k]
+            funcs.append((self._step(c, s).fold(N), N))
+        return funcs
+
+    def _guard_and_reset(self):
+        sim = Simulator(self.cm, self.pattern)
+        return sim
+
+    # -- the system -----------------------------------------------------------------------------
+    @cached_property
+    def _graph(self):
+        m, P = self.model, self.P
+        w = ca.MX.sym("w", self.nw)
+        pf = ca.MX.sym("p", self.np)
+        p = self.full_params(w, pf)
+        z = w[self.i_z]
+        T = w[self.i_T]
+        nodes = ca.reshape(w[self.i_nodes], self.nx, self.S - 1) if self.S > 1 else None
+        sim = self._guard_and_reset()
+        x = self.start_state(z)
+        x0 = x
+        cont, guards, ends = [], [], []
+        seg = 0
+        for k, phase in enumerate(self.pattern.phases):
+            F, N = self._segment_funcs[k]
+            mk = self.disc.segments[k]
+            h = T[k] / (mk * N)
+            for j in range(mk):
+                xe = F(x, ca.repmat(ca.vertcat(p, h), 1, N))
+                last_in_phase = j == mk - 1
+                if last_in_phase:
+                    guards.append(sim.guard_expr(phase.end, phase, xe, p))
+                    ends.append(xe)
+                    after = sim._phase_after(k)
+                    xe = self._reset_expr(phase.end, after, xe, p)
+                seg += 1
+                if seg < self.S:
+                    nxt = nodes[:, seg - 1]
+                    cont.append(nxt - xe)
+                    x = nxt
+                else:
+                    x = xe
+        x_final = x
+        Sx = ca.vertcat(*[x_final[i] for i in self.swap])
+        periodic = ca.vertcat(*[Sx[i] - x0[i] for i in self.periodic_rows])
+        internal = ca.vertcat(*(cont + guards))
+        section_end = ca.vertcat(*[Sx[i] for i in self.free_section])
+        energy = ca.sum1(self.cm.functions["energy"](x0, p, [0.0] * len(self.legs)))
+        return dict(w=w, pf=pf, p=p, x0=x0, internal=internal, periodic=periodic,
+                    guards=ca.vertcat(*guards), section_end=section_end, energy=energy,
+                    ends=ends)
+
+    def _reset_expr(self, event, phase_after, x, p):
+        if event.kind == "touchdown":
+            c, _ = phase_after.flags(self.legs)
+            return self.cm.functions["impact"](x, p, c)
+        if event.kind == "liftoff":
+            mask = [1.0 if n in event.legs else 0.0 for n in self.legs]
+            return self.cm.functions["liftoff"](x, p, mask)
+        return x
+
+    def fix_expr(self, name: str):
+        """The quantity a --fix NAME=V pins, as an expression of the unknowns."""
+        G = self._graph
+        if name == "energy":
+            return G["energy"]
+        if name in self.z_names:
+            return G["w"][self.i_z][self.z_names.index(name)]
+        if name in self.free:
+            return G["w"][self.i_u][self.free.index(name)]
+        if name in self.model.state_names:
+            raise ModelError(f"state {name} is not free on the apex section "
+                             f"(free: {', '.join(self.z_names)})")
+        raise ModelError(f"cannot fix {name!r}: not a section state, free control/parameter "
+                         f"or 'energy' (section: {', '.join(self.z_names)}; free: "
+                         f"{', '.join(self.free) or 'none'})")
+
+    def residual_function(self, fixes: list[str]) -> ca.Function:
+        """R(w, p, v) and its Jacobian dR/dw; v holds the fix values in order."""
+        G = self._graph
+        v = ca.MX.sym("v", len(fixes))
+        rows = [G["internal"], G["periodic"]]
+        if fixes:
+            rows.append(ca.vertcat(*[self.fix_expr(f) for f in fixes]) - v)
+        R = ca.vertcat(*rows)
+        return ca.Function("shooting", [G["w"], G["pf"], v], [R, ca.jacobian(R, G["w"])],
+                           ["w", "p", "v"], ["R", "J"])
+
+    @cached_property
+    def stride_map_function(self) -> ca.Function:
+        """(internal residual, section end state, their Jacobians) for implicit monodromy."""
+        G = self._graph
+        out = [G["internal"], G["section_end"]]
+        J = [ca.jacobian(o, G["w"]) for o in out]
+        return ca.Function("stride_map", [G["w"], G["pf"]], out + J)
+
+    @cached_property
+    def info_function(self) -> ca.Function:
+        G = self._graph
+        return ca.Function("info", [G["w"], G["pf"]],
+                           [G["energy"], G["guards"], G["periodic"], G["x0"]])
+
+    # -- initial guesses -------------------------------------------------------------------------
+    def guess_from_stride(self, stride, p_full: np.ndarray) -> np.ndarray:
+        """Unknowns from an event-based stride (nodes by timing-based re-simulation)."""
+        w = np.zeros(self.nw)
+        x0 = stride.start
+        w[self.i_z] = x0[self.free_section]
+        times = [0.0] + [e.time for e in stride.events]
+        T = np.diff(times)
+        w[self.i_T] = T
+        w[self.i_u] = p_full[self.free_idx]
+        sim = Simulator(self.cm, self.pattern)
+        nodes = []
+        x = x0.copy()
+        for k, phase in enumerate(self.pattern.phases):
+            mk = self.disc.segments[k]
+            F1 = sim._integrator(phase, grid=False)
+            for j in range(mk):
+                if j > 0 or k > 0:
+                    nodes.append(x.copy())
+                xe = np.array(F1(x0=np.append(x, 0.0), p=np.append(p_full, T[k] / mk))["xf"]
+                              ).ravel()[:self.nx]
+                if j == mk - 1:
+                    xe = sim.reset(phase.end, sim._phase_after(k), xe, p_full)
+                x = xe
+        if nodes:
+            w[self.i_nodes] = np.concatenate(nodes)
+        return w
+
+
+def choose_discretisation(durations, segments_per_unit: float, h: float,
+                          method: str = "rk4") -> Discretisation:
+    segs, steps = [], []
+    for T in durations:
+        m = max(1, int(math.ceil(T * segments_per_unit)))
+        segs.append(m)
+        steps.append(max(4, int(math.ceil(T / m / h))))
+    return Discretisation(segs, steps, method)
+
+
+@dataclasses.dataclass
+class NewtonResult:
+    w: np.ndarray
+    converged: bool
+    iterations: int
+    residual: float
+    history: list[float]
+    time: float
+    message: str = ""
+
+
+def newton(fun, w0: np.ndarray, tol: float = 1e-10, max_iter: int = 30,
+           names: list[str] | None = None) -> NewtonResult:
+    """Damped Newton with exact Jacobian and Armijo backtracking on ||R||_2.
+
+    Square systems use LU (numpy.linalg.solve); non-square ones least squares.
+    """
+    t0 = time.perf_counter()
+    w = np.array(w0, float)
+    R, J = (np.array(a, float) for a in fun(w))
+    R = R.ravel()
+    hist = [float(np.max(np.abs(R)))]
+    it = 0
+    msg = ""
+    while hist[-1] > tol and it < max_iter:
+        it += 1
+        if not np.all(np.isfinite(J)) or not np.all(np.isfinite(R)):
+            msg = "non-finite residual or Jacobian"
+            break
+        try:
+            if J.shape[0] == J.shape[1]:
+                dw = np.linalg.solve(J, -R)
+            else:
+                dw = np.linalg.lstsq(J, -R, rcond=None)[0]
+        except np.linalg.LinAlgError:
+            msg = "singular Jacobian"
+            break
+        n0 = float(np.linalg.norm(R))
+        alpha = 1.0
+        while True:
+            w_try = w + alpha * dw
+            R_try, J_try = (np.array(a, float) for a in fun(w_try))
+            R_try = R_try.ravel()
+            n1 = float(np.linalg.norm(R_try))
+            if np.isfinite(n1) and n1 <= (1 - 1e-4 * alpha) * n0:
+                break
+            alpha *= 0.5
+            if alpha < 1e-6:
+                break
+        if alpha < 1e-6:
+            msg = "line search failed (no descent)"
+            break
+        w, R, J = w_try, R_try, J_try
+        hist.append(float(np.max(np.abs(R))))
+    converged = hist[-1] <= tol
+    if not converged and not msg:
+        msg = f"no convergence in {max_iter} iterations"
+    if not converged and names is not None and np.all(np.isfinite(R)):
+        msg += f"; largest residual in {names[int(np.argmax(np.abs(R)))]}"
+    return NewtonResult(w, converged, it, hist[-1], hist, time.perf_counter() - t0, msg)
