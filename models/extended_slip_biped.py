@@ -27,3 +27,8 @@ for side, a, l in (("R", alpha_R, l_R), ("L", alpha_L, l_L)):
     model.massless_leg(side, hip=(x, y), angle=a, length=l, flight_length=l_0,
                        swing=SwingSpring(w2, alpha_0))
     model.spring(f"leg_spring_{side}", k, l, rest=l_0)
+
+model.gait("RP", "single_stance", summary="running in place (legs half a stride apart)",
+           seed={"apex": {"y": 1.1}, "fix": {"y": 1.1}})
+model.gait("HP", "hop", summary="hopping in place, legs in phase",
+           seed={"apex": {"y": 1.1}, "fix": {"y": 1.1}})

@@ -30,3 +30,6 @@ model.point_mass("body", m, (x, y))
 model.massless_leg("leg", hip=(x, y), angle=alpha, length=l, flight_length=l_0,
                    swing=SwingSpring(w2, alpha_0))
 model.spring("leg_spring", k, l, rest=l_0)
+
+model.gait("HP", "hop", summary="hopping in place",
+           seed={"apex": {"y": 1.2}, "fix": {"y": 1.2}})

@@ -40,3 +40,8 @@ for side, a, l in (("R", alpha_R, l_R), ("L", alpha_L, l_L)):
     model.spring(f"hip_spring_{side}", k_alpha, a, rest=alpha_0)
     model.damper(f"leg_damper_{side}", b_l, l)
     model.damper(f"hip_damper_{side}", b_alpha, a)
+
+model.gait("RP", "single_stance", summary="running in place (legs half a stride apart)",
+           seed={"apex": {"y": 1.3}, "controls": {"l_thrust": 0.1}, "fix": {"y": 1.3}})
+model.gait("HP", "hop", summary="hopping in place, legs in phase",
+           seed={"apex": {"y": 1.3}, "controls": {"l_thrust": 0.1}, "fix": {"y": 1.3}})

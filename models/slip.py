@@ -28,3 +28,7 @@ model.point_mass("body", m, (x, y))
 model.massless_leg("leg", hip=(x, y), angle=alpha, length=l, flight_length=l_0,
                    swing=SwingFixed(alpha_td))
 model.spring("leg_spring", k, l, rest=l_0)
+
+model.gait("run", "hop", summary="running with a fixed angle of attack (select by energy)",
+           seed={"apex": {"y": 1.0, "dx": 5.0, "alpha": 0.383972435},
+                 "fix": {"energy": 1784.8}})

@@ -96,10 +96,31 @@ class ShootingProblem:
             m.param(fp)  # raises for unknown names
         self.free = self.controls + [fp for fp in free_params if fp not in self.controls]
         self.free_idx = [m.param_names.index(f) for f in self.free]
+        self.scales = self._scales()
         self.periodic_rows = list(self.free_section)
         if m.conservative:
             self.periodic_rows.remove(iy)  # implied by energy conservation
         self._layout()
+
+    def _scales(self) -> dict[str, float]:
+        """Length L, velocity sqrt(g L), force M g and energy M g L at the default parameters,
+        used to make guard and energy rows dimensionless (the Newton merit function mixes rows).
+        """
+        import sympy as sp
+
+        m = self.model
+        vals = {sp.Symbol(k, real=True): v for k, v in m.default_params().items()}
+        mass = sum((pm.mass for pm in m.point_masses), sp.Integer(0)) + \
+            sum((b.mass for b in m.rigid_bodies), sp.Integer(0))
+        M = float(sp.sympify(mass).subs(vals))
+        g = float(sp.sympify(m.gravity).subs(vals))
+        L = float(vals.get(sp.Symbol("l_0", real=True), 1.0))
+        return {"length": L, "velocity": math.sqrt(g * L), "force": M * g, "energy": M * g * L}
+
+    def guard_scale(self, event) -> float:
+        sc = self.scales
+        return {"touchdown": sc["length"], "thrust": sc["velocity"], "liftoff": sc["force"],
+                "apex": sc["velocity"]}[event.kind]
 
     # -- layout -------------------------------------------------------------------------------
     def _layout(self):
@@ -220,7 +241,8 @@ class ShootingProblem:
                 xe = F(x, ca.repmat(ca.vertcat(p, h), 1, N))
                 last_in_phase = j == mk - 1
                 if last_in_phase:
-                    guards.append(sim.guard_expr(phase.end, phase, xe, p))
+                    guards.append(sim.guard_expr(phase.end, phase, xe, p)
+                                  / self.guard_scale(phase.end))
                     ends.append(xe)
                     after = sim._phase_after(k)
                     xe = self._reset_expr(phase.end, after, xe, p)
@@ -236,7 +258,7 @@ class ShootingProblem:
         periodic = ca.vertcat(*[Sx[i] - x0[i] for i in self.periodic_rows])
         internal = ca.vertcat(*(cont + guards))
         section_end = ca.vertcat(*[Sx[i] for i in self.free_section])
-        energy = ca.sum1(self.cm.functions["energy"](x0, p, [0.0] * len(self.legs)))
+        energy = ca.sum1(self.cm.functions["energy"](x0, p, [0.0] * len(self.legs)))  # raw units
         return dict(w=w, pf=pf, p=p, x0=x0, internal=internal, periodic=periodic,
                     guards=ca.vertcat(*guards), section_end=section_end, energy=energy,
                     ends=ends)
@@ -254,7 +276,7 @@ class ShootingProblem:
         """The quantity a --fix NAME=V pins, as an expression of the unknowns."""
         G = self._graph
         if name == "energy":
-            return G["energy"]
+            return G["energy"] / self.scales["energy"]
         if name in self.z_names:
             return G["w"][self.i_z][self.z_names.index(name)]
         if name in self.free:
@@ -272,7 +294,9 @@ class ShootingProblem:
         v = ca.MX.sym("v", len(fixes))
         rows = [G["internal"], G["periodic"]]
         if fixes:
-            rows.append(ca.vertcat(*[self.fix_expr(f) for f in fixes]) - v)
+            vs = [v[k] / self.scales["energy"] if f == "energy" else v[k]
+                  for k, f in enumerate(fixes)]
+            rows.append(ca.vertcat(*[self.fix_expr(f) for f in fixes]) - ca.vertcat(*vs))
         R = ca.vertcat(*rows)
         return ca.Function("shooting", [G["w"], G["pf"], v], [R, ca.jacobian(R, G["w"])],
                            ["w", "p", "v"], ["R", "J"])

@@ -161,7 +161,9 @@ class Simulator:
         for k, phase in enumerate(self.pattern.phases):
             G, Gmap = self._guard(phase)
             g0 = float(G(x, p)[0])
-            if g0 <= 0 and not (g0 == 0 and k > 0):
+            # right after an event a guard may start at zero (a massless leg touches down with
+            # its spring at rest, so lambda_y = 0): allow round-off there, nowhere else
+            if g0 <= 0 and not (k > 0 and g0 > -1e-9 * (1.0 + float(np.max(np.abs(x))))):
                 raise SimulationError(self._invalid_start(phase, x, g0))
             Fg = self._integrator(phase, grid=True)
             t_phase = 0.0
