@@ -153,20 +153,33 @@ def _pattern(m, gait):
 @click.option("--set", "set_", multiple=True, help="parameters, e.g. k_l=12")
 @click.option("--control", multiple=True, help="controls, e.g. l_thrust=0.2")
 @click.option("--gait", default=None, help="event pattern of this gait (default: the first)")
+@click.option("--orbit", "orbit_file", type=click.Path(),
+              help="start from this orbit file's apex state, parameters and gait")
 @click.option("--strides", default=1, show_default=True, type=click.IntRange(1, 10000))
 @click.option("--tol", default=1e-12, show_default=True, type=float, help="integrator tolerance")
 @click.option("--plot", type=click.Path(), help="energy and state figure (PNG/PDF)")
 @click.option("--animate", type=click.Path(), help="stick-figure animation (GIF)")
 @json_opt
 @models_opt
-def simulate(name, apex, set_, control, gait, strides, tol, plot, animate, as_json, models_dir):
+def simulate(name, apex, set_, control, gait, orbit_file, strides, tol, plot, animate, as_json,
+             models_dir):
     """Simulate strides from an apex state with event detection."""
-    from .orbit import apex_state
+    from .io import read_json
+    from .orbit import Orbit, apex_state
     from .simulate import Simulator, mirrored, simulate_strides
 
     m = _load(name, models_dir)
     params = parse_pairs(set_, "--set")
     controls = parse_pairs(control, "--control")
+    start = parse_pairs(apex, "--apex")
+    if orbit_file:
+        orb = Orbit.from_dict(read_json(orbit_file))
+        if orb.model != m.name:
+            raise ModelError(f"{orbit_file} is an orbit of model {orb.model}, not {m.name}")
+        params = {**orb.params, **params}
+        controls = {**orb.controls, **controls}
+        start = {**orb.apex, **start}
+        gait = gait or orb.gait
     for k in controls:
         if k not in m.control_names:
             raise ModelError(f"unknown control {k!r}; controls of {m.name}: "
@@ -176,7 +189,7 @@ def simulate(name, apex, set_, control, gait, strides, tol, plot, animate, as_js
             raise ModelError(f"{k} is a control: use --control")
     pattern = _pattern(m, gait)
     p = np.array(m.param_vector({**params, **controls}), float)
-    x0 = apex_state(m, parse_pairs(apex, "--apex"), p)
+    x0 = apex_state(m, start, p)
     cm = _compiled(m)
     result = simulate_strides(cm, pattern, x0, p, strides, tol)
     sims = [Simulator(cm, pattern, tol)]

@@ -61,7 +61,7 @@ def monodromy_fd(solver: OrbitSolver, orbit: Orbit, step: float = 1e-6,
     z0 = np.array(orbit.unknowns, float)[prob.i_z]
 
     def P(z):
-        st = sim.stride(prob.start_state(z), p)
+        st = sim.stride(prob.start_state(z, p), p)
         return st.end[prob.swap][prob.free_section]
 
     cols = []

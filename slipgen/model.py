@@ -332,6 +332,19 @@ class Model:
     def hash(self) -> str:
         return hashlib.sha256(self.source.encode()).hexdigest()[:16]
 
+    def held_in_flight(self) -> list[int]:
+        """State indices a massless leg holds fixed in flight (length and its rate; the angle
+        and its rate too for a fixed angle of attack): not coordinates of the apex section."""
+        held = []
+        for leg in self.legs:
+            if not leg.massless:
+                continue
+            coords = [leg.length] + ([leg.angle] if isinstance(leg.swing, SwingFixed) else [])
+            for c in coords:
+                i = self.q.index(c)
+                held += [i, self.nq + i]
+        return sorted(held)
+
     def leg_swap(self) -> list[int]:
         """State permutation exchanging legs R and L (coordinates named *_R <-> *_L)."""
         names = self.state_names

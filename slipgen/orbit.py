@@ -142,7 +142,8 @@ class OrbitSolver:
         F = self.residual(prob, names)
         v = [fixes[n] for n in names]
         res = newton(lambda w: F(w, p, v), w0, tol=tol, max_iter=max_iter,
-                     names=prob.equation_names(names))
+                     names=prob.equation_names(names),
+                     feasible=lambda w: bool(np.all(w[prob.i_T] > 0)))
         stats = {"iterations": res.iterations, "residual_history": res.history,
                  "time_s": res.time, "converged": res.converged, "unknowns": prob.nw,
                  "method": "newton (exact Jacobian, Armijo backtracking)"}
@@ -153,9 +154,14 @@ class OrbitSolver:
         T = w[prob.i_T]
         if np.any(T <= 0):
             k = int(np.argmin(T))
-            raise SolveError(f"solve converged to a negative duration of phase {k + 1} "
-                             f"(ending at {self.pattern.event_names[k]}): not a valid orbit",
-                             stats)
+            raise SolveError(f"solve converged to a non-positive duration of phase {k + 1} "
+                             f"(ending at {self.pattern.event_names[k]}) after {res.iterations} "
+                             f"iterations, residual {res.residual:.3g}: not a valid orbit", stats)
+        bad = prob.violations(w, p)
+        if bad:
+            what = "; ".join(f"{n} ({val:.3g})" for n, val in bad[:3])
+            raise SolveError(f"solve converged after {res.iterations} iterations (residual "
+                             f"{res.residual:.3g}) to a physically invalid orbit: {what}", stats)
         return self.make_orbit(prob, w, p, names, v, stats)
 
     def make_orbit(self, prob, w, p_fixed, fix_names, fix_values, stats) -> Orbit:

@@ -83,7 +83,8 @@ class ShootingProblem:
         names = m.state_names
         ix = m.q.index(m.forward)
         iy = m.q.index(m.vertical)
-        self.section = [i for i in range(self.nx) if i not in (ix, self.n + iy)]
+        held = set(m.held_in_flight())
+        self.section = [i for i in range(self.nx) if i not in (ix, self.n + iy) and i not in held]
         self.swap = m.leg_swap() if pattern.symmetry else list(range(self.nx))
         if pattern.symmetry == "tied":
             self.free_section = [i for i in self.section if not names[i].endswith("_L")]
@@ -156,8 +157,9 @@ class ShootingProblem:
         names += [f"periodicity {st[i]}" for i in self.periodic_rows]
         return names + [f"fix {f}" for f in fixes]
 
-    def start_state(self, z):
-        """Full apex state from section unknowns (x = 0, dy = 0; tied legs copied)."""
+    def start_state(self, z, p):
+        """Full apex state from section unknowns: x = 0, dy = 0, tied legs copied, states held
+        by massless legs in flight set by the liftoff reset."""
         lib = ca if isinstance(z, (ca.MX, ca.SX)) else np
         names = self.model.state_names
         parts = []
@@ -169,7 +171,10 @@ class ShootingProblem:
                 parts.append(z[zi[names.index(names[i][:-2] + "_R")]])
             else:
                 parts.append(0.0 if lib is np else ca.MX(0))
-        return ca.vertcat(*parts) if lib is ca else np.array(parts, float)
+        mask = [1.0] * len(self.legs)
+        if lib is ca:
+            return self.cm.functions["liftoff"](ca.vertcat(*parts), p, mask)
+        return self.cm.call("liftoff", np.array(parts, float), p, mask)
 
     def full_params(self, w, p_fixed):
         """Parameter vector with the free entries (controls, freed parameters) from w."""
@@ -211,8 +216,33 @@ class ShootingProblem:
         for k, phase in enumerate(self.pattern.phases):
             c, s = phase.flags(self.legs)
             N = self.disc.steps[k]
-            funcs.append((self._step(c, s).fold(N), N))
+            funcs.append((self._step(c, s).mapaccum(N), N))
         return funcs
+
+    def _path_margins(self, phase, X, p, last_segment):
+        """Physical margins along the RK states X (nx x N) of one segment; < 0 is a violation.
+
+        stance legs: length > 0, vertical contact force >= 0 (the liftoff end excluded);
+        legs in flight of a one-leg pattern: foot height >= 0 (the touchdown end excluded).
+        """
+        NF = 7
+        c, s = phase.flags(self.legs)
+        legs = self.cm.functions["legs"].map(X.shape[1])(X, p)
+        out = []
+        inner = X[:, :-1] if last_segment and X.shape[1] > 1 else X
+        for i, leg in enumerate(self.legs):
+            if leg in phase.contact:
+                out.append(("leg length " + leg, ca.mmin(legs[NF * i + 4, :]) /
+                            self.scales["length"]))
+                if inner.shape[1]:
+                    lam = self.cm.functions["contact_force"].map(inner.shape[1])(inner, p, c, s)
+                    out.append(("contact force " + leg,
+                                ca.mmin(lam[2 * i + 1, :]) / self.scales["force"]))
+            elif len(self.legs) == 1 and inner.shape[1]:
+                lg = self.cm.functions["legs"].map(inner.shape[1])(inner, p)
+                out.append(("foot height " + leg, ca.mmin(lg[NF * i + 1, :]) /
+                            self.scales["length"]))
+        return out
 
     def _guard_and_reset(self):
         sim = Simulator(self.cm, self.pattern)
@@ -229,17 +259,20 @@ class ShootingProblem:
         T = w[self.i_T]
         nodes = ca.reshape(w[self.i_nodes], self.nx, self.S - 1) if self.S > 1 else None
         sim = self._guard_and_reset()
-        x = self.start_state(z)
+        x = self.start_state(z, p)
         x0 = x
-        cont, guards, ends = [], [], []
+        cont, guards, ends, margins = [], [], [], []
         seg = 0
         for k, phase in enumerate(self.pattern.phases):
             F, N = self._segment_funcs[k]
             mk = self.disc.segments[k]
             h = T[k] / (mk * N)
             for j in range(mk):
-                xe = F(x, ca.repmat(ca.vertcat(p, h), 1, N))
+                Xs = F(x, ca.repmat(ca.vertcat(p, h), 1, N))
+                xe = Xs[:, -1]
                 last_in_phase = j == mk - 1
+                for name, val in self._path_margins(phase, Xs, p, last_in_phase):
+                    margins.append((f"{name} in phase {k + 1}", val))
                 if last_in_phase:
                     guards.append(sim.guard_expr(phase.end, phase, xe, p)
                                   / self.guard_scale(phase.end))
@@ -261,7 +294,7 @@ class ShootingProblem:
         energy = ca.sum1(self.cm.functions["energy"](x0, p, [0.0] * len(self.legs)))  # raw units
         return dict(w=w, pf=pf, p=p, x0=x0, internal=internal, periodic=periodic,
                     guards=ca.vertcat(*guards), section_end=section_end, energy=energy,
-                    ends=ends)
+                    ends=ends, margins=margins)
 
     def _reset_expr(self, event, phase_after, x, p):
         if event.kind == "touchdown":
@@ -308,6 +341,22 @@ class ShootingProblem:
         out = [G["internal"], G["section_end"]]
         J = [ca.jacobian(o, G["w"]) for o in out]
         return ca.Function("stride_map", [G["w"], G["pf"]], out + J)
+
+    @cached_property
+    def margin_function(self) -> tuple[list[str], ca.Function]:
+        """Physical margins of a candidate orbit (negative: violated), with their names.
+
+        Phase durations are included: a phase of non-positive duration is no orbit."""
+        G = self._graph
+        names = [n for n, _ in G["margins"]] + [f"duration of phase {k + 1}"
+                                                 for k in range(self.P)]
+        vals = ca.vertcat(*[v for _, v in G["margins"]], G["w"][self.i_T])
+        return names, ca.Function("margins", [G["w"], G["pf"]], [vals])
+
+    def violations(self, w, p_fixed, tol: float = 1e-9) -> list[tuple[str, float]]:
+        names, F = self.margin_function
+        vals = np.array(F(w, p_fixed), float).ravel()
+        return [(n, float(v)) for n, v in zip(names, vals) if v < -tol]
 
     @cached_property
     def info_function(self) -> ca.Function:
@@ -366,10 +415,11 @@ class NewtonResult:
 
 
 def newton(fun, w0: np.ndarray, tol: float = 1e-10, max_iter: int = 30,
-           names: list[str] | None = None) -> NewtonResult:
+           names: list[str] | None = None, feasible=None) -> NewtonResult:
     """Damped Newton with exact Jacobian and Armijo backtracking on ||R||_2.
 
-    Square systems use LU (numpy.linalg.solve); non-square ones least squares.
+    Square systems use LU (numpy.linalg.solve); non-square ones least squares. A step whose
+    point is not `feasible` (e.g. a negative phase duration) is shortened like a rejected one.
     """
     t0 = time.perf_counter()
     w = np.array(w0, float)
@@ -398,13 +448,14 @@ def newton(fun, w0: np.ndarray, tol: float = 1e-10, max_iter: int = 30,
             R_try, J_try = (np.array(a, float) for a in fun(w_try))
             R_try = R_try.ravel()
             n1 = float(np.linalg.norm(R_try))
-            if np.isfinite(n1) and n1 <= (1 - 1e-4 * alpha) * n0:
+            ok = feasible is None or feasible(w_try)
+            if ok and np.isfinite(n1) and n1 <= (1 - 1e-4 * alpha) * n0:
                 break
             alpha *= 0.5
             if alpha < 1e-6:
                 break
         if alpha < 1e-6:
-            msg = "line search failed (no descent)"
+            msg = "line search failed (no descent within positive phase durations)"
             break
         w, R, J = w_try, R_try, J_try
         hist.append(float(np.max(np.abs(R))))

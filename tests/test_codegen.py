@@ -1,0 +1,156 @@
+"""Compiled functions against symbolic ones, their Jacobians, contact physics and the cache."""
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from slipgen.codegen import CompiledModel, FUNCTIONS, build_key
+from slipgen.model import load_model
+
+from conftest import MODEL_NAMES, random_state
+
+
+def _inputs(cm, rng, name):
+    m = cm.model
+    p = cm.params()
+    x = random_state(m, rng, p)
+    L = len(m.legs)
+    flags = rng.integers(0, 2, L).astype(float)
+    extra = {"dynamics": [flags, rng.integers(0, 2, L).astype(float)],
+             "contact_force": [flags, rng.integers(0, 2, L).astype(float)],
+             "impact": [flags], "liftoff": [flags], "legs": [],
+             "energy": [rng.integers(0, 2, L).astype(float)], "damping_power": []}[name]
+    return [x, p, *extra]
+
+
+@pytest.mark.parametrize("name", MODEL_NAMES)
+def test_compiled_equals_symbolic(name, compiled):
+    cm = compiled(name)
+    sym = cm.symbolic.functions
+    rng = np.random.default_rng(7)
+    for fname in FUNCTIONS:
+        for _ in range(5):
+            args = _inputs(cm, rng, fname)
+            a = np.array(cm.functions[fname](*args), float)
+            b = np.array(sym[fname](*args), float)
+            assert np.allclose(a, b, rtol=1e-12, atol=1e-12), fname
+
+
+@pytest.mark.parametrize("name", MODEL_NAMES)
+def test_compiled_jacobian_matches_finite_differences(name, compiled):
+    cm = compiled(name)
+    rng = np.random.default_rng(11)
+    for fname in ("dynamics", "contact_force", "impact", "legs", "energy"):
+        f = cm.functions[fname]
+        args = _inputs(cm, rng, fname)
+        X = ca.MX.sym("x", cm.model.nx)
+        Jf = ca.Function("J", [X], [ca.jacobian(f(X, *args[1:]), X)])
+        J = np.array(Jf(args[0]), float)
+        # fourth-order central differences at several steps: compare at the error floor of
+        # the V-shaped curve (truncation on the right, round-off on the left)
+        errs = []
+        for h in (1e-2, 3e-3, 1e-3, 3e-4, 1e-4, 1e-5):
+            def d(k):
+                return np.column_stack([np.array(f(args[0] + k * h * e, *args[1:]), float)
+                                        .ravel() for e in np.eye(cm.model.nx)])
+            Jfd = (8 * (d(1) - d(-1)) - (d(2) - d(-2))) / (12 * h)
+            errs.append(np.abs(J - Jfd).max() / (1 + np.abs(J).max()))
+        assert min(errs) < 1e-7, (fname, errs)
+
+
+@pytest.mark.parametrize("name", MODEL_NAMES)
+def test_pinned_feet_do_not_accelerate(name, compiled):
+    cm = compiled(name)
+    m = cm.model
+    rng = np.random.default_rng(5)
+    p = cm.params()
+    L = len(m.legs)
+    X = ca.MX.sym("x", m.nx)
+    legvel = ca.Function("v", [X], [cm.functions["legs"](X, p)])
+    for _ in range(5):
+        c = np.ones(L)
+        x = random_state(m, rng, p)
+        x = cm.call("impact", x, p, c)           # consistent: pinned feet at rest
+        xd = cm.call("dynamics", x, p, c, rng.integers(0, 2, L).astype(float))
+        # foot acceleration = d/dt (foot velocity) along the flow
+        jac = np.array(ca.Function("J", [X], [ca.jacobian(legvel(X), X)])(x), float)
+        acc = jac @ xd
+        for i in range(L):
+            assert abs(acc[7 * i + 2]) < 1e-9 and abs(acc[7 * i + 3]) < 1e-9
+
+
+@pytest.mark.parametrize("name", MODEL_NAMES)
+def test_impact_map_removes_foot_velocity_and_never_adds_energy(name, compiled):
+    cm = compiled(name)
+    m = cm.model
+    rng = np.random.default_rng(9)
+    p = cm.params()
+    L = len(m.legs)
+    for _ in range(10):
+        x = random_state(m, rng, p)
+        c = np.zeros(L)
+        c[rng.integers(0, L)] = 1
+        xp = cm.call("impact", x, p, c)
+        legs = cm.call("legs", xp, p)
+        for i in range(L):
+            if c[i]:
+                assert np.allclose(legs[7 * i + 2: 7 * i + 4], 0, atol=1e-12)
+        assert np.allclose(xp[:m.nq], x[:m.nq])
+        T0 = cm.call("energy", x, p, np.zeros(L))[0]
+        T1 = cm.call("energy", xp, p, np.zeros(L))[0]
+        assert T1 <= T0 + 1e-12
+
+
+def _copy_model(directory, text_change=""):
+    directory.mkdir(parents=True, exist_ok=True)
+    src = Path(load_model("slip").source_path).read_text() + text_change
+    f = directory / "myslip.py"
+    f.write_text(src.replace('Template("slip"', 'Template("myslip"'))
+    return f
+
+
+def test_cache_key_changes_with_model_source_and_options(tmp_path):
+    m1 = load_model(str(_copy_model(tmp_path / "a")))
+    m2 = load_model(str(_copy_model(tmp_path / "b", "\n# any edit changes the hash\n")))
+    assert build_key(m1, {}) != build_key(m2, {})
+    assert build_key(m1, {"cflags": ["-O1"]}) != build_key(m1, {"cflags": ["-O2"]})
+    assert build_key(m1, {}) == build_key(load_model(str(tmp_path / "a" / "myslip.py")), {})
+
+
+def test_corrupt_library_is_rebuilt(tmp_path):
+    m = load_model(str(_copy_model(tmp_path)))
+    cm = CompiledModel(m, directory=tmp_path / "cache")
+    assert cm.built
+    data = cm.library.read_bytes()
+    broken = cm.library.with_suffix(".tmp")
+    broken.write_bytes(data[: len(data) // 3])           # a truncated library, as after a crash
+    os.replace(broken, cm.library)
+    cm2 = CompiledModel(m, directory=tmp_path / "cache")
+    assert cm2.built                                       # rebuilt, not loaded
+    cm3 = CompiledModel(m, directory=tmp_path / "cache")
+    assert not cm3.built                                   # now a cache hit
+    x = np.array([0, 1.0, 0.3, 1.0, 5, 0, 0, 0.0])
+    assert np.allclose(cm3.call("legs", x, cm3.params())[1], 1.0 - np.cos(0.3))
+
+
+def test_two_processes_building_at_once(tmp_path):
+    f = _copy_model(tmp_path)
+    code = ("import sys; from slipgen.model import load_model; from slipgen.codegen import "
+            "CompiledModel; cm = CompiledModel(load_model(sys.argv[1]), directory=sys.argv[2]);"
+            " print(cm.call('energy', [0,1,0,1,1,0,0,0], cm.params(), [0])[0])")
+    procs = [subprocess.Popen([sys.executable, "-c", code, str(f), str(tmp_path / "c")],
+                              stdout=subprocess.PIPE, text=True) for _ in range(2)]
+    outs = [p.communicate(timeout=300)[0] for p in procs]
+    assert all(p.returncode == 0 for p in procs)
+    assert all(abs(float(o) - 40.0) < 1e-9 for o in outs)   # m/2 dx^2 = 40 J
+    libs = list((tmp_path / "c").glob("*.so"))
+    assert len(libs) == 1
+    man = json.loads(next((tmp_path / "c").glob("*.json")).read_text())
+    import hashlib
+    assert man["sha256"] == hashlib.sha256(libs[0].read_bytes()).hexdigest()
+    assert not [p for p in (tmp_path / "c").iterdir() if p.name.startswith(".")]

@@ -1,0 +1,86 @@
+"""Strides: energy balance, event- vs timing-based, an independent scipy integration, bad input."""
+import numpy as np
+import pytest
+
+from slipgen.errors import SimulationError
+from slipgen.hybrid import pattern_for
+from slipgen.orbit import apex_state, gait_pattern
+from slipgen.reference import ReferenceModel, ReferenceSimulator
+from slipgen.simulate import Simulator, simulate_strides
+
+CASES = [  # model, gait, apex, parameter overrides
+    ("nc_hopper", "HP", {"y": 1.4, "dx": 0.3, "dalpha": 0.5}, {"l_thrust": 0.2}),
+    ("nc_biped", "RP", {"y": 1.3, "dx": 0.1}, {"l_thrust": 0.1}),
+    ("nc_biped", "HP", {"y": 1.3}, {"l_thrust": 0.1}),
+    ("extended_slip_hopper", "HP", {"y": 1.2, "dx": 0.2, "dalpha": 0.3}, {}),
+    ("extended_slip_biped", "RP", {"y": 1.1, "dalpha_L": 0.2}, {}),
+    ("slip", "run", {"y": 1.0, "dx": 5.0, "alpha": 0.383972435}, {}),
+]
+
+
+def _setup(compiled, name, gait, apex, over):
+    cm = compiled(name)
+    p = cm.params(over)
+    return cm, gait_pattern(cm.model, gait), apex_state(cm.model, apex, p), p
+
+
+@pytest.mark.parametrize("name,gait,apex,over", CASES)
+def test_energy_balance_closes(name, gait, apex, over, compiled):
+    cm, pat, x0, p = _setup(compiled, name, gait, apex, over)
+    for st in simulate_strides(cm, pat, x0, p, strides=1):
+        e = st.energy
+        assert abs(e["balance_residual"]) < 1e-9 * abs(e["start"])
+        if cm.model.conservative:
+            assert abs(e["end"] - e["start"]) < 1e-9 * abs(e["start"])
+            assert e["touchdown_loss"] == pytest.approx(0, abs=1e-9 * e["start"])
+        else:
+            assert e["touchdown_loss"] > 0 and e["dissipated"] > 0 and e["thrust_input"] > 0
+
+
+@pytest.mark.parametrize("name", ["extended_slip_hopper", "slip", "extended_slip_biped"])
+def test_conservative_templates_conserve_energy_along_the_stride(name, compiled):
+    case = next(c for c in CASES if c[0] == name)
+    cm, pat, x0, p = _setup(compiled, *case[:1], case[1], case[2], case[3])
+    st = Simulator(cm, pat).stride(x0, p)
+    legs = cm.model.leg_names
+    E = [np.sum(cm.call("energy", x, p, pat.phases[k].flags(legs)[1]))
+         for x, k in zip(st.states, st.modes)]
+    assert np.ptp(E) < 1e-9 * abs(E[0])
+
+
+@pytest.mark.parametrize("name,gait,apex,over", CASES)
+def test_event_and_timing_based_agree(name, gait, apex, over, compiled):
+    cm, pat, x0, p = _setup(compiled, name, gait, apex, over)
+    sim = Simulator(cm, pat)
+    st = sim.stride(x0, p)
+    T = np.diff([0.0] + [e.time for e in st.events])
+    tt = sim.timed(x0, p, T)
+    assert np.abs(tt.end - st.end).max() < 1e-9
+    assert np.abs(tt.guard_residuals).max() < 1e-9 * max(1.0, np.abs(p).max())
+
+
+@pytest.mark.parametrize("name,gait,apex,over", CASES)
+def test_stride_equals_independent_scipy_integration(name, gait, apex, over, compiled):
+    cm, pat, x0, p = _setup(compiled, name, gait, apex, over)
+    st = Simulator(cm, pat).stride(x0, p)
+    ref = ReferenceSimulator(ReferenceModel(cm.model), pat, rtol=1e-12, atol=1e-12)
+    xe, times = ref.stride(x0, p)
+    scale = max(1.0, np.abs(xe).max())
+    assert np.abs(st.end - xe).max() < 1e-9 * scale
+    assert np.allclose([e.time for e in st.events], times, atol=1e-9)
+
+
+def test_invalid_starts_fail_cleanly(compiled):
+    cm = compiled("nc_hopper")
+    pat = pattern_for(cm.model, "hop")
+    p = cm.params()
+    sim = Simulator(cm, pat)
+    with pytest.raises(SimulationError, match="not above the ground"):
+        sim.stride(apex_state(cm.model, {"y": 0.5}, p), p)
+    with pytest.raises(SimulationError, match="entries"):
+        sim.stride(np.zeros(3), p)
+    with pytest.raises(SimulationError, match="fully compressed"):
+        soft = cm.params({"k_l": 0.05})
+        sim.stride(apex_state(cm.model, {"y": 3.0}, soft), soft)
+    with pytest.raises(SimulationError, match="negative duration"):
+        sim.timed(apex_state(cm.model, {"y": 1.5}, p), p, [1.0, -0.1, 0.5, 0.5])
