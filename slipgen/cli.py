@@ -245,7 +245,7 @@ def solve(name, gait, fix, set_, seed_file, out, no_floquet, check, as_json, mod
     """Solve for a periodic orbit of a gait (multiple shooting, exact Newton)."""
     from .floquet import attach, floquet
     from .io import read_json, write_json
-    from .orbit import Orbit, OrbitSolver, solve_gait
+    from .orbit import Orbit, orbit_solver, solve_gait
 
     m = _load(name, models_dir)
     fixes = parse_pairs(fix, "--fix") or None
@@ -257,7 +257,7 @@ def solve(name, gait, fix, set_, seed_file, out, no_floquet, check, as_json, mod
         raise ModelError(f"seed orbit is of model {seed.model}, not {m.name}")
     cm = _compiled(m)
     orbit = solve_gait(cm, gait, fixes, params, seed)
-    solver = OrbitSolver(cm, gait)
+    solver = orbit_solver(cm, gait)
     if not no_floquet:
         attach(orbit, floquet(solver, orbit, "exact"))
     if check:
@@ -297,7 +297,7 @@ def floquet_cmd(orbit_file, method, step, as_json, models_dir):
     """Monodromy matrix and Floquet multipliers of an orbit's stride map."""
     from .floquet import floquet
     from .io import read_json
-    from .orbit import Orbit, OrbitSolver
+    from .orbit import Orbit, orbit_solver
 
     orbit = Orbit.from_dict(read_json(orbit_file))
     m = _load(orbit.model, models_dir)
@@ -307,7 +307,7 @@ def floquet_cmd(orbit_file, method, step, as_json, models_dir):
     cm = _compiled(m)
     if step <= 0:
         raise ModelError("--step must be positive")
-    fl = floquet(OrbitSolver(cm, orbit.gait), orbit, method, step)
+    fl = floquet(orbit_solver(cm, orbit.gait), orbit, method, step)
     d = fl.to_dict()
     d.update(model=m.name, gait=orbit.gait)
     text = f"{m.name} {orbit.gait} ({method}, {fl.time * 1e3:.1f} ms): " + ", ".join(

@@ -196,15 +196,27 @@ class OrbitSolver:
         return float(np.max(np.abs(xe[prob.section] - x0[prob.section])))
 
 
+_SOLVERS: dict = {}
+
+
+def orbit_solver(cm: CompiledModel, gait: str, **options) -> OrbitSolver:
+    """One OrbitSolver per (compiled model, gait, options) and process: the CasADi graphs and
+    Jacobians it builds are reused by every later solve."""
+    key = (cm.key, cm.model.name, gait, tuple(sorted((k, str(v)) for k, v in options.items())))
+    if key not in _SOLVERS:
+        _SOLVERS[key] = OrbitSolver(cm, gait, **options)
+    return _SOLVERS[key]
+
+
 def solve_gait(cm: CompiledModel, gait: str, fixes: dict[str, float] | None = None,
                params: dict[str, float] | None = None, seed: Orbit | None = None,
                **options) -> Orbit:
     """Solve a shipped gait from its seed (or from a given neighbouring orbit)."""
     model = cm.model
-    solver = OrbitSolver(cm, gait, **options)
     if gait not in model.gaits:
         raise ModelError(f"unknown gait {gait!r} for model {model.name}; known: "
                          f"{', '.join(model.gaits) or 'none'}")
+    solver = orbit_solver(cm, gait, **options)
     spec = model.gaits[gait]
     fixes = dict(spec["seed"].get("fix", {})) if fixes is None else dict(fixes)
     overrides = dict(params or {})

@@ -75,6 +75,7 @@ class Simulator:
         self.iy = self.model.q.index(self.model.vertical)
         self._integrators: dict = {}
         self._guards: dict = {}
+        self._last_duration: dict[int, float] = {}
 
     # -- building blocks ------------------------------------------------------------------------
     def _integrator(self, phase: Phase, grid: bool):
@@ -120,6 +121,29 @@ class Simulator:
             self._guards[key] = (G, G.map(self.K))
         return self._guards[key]
 
+    def _fused(self, phase: Phase):
+        """One CasADi call per chunk and per Newton step of event location.
+
+        chunk(x, p, H)   -> states on the grid (nx+1 x K), guard values, leg lengths
+        advance(x, p, d) -> state after d, guard, guard rate
+        """
+        key = ("fused", phase.contact, phase.thrust, phase.end)
+        if key not in self._guards:
+            G, Gmap = self._guard(phase)
+            Fg = self._integrator(phase, grid=True)
+            F1 = self._integrator(phase, grid=False)
+            x = ca.MX.sym("x", self.nx + 1)
+            p = ca.MX.sym("p", self.np)
+            H = ca.MX.sym("H")
+            Xg = Fg(x0=x, p=ca.vertcat(p, H))["xf"]
+            g, _, lens = Gmap(Xg[:self.nx, :], ca.repmat(p, 1, self.K))
+            chunk = ca.Function("chunk", [x, p, H], [Xg, g, lens])
+            xe = F1(x0=x, p=ca.vertcat(p, H))["xf"]
+            ge, gde, _ = G(xe[:self.nx], p)
+            advance = ca.Function("advance", [x, p, H], [xe, ge, gde])
+            self._guards[key] = (chunk, advance)
+        return self._guards[key]
+
     def reset(self, event: Event, phase_after: Phase, x: np.ndarray, p: np.ndarray) -> np.ndarray:
         if event.kind == "touchdown":
             c, _ = phase_after.flags(self.legs)
@@ -152,7 +176,6 @@ class Simulator:
         if x.shape != (self.nx,):
             raise SimulationError(f"state has {x.size} entries, model needs {self.nx}")
         ts = self._timescale(x, p)
-        chunk = 0.25 * ts
         t_max = self.max_time or 400 * ts
         t, ed = 0.0, 0.0
         times, states, modes, records = [0.0], [x.copy()], [0], []
@@ -165,15 +188,15 @@ class Simulator:
             # its spring at rest, so lambda_y = 0): allow round-off there, nowhere else
             if g0 <= 0 and not (k > 0 and g0 > -1e-9 * (1.0 + float(np.max(np.abs(x))))):
                 raise SimulationError(self._invalid_start(phase, x, g0))
-            Fg = self._integrator(phase, grid=True)
+            chunk_fn, _ = self._fused(phase)
+            # horizon: 1.2x this phase's last duration (events then fall on the first chunk)
+            chunk = self._last_duration.get(k, 0.5 * ts) * 1.2
             t_phase = 0.0
             while True:
                 if t_phase > t_max:
                     raise SimulationError(f"no {phase.end.name} event within t = {t_max:.3g} "
                                           f"(phase {k + 1} of {self.pattern.name})")
-                out = Fg(x0=np.append(x, ed), p=np.append(p, chunk))
-                Xg = np.array(out["xf"])
-                gs, _, lens = (np.array(v) for v in Gmap(Xg[:self.nx], np.tile(p, (self.K, 1)).T))
+                Xg, gs, lens = (np.array(v) for v in chunk_fn(np.append(x, ed), p, chunk))
                 gs = gs.ravel()
                 for j, leg in enumerate(self.legs):
                     if leg in phase.contact and np.any(lens[j] <= 0):
@@ -199,6 +222,8 @@ class Simulator:
                 x, ed = Xg[:self.nx, -1].copy(), float(Xg[self.nx, -1])
                 g0 = float(gs[-1])
                 t_phase += chunk
+                chunk = min(2 * chunk, 4 * ts)
+            self._last_duration[k] = t_phase
             t += t_phase
             x_ev, ed = xe[:self.nx], float(xe[self.nx])
             after = self._phase_after(k)
@@ -227,21 +252,25 @@ class Simulator:
                       ledger)
 
     def _locate(self, phase, xa, p, ga, gb, h):
-        """Find delta in (0, h] with g(x(delta)) = 0, g(0) = ga > 0 >= gb = g(h)."""
-        F1 = self._integrator(phase, grid=False)
-        G, _ = self._guard(phase)
+        """Find delta in (0, h] with g(x(delta)) = 0, g(0) = ga > 0 >= gb = g(h).
+
+        Newton on delta with g' = grad g . f, kept inside the shrinking bracket (secant or
+        bisection when a Newton step leaves it)."""
+        _, advance = self._fused(phase)
         lo, hi = 0.0, h
         glo, ghi = ga, gb
         delta = h * ga / (ga - gb) if ga != gb else h
+        gtol = 1e-13 * max(1.0, abs(ga), abs(gb))
         xe = None
         for _ in range(60):
-            xe = np.array(F1(x0=xa, p=np.append(p, delta))["xf"]).ravel()
-            g, gd, _ = (float(np.asarray(v).ravel()[0]) for v in G(xe[:self.nx], p))
+            out = advance(xa, p, delta)
+            xe = np.array(out[0]).ravel()
+            g, gd = float(out[1]), float(out[2])
             if g > 0:
                 lo, glo = delta, g
             else:
                 hi, ghi = delta, g
-            if abs(g) < 1e-14 * max(1.0, abs(ga)) or hi - lo < 1e-15 * max(1.0, h):
+            if abs(g) <= gtol or hi - lo < 1e-15 * max(1.0, h):
                 break
             step = delta - g / gd if gd != 0 else None
             if step is None or not (lo < step < hi):

@@ -1,0 +1,1 @@
+"""slipgen benchmarks: `python -m benchmarks [--quick] [--update-readme]`."""

@@ -1,0 +1,224 @@
+"""The benchmark sections. Each returns (title, header, rows, note)."""
+from __future__ import annotations
+
+import os
+import tempfile
+import time
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+
+from slipgen.codegen import CompiledModel, compile_model
+from slipgen.floquet import monodromy_exact, monodromy_fd
+from slipgen.model import available_models, load_model
+from slipgen.orbit import OrbitSolver, apex_state, gait_pattern, solve_gait
+from slipgen.reference import ReferenceModel, ReferenceSimulator, fsolve_orbit
+from slipgen.simulate import Simulator
+
+from .__main__ import best
+
+START = {  # an apex state and controls per model for RHS and stride timings
+    "nc_hopper": ("HP", {"y": 1.4}, {"l_thrust": 0.2}),
+    "nc_biped": ("RP", {"y": 1.3}, {"l_thrust": 0.1}),
+    "extended_slip_hopper": ("HP", {"y": 1.2}, {}),
+    "extended_slip_biped": ("RP", {"y": 1.1}, {}),
+    "slip": ("run", {"y": 1.0, "dx": 5.0, "alpha": 0.383972435}, {}),
+}
+
+
+def codegen_section(quick: bool):
+    names = ["slip", "nc_hopper"] if quick else sorted(available_models())
+    rows = []
+    total = 0.0
+    with tempfile.TemporaryDirectory() as d:
+        for name in names:
+            m = load_model(name)
+            t0 = time.perf_counter()
+            cm = CompiledModel(m, directory=Path(d))
+            cold = time.perf_counter() - t0
+            total += cold
+            t1 = time.perf_counter()
+            CompiledModel(m, directory=Path(d))
+            warm = time.perf_counter() - t1
+            tm = cm.timings
+            rows.append([name, f"{tm['derive']:.2f}", f"{tm['emit']:.2f}", f"{tm['compile']:.2f}",
+                         f"{cold:.2f}", f"{warm * 1e3:.1f}"])
+    rows.append(["**all**", "", "", "", f"{total:.2f}", ""])
+    return ("Code generation (cold, fresh cache; warm = load from cache)",
+            ["model", "derive s", "emit s", "compile s", "cold total s", "warm load ms"], rows,
+            "Goal: all shipped templates cold within 60 s; warm load well under 1 s.")
+
+
+def optlevel_section(quick: bool):
+    levels = ["-O0", "-O1"] if quick else ["-O0", "-O1", "-O2", "-O3"]
+    names = ["nc_hopper"] if quick else ["nc_hopper", "nc_biped"]
+    rows = []
+    with tempfile.TemporaryDirectory() as d:
+        for name in names:
+            m = load_model(name)
+            for lev in levels:
+                cm = CompiledModel(m, {"cflags": ["-fPIC", "-shared", lev]}, directory=Path(d))
+                ev = _jac_eval_time(cm)
+                rows.append([name, lev, f"{cm.timings['compile']:.2f}", f"{ev * 1e6:.2f}"])
+    return ("Compiler optimisation level",
+            ["model", "flag", "compile s", "dynamics Jacobian eval us"], rows,
+            "Jacobian of the dynamics in stance, evaluated 2000 times inside one CasADi map.")
+
+
+def _jac_eval_time(cm, n=2000):
+    m = cm.model
+    L = len(m.legs)
+    X = ca.MX.sym("x", m.nx)
+    P = ca.MX.sym("p", len(m.params))
+    J = ca.Function("J", [X, P], [ca.jacobian(cm.functions["dynamics"](X, P, [1.0] * L,
+                                                                        [0.0] * L), X)])
+    Jm = J.map(n)
+    rng = np.random.default_rng(0)
+    x = np.tile(apex_state(m, {"y": 0.9}, cm.params())[:, None], (1, n))
+    x += 0.01 * rng.standard_normal(x.shape)
+    p = np.tile(cm.params()[:, None], (1, n))
+    Jm(x, p)
+    return best(lambda: Jm(x, p), 3) / n
+
+
+def rhs_section(quick: bool):
+    names = ["nc_hopper"] if quick else list(START)
+    rows = []
+    for name in names:
+        cm = compile_model(load_model(name))
+        m = cm.model
+        L = len(m.legs)
+        n = 2000
+        p = cm.params(START[name][2])
+        x0 = apex_state(m, START[name][1], p)
+        X = np.tile(x0[:, None], (1, n)) + 1e-3 * np.random.default_rng(1).standard_normal(
+            (m.nx, n))
+        c, s = [1.0] * L, [0.0] * L
+        fC = cm.functions["dynamics"].map(n)
+        fS = cm.symbolic.functions["dynamics"].map(n)
+        fC(X, p, c, s)
+        fS(X, p, c, s)
+        tC = best(lambda: fC(X, p, c, s), 3) / n
+        tS = best(lambda: fS(X, p, c, s), 3) / n
+        ref = ReferenceModel(m)
+        k = 200
+        tN = best(lambda: [ref.dynamics(X[:, i], p, c, s) for i in range(k)], 3) / k
+        tP = best(lambda: cm.functions["dynamics"](x0, p, c, s), 3, 200)
+        rows.append([name, f"{tC * 1e6:.2f}", f"{tS * 1e6:.2f}", f"{tN * 1e6:.1f}",
+                     f"{tP * 1e6:.1f}", f"{tN / tC:.0f}x", f"{tS / tC:.1f}x"])
+    return ("Right-hand side (stance dynamics incl. contact KKT solve), per evaluation",
+            ["model", "compiled C us", "CasADi SX VM us", "sympy-lambdified numpy us",
+             "one Python-level call us", "numpy / C", "SX VM / C"], rows,
+            "C and SX timed inside a CasADi map over 2000 states; numpy in a Python loop, the "
+            "way scipy calls a right-hand side.")
+
+
+def stride_section(quick: bool):
+    names = ["nc_hopper"] if quick else list(START)
+    rows = []
+    for name in names:
+        cm = compile_model(load_model(name))
+        m = cm.model
+        gait, apex, ctrl = START[name]
+        pat = gait_pattern(m, gait)
+        p = cm.params(ctrl)
+        x0 = apex_state(m, apex, p)
+        for tol in ([1e-10] if quick else [1e-8, 1e-10, 1e-12]):
+            sim = Simulator(cm, pat, tol=tol)
+            sim.stride(x0, p)
+            t_c = best(lambda: sim.stride(x0, p), 5)
+            ref = ReferenceSimulator(ReferenceModel(m), pat, rtol=tol, atol=tol)
+            t_r = best(lambda: ref.stride(x0, p), 2)
+            err = np.abs(sim.stride(x0, p).end - ref.stride(x0, p)[0]).max()
+            rows.append([name, f"{tol:.0e}", f"{t_c * 1e3:.2f}", f"{t_r * 1e3:.1f}",
+                         f"{t_r / t_c:.0f}x", f"{err:.1e}"])
+    return ("One stride, event-based (compiled CVODES vs scipy solve_ivp DOP853 on "
+            "lambdified sympy)", ["model", "tolerance", "slipgen ms", "scipy+lambdify ms",
+                                  "speed-up", "max state difference"], rows,
+            "Goal (nc_hopper): at least 50x at the same tolerance.")
+
+
+def solve_section(quick: bool):
+    """nc_hopper HP from a neighbouring orbit: slipgen vs fsolve on the event-based map."""
+    cm = compile_model(load_model("nc_hopper"))
+    m = cm.model
+    seed = solve_gait(cm, "HP", {"y": 1.50})
+    targets = [1.51] if quick else [1.51, 1.55, 2.0]
+    rows = []
+    for y in targets:
+        solve_gait(cm, "HP", {"y": y}, seed=seed)            # warm the function cache
+        t_s = best(lambda: solve_gait(cm, "HP", {"y": y}, seed=seed), 5)
+        o = solve_gait(cm, "HP", {"y": y}, seed=seed)
+        ref = ReferenceSimulator(ReferenceModel(m), gait_pattern(m, "HP"), 1e-10, 1e-10)
+        prob = OrbitSolver(cm, "HP").problem_of(seed)
+        iy = m.state_names.index("y")
+        x_t = seed.apex_vector(m)
+        p = seed.param_vector(m)
+        free = [i for i in prob.section if i != iy]
+        guess = np.r_[x_t[free], seed.controls["l_thrust"]]
+        t0 = time.perf_counter()
+        sol, nstrides, ok = fsolve_orbit(ref, prob.section, {iy: y}, x_t, p,
+                                         m.param_names.index("l_thrust"), guess)
+        t_f = time.perf_counter() - t0
+        dl = abs(sol[-1] - o.controls["l_thrust"])
+        rows.append([f"y 1.50 -> {y}", f"{t_s * 1e3:.1f}", o.stats["iterations"],
+                     f"{t_f * 1e3:.0f}", nstrides, f"{t_f / t_s:.0f}x", f"{dl:.1e}",
+                     "yes" if ok else "no"])
+    return ("Periodic orbit, nc_hopper HP from a neighbouring orbit",
+            ["step", "slipgen ms", "Newton its", "fsolve + solve_ivp ms", "strides simulated",
+             "speed-up", "|l_thrust difference|", "fsolve converged"], rows,
+            "Baseline: the thesis's method done well in Python (event-based solve_ivp at 1e-10, "
+            "scipy.optimize.fsolve, warm-started from the same neighbour). Goal: >= 300x.")
+
+
+def monodromy_section(quick: bool, figures: Path):
+    cm = compile_model(load_model("nc_hopper"))
+    orbit = solve_gait(cm, "HP", {"y": 1.5})
+    solver = OrbitSolver(cm, "HP")
+    # high-accuracy reference: exact monodromy of a 4x finer discretisation
+    fine = OrbitSolver(cm, "HP", step=0.0125)
+    o_fine = solve_gait(cm, "HP", {"y": 1.5}, step=0.0125)
+    M_ref = monodromy_exact(fine, o_fine)
+    monodromy_exact(solver, orbit)
+    t_ex = best(lambda: monodromy_exact(solver, orbit), 5)
+    M_ex = monodromy_exact(solver, orbit)
+    scale = np.abs(M_ref).max()
+    err_ex = np.abs(M_ex - M_ref).max() / scale
+    steps = [1e-2, 1e-3, 1e-4, 1e-5, 1e-6, 1e-7, 1e-8] if not quick else [1e-3, 1e-5, 1e-7]
+    errs, t_fd = [], None
+    for h in steps:
+        t0 = time.perf_counter()
+        M_fd = monodromy_fd(solver, orbit, step=h, tol=1e-12)
+        t = time.perf_counter() - t0
+        t_fd = t if t_fd is None else min(t_fd, t)
+        errs.append(np.abs(M_fd - M_ref).max() / scale)
+    rows = [["exact (implicit differentiation)", "-", f"{err_ex:.1e}", f"{t_ex * 1e3:.2f}"]]
+    rows += [["central FD (thesis 2.6), CVODES 1e-12", f"{h:.0e}", f"{e:.1e}",
+              f"{t_fd * 1e3:.1f}"] for h, e in zip(steps, errs)]
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(5, 3.5))
+    ax.loglog(steps, errs, "o-", label="central finite differences")
+    ax.axhline(err_ex, color="k", ls="--", label="exact")
+    ax.set_xlabel("finite-difference step h")
+    ax.set_ylabel("max relative error")
+    ax.set_title("nc_hopper HP monodromy, y = 1.5")
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(figures / "monodromy_error.png", dpi=110)
+    plt.close(fig)
+    return ("Monodromy (nc_hopper HP, y = 1.5): error against a 4x finer exact reference",
+            ["method", "step", "max relative error", "time ms"], rows,
+            f"Exact is {t_fd / t_ex:.0f}x faster than one central FD monodromy (2n = 12 "
+            "strides). Goal: exact to 1e-9 and no slower than FD. "
+            "Figure: benchmarks/figures/monodromy_error.png")
+
+
+def run_all(quick: bool, figures: Path):
+    out = [codegen_section(quick), optlevel_section(quick), rhs_section(quick),
+           stride_section(quick), solve_section(quick), monodromy_section(quick, figures)]
+    return out
