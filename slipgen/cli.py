@@ -316,6 +316,72 @@ def floquet_cmd(orbit_file, method, step, as_json, models_dir):
     emit(d, as_json, text)
 
 
+@cli.command("continue")
+@click.argument("name")
+@click.option("--gait", required=True)
+@click.option("--from", "from_", required=True, help="start, e.g. y=1.1 (the quantity followed)")
+@click.option("--to", "to", required=True, help="end, e.g. y=8.78 (same name as --from)")
+@click.option("--fix", multiple=True, help="further fixes (when continuing in a parameter)")
+@click.option("--set", "set_", multiple=True, help="parameters, e.g. b_l=0.5")
+@click.option("--seed", "seed_file", type=click.Path(), help="start near this orbit file")
+@click.option("--max-points", default=200, show_default=True, type=click.IntRange(2, 100000))
+@click.option("--ds", default=0.05, show_default=True, type=float, help="initial step")
+@click.option("--ds-max", default=0.5, show_default=True, type=float)
+@click.option("--switch/--no-switch", default=False, show_default=True,
+              help="also follow the branches leaving each branch point")
+@click.option("--out", type=click.Path(), help="branch file (JSON)")
+@click.option("--plot", type=click.Path(), help="figure of the branch(es)")
+@click.option("--quiet", is_flag=True, help="no progress bar")
+@json_opt
+@models_opt
+def continue_cmd(name, gait, from_, to, fix, set_, seed_file, max_points, ds, ds_max, switch,
+                 out, plot, quiet, as_json, models_dir):
+    """Follow a gait family by pseudo-arclength continuation; locate its special points."""
+    from .continuation import continue_gait
+    from .io import read_json, write_json
+    from .orbit import Orbit
+
+    m = _load(name, models_dir)
+    a, b = parse_pairs((from_,), "--from"), parse_pairs((to,), "--to")
+    if len(a) != 1 or len(b) != 1 or set(a) != set(b):
+        raise ModelError("--from and --to take one NAME=V each, with the same NAME")
+    (param, v0), = a.items()
+    v1 = b[param]
+    seed = Orbit.from_dict(read_json(seed_file)) if seed_file else None
+    cm = _compiled(m)
+    branches = continue_gait(cm, gait, param, v0, v1, parse_pairs(fix, "--fix"),
+                             parse_pairs(set_, "--set"), seed=seed, max_points=max_points,
+                             ds=ds, ds_max=ds_max, switch=switch,
+                             progress=not (quiet or as_json))
+    command = "slipgen continue " + " ".join(sys.argv[2:]) if len(sys.argv) > 2 else ""
+    data = {"schema": "slipgen.branches/1", "model": m.name, "gait": gait, "parameter": param,
+            "branches": [br.to_dict() for br in branches]}
+    for br in data["branches"]:
+        br["provenance"]["command"] = command
+    main_branch = data["branches"][0]
+    if len(branches) == 1:
+        data = main_branch
+    if out:
+        write_json(out, data)
+    if plot:
+        from .plot import plot_branches
+
+        plot_branches(branches, plot, f"{m.name} {gait}: continuation in {param}")
+    lines = []
+    for br in branches:
+        q = br.parameter
+        vals = br.values(q)
+        lines.append(f"{br.model} {br.gait} [{br.provenance.get('label') or 'main'}]: "
+                     f"{len(br.points)} points, {q} from {vals[0]:.6g} to {vals[-1]:.6g} "
+                     f"({br.stats['time_s']:.2f} s); stopped: {br.stop_reason}")
+        for sp in br.special_points:
+            lines.append(f"  {sp['type']:13s} at {q} = {sp['value']:.8g}  "
+                         + " ".join(f"{k}={v:.6g}" for k, v in sp["controls"].items()))
+    if out:
+        lines.append(f"wrote {out}")
+    emit(data, as_json, "\n".join(lines))
+
+
 def main(argv=None) -> int:
     try:
         cli.main(args=argv, prog_name="slipgen", standalone_mode=False)

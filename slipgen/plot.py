@@ -110,3 +110,57 @@ def _timescale(cm, p) -> float:
     g = p[names.index(str(cm.model.gravity))] if str(cm.model.gravity) in names else 1.0
     L = p[names.index("l_0")] if "l_0" in names else 1.0
     return float(np.sqrt(L / g))
+
+
+def plot_branches(branches, path: str | Path, title: str = "") -> Path:
+    """Branches projected on (dx, y, dalpha) as thesis Figs. 3.8-3.11 (solid: stable, dashed:
+    unstable), thrust or energy along each, and the largest non-trivial |multiplier|."""
+    from mpl_toolkits.mplot3d import Axes3D  # noqa: F401
+
+    fig = plt.figure(figsize=(13, 4.5))
+    ax3 = fig.add_subplot(1, 3, 1, projection="3d")
+    ax2 = fig.add_subplot(1, 3, 2)
+    axm = fig.add_subplot(1, 3, 3)
+    colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    for k, br in enumerate(branches):
+        col = colors[k % len(colors)]
+        pts = br.points
+        apex = pts[0].apex
+        dxn = "dx"
+        dan = next((n for n in ("dalpha", "dalpha_R", "dq1") if n in apex), None)
+        X = np.array([o.apex[dxn] for o in pts])
+        Y = np.array([o.apex["y"] for o in pts])
+        A = np.array([o.apex[dan] for o in pts]) if dan else np.zeros(len(pts))
+        ctrl = next(iter(pts[0].controls), None)
+        C = np.array([o.controls[ctrl] if ctrl else o.energy for o in pts])
+        stab = np.array([bool(o.stable) for o in pts])
+        mu = np.array([max((abs(complex(*m)) for m, lab in zip(o.multipliers or [],
+                                                                  o.multiplier_labels or [])
+                            if not lab), default=np.nan) for o in pts])
+        label = f"{br.gait} {br.provenance.get('label', '')} ({br.parameter})"
+        for seg_mask, ls in ((stab, "-"), (~stab, "--")):
+            Xs, Ys, As, Cs, Ms = (np.where(seg_mask, v, np.nan) for v in (X, Y, A, C, mu))
+            ax3.plot(Xs, Ys, As, ls, color=col)
+            ax2.plot(Ys, Cs, ls, color=col)
+        ax2.plot([], [], "-", color=col, label=label)
+        axm.semilogy(Y, mu, ".-", ms=3, color=col)
+        for sp in br.special_points:
+            ax3.scatter([sp["apex"][dxn]], [sp["apex"]["y"]], [sp["apex"][dan] if dan else 0],
+                        color="k", marker="o" if sp["type"] == "branch_point" else "x", s=20)
+    ax3.set_xlabel("dx")
+    ax3.set_ylabel("y")
+    ax3.set_zlabel(dan or "")
+    ax2.set_xlabel("apex height y")
+    ax2.set_ylabel(ctrl if branches and next(iter(branches[0].points[0].controls), None)
+                   else "energy")
+    ax2.legend(fontsize=7)
+    axm.axhline(1, color="k", lw=0.8)
+    axm.set_xlabel("apex height y")
+    axm.set_ylabel("max |non-trivial multiplier|")
+    fig.suptitle((title + "\n" if title else "") + "solid: stable, dashed: unstable; "
+                 "o branch point, x other special point", fontsize=9)
+    fig.subplots_adjust(left=0.03, right=0.98, wspace=0.3, top=0.85, bottom=0.12)
+    path = Path(path)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path

@@ -37,6 +37,8 @@ from .errors import ModelError, SolveError
 from .hybrid import HybridPattern
 from .simulate import Simulator
 
+FULLY_COMPRESSED = 0.01   # a stance leg shorter than this fraction of l_0 is fully compressed
+
 # Butcher tableaux (a, b, c) of explicit Runge-Kutta methods
 TABLEAUX = {
     "rk4": ([[], [0.5], [0.0, 0.5], [0.0, 0.0, 1.0]], [1 / 6, 1 / 3, 1 / 3, 1 / 6],
@@ -222,7 +224,8 @@ class ShootingProblem:
     def _path_margins(self, phase, X, p, last_segment):
         """Physical margins along the RK states X (nx x N) of one segment; < 0 is a violation.
 
-        stance legs: length > 0, vertical contact force >= 0 (the liftoff end excluded);
+        stance legs: length > 1% of the rest length (a fully compressed spring; polar
+        coordinates are singular at l = 0), vertical contact force >= 0 (liftoff end excluded);
         legs in flight of a one-leg pattern: foot height >= 0 (the touchdown end excluded).
         """
         NF = 7
@@ -233,7 +236,7 @@ class ShootingProblem:
         for i, leg in enumerate(self.legs):
             if leg in phase.contact:
                 out.append(("leg length " + leg, ca.mmin(legs[NF * i + 4, :]) /
-                            self.scales["length"]))
+                            self.scales["length"] - FULLY_COMPRESSED))
                 if inner.shape[1]:
                     lam = self.cm.functions["contact_force"].map(inner.shape[1])(inner, p, c, s)
                     out.append(("contact force " + leg,
