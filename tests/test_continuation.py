@@ -1,0 +1,73 @@
+"""Continuation: the nc_hopper HP branch, its bifurcation, branch switching, stops."""
+import numpy as np
+import pytest
+
+from slipgen.continuation import Continuation, ContinuationOptions, continue_gait
+from slipgen.floquet import floquet
+from slipgen.orbit import orbit_solver, solve_gait
+
+
+@pytest.fixture(scope="module")
+def hp_branches(compiled):
+    cm = compiled("nc_hopper")
+    return cm, continue_gait(cm, "HP", "y", 1.1, 8.78, switch=True, max_points=40, ds=0.05)
+
+
+def test_hp_branch_spans_thesis_range_and_stops_at_full_compression(hp_branches):
+    cm, branches = hp_branches
+    main = branches[0]
+    y = main.values("y")
+    assert y[0] == pytest.approx(1.1) and np.all(np.diff(y) > 0)
+    assert 8.4 < y[-1] < 8.78                       # thesis: HP up to y = 8.78
+    assert "physical limit: leg length" in main.stop_reason
+    lt = main.values("l_thrust")
+    assert np.all(np.diff(lt) > 0) and 0.68 < lt[-1] < 0.75   # thesis: up to 0.72
+    for o in main.points[::8]:
+        assert o.residual < 1e-9
+
+
+def test_branch_point_located_and_confirmed_by_fd_multipliers(hp_branches, compiled):
+    cm, branches = hp_branches
+    bps = [sp for sp in branches[0].special_points if sp["type"] == "branch_point"]
+    assert len(bps) == 1
+    y_bp = bps[0]["value"]
+    assert 1.15 < y_bp < 1.3                         # thesis: G2 leaves HP at y = 1.21
+    mu1 = [sp for sp in branches[0].special_points if sp["type"] == "mu=+1"]
+    assert mu1 and abs(mu1[0]["value"] - y_bp) < 1e-5
+    # independent check: FD multipliers of separately solved orbits bracket +1
+    solver = orbit_solver(cm, "HP")
+    below = solve_gait(cm, "HP", {"y": y_bp - 0.01})
+    above = solve_gait(cm, "HP", {"y": y_bp + 0.01})
+
+    def crossing(o):
+        mu = floquet(solver, o, "fd").multipliers
+        return np.real(mu[np.argmin(np.abs(mu - 1))]) - 1
+
+    assert crossing(below) * crossing(above) < 0
+
+
+def test_forward_hopping_found_from_branch_point_without_seed(hp_branches):
+    _, branches = hp_branches
+    switched = branches[1:]
+    assert len(switched) == 2
+    ends = sorted(br.values("dx")[-1] for br in switched)
+    assert ends[0] < -0.5 and ends[1] > 0.5          # backward and forward hopping
+    fwd = max(switched, key=lambda b: b.values("dx")[-1])
+    o = fwd.points[-1]
+    assert o.apex["alpha"] < 0 < o.apex["dalpha"]    # leg behind, swinging forward (G2)
+    assert o.controls["l_thrust"] > 0.12
+
+
+def test_special_point_fields_and_branch_file(hp_branches, tmp_path):
+    from slipgen.io import read_json, write_json
+
+    _, branches = hp_branches
+    f = write_json(tmp_path / "b.json", branches[0].to_dict())
+    d = read_json(f)
+    assert d["schema"] == "slipgen.branch/1" and d["parameter"] == "y"
+    for key in ("apex", "controls", "multipliers", "stable", "period", "events"):
+        assert key in d["points"][0]
+    sp = d["special_points"][0]
+    for key in ("type", "apex", "controls", "multipliers", "value"):
+        assert key in sp
+    assert d["provenance"]["model_hash"]
