@@ -197,7 +197,8 @@ class Continuation:
             except np.linalg.LinAlgError:
                 tests["singular"] = 1.0
                 return Point(w.copy(), t.copy(), lam, orbit, tests, prob)
-            mu, labels, stable = classify(self.model, prob, M)
+            eg = prob.energy_gradient(w, self.p) if self.model.conservative else None
+            mu, labels, stable = classify(self.model, prob, M, eg)
             orbit.multipliers = [[float(m.real), float(m.imag)] for m in mu]
             orbit.multiplier_labels = labels
             orbit.stable = stable

@@ -53,6 +53,14 @@ def monodromy_exact(solver: OrbitSolver, orbit: Orbit) -> np.ndarray:
     return JZ[:, iz] + JZ[:, iv] @ dv_dz
 
 
+def energy_gradient(solver: OrbitSolver, orbit: Orbit) -> np.ndarray | None:
+    """d E(apex) / d z on the section (conservative models only)."""
+    if not solver.model.conservative:
+        return None
+    prob = solver.problem_of(orbit)
+    return prob.energy_gradient(np.array(orbit.unknowns, float), orbit.param_vector(solver.model))
+
+
 def monodromy_fd(solver: OrbitSolver, orbit: Orbit, step: float = 1e-6,
                  tol: float = 1e-12) -> np.ndarray:
     prob = solver.problem_of(orbit)
@@ -72,20 +80,33 @@ def monodromy_fd(solver: OrbitSolver, orbit: Orbit, step: float = 1e-6,
     return np.column_stack(cols)
 
 
-def classify(model, prob, Mono: np.ndarray) -> tuple[np.ndarray, list[str], bool]:
-    mu = np.linalg.eigvals(Mono)
-    order = np.argsort(-np.abs(mu))
-    mu = mu[order]
-    labels = [""] * mu.size
-    scale = max(1.0, float(np.max(np.abs(mu))))
+def classify(model, prob, Mono: np.ndarray, energy_gradient: np.ndarray | None = None
+             ) -> tuple[np.ndarray, list[str], bool]:
+    """Multipliers sorted by modulus, their labels, and stability.
+
+    Conservative models: E(P(z)) = E(z), so grad E is a left eigenvector of M with multiplier
+    1 and ker(grad E^T) is invariant. The other multipliers are those of M restricted there
+    (Q^T M Q, Q an orthonormal basis of the kernel); the energy multiplier is
+    trace(M) - their sum (1 up to the integration error). Multipliers below 1e-8 |M| come from
+    resets that forget a direction and are labelled as such.
+    """
+    scale = max(1.0, float(np.max(np.abs(Mono))))
+    if model.conservative and energy_gradient is not None and np.any(energy_gradient):
+        g = energy_gradient / np.linalg.norm(energy_gradient)
+        Q = np.linalg.svd(g[None, :])[2][1:].T
+        red = np.linalg.eigvals(Q.T @ Mono @ Q)
+        mu_e = np.trace(Mono) - np.sum(red)
+        mu = np.r_[red, mu_e]
+        labels = ["" for _ in red] + ["trivial: energy"]
+    else:
+        mu = np.linalg.eigvals(Mono)
+        labels = [""] * mu.size
     for i, m in enumerate(mu):
-        if abs(m) < 1e-8 * scale:
+        if not labels[i] and abs(m) < 1e-8 * scale:
             labels[i] = "trivial: reset"
-    if model.conservative:
-        cand = [i for i in range(mu.size) if not labels[i]]
-        if cand:
-            i = min(cand, key=lambda k: abs(mu[k] - 1))
-            labels[i] = "trivial: energy"
+    order = np.argsort(-np.abs(mu), kind="stable")
+    mu = mu[order]
+    labels = [labels[i] for i in order]
     nontrivial = [abs(m) for m, l in zip(mu, labels) if not l]
     stable = bool(max(nontrivial, default=0.0) < 1.0)
     return mu, labels, stable
@@ -104,7 +125,7 @@ def floquet(solver: OrbitSolver, orbit: Orbit, method: str = "exact",
         raise ValueError(f"unknown method {method!r} (exact or fd)")
     dt = time.perf_counter() - t0
     prob = solver.problem_of(orbit)
-    mu, labels, stable = classify(solver.model, prob, Mono)
+    mu, labels, stable = classify(solver.model, prob, Mono, energy_gradient(solver, orbit))
     return FloquetResult(method, Mono, mu, labels, stable, prob.z_names, dt)
 
 

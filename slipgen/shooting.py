@@ -362,6 +362,15 @@ class ShootingProblem:
         return [(n, float(v)) for n, v in zip(names, vals) if v < -tol]
 
     @cached_property
+    def _energy_gradient(self) -> ca.Function:
+        G = self._graph
+        return ca.Function("dE", [G["w"], G["pf"]],
+                           [ca.gradient(G["energy"], G["w"])[self.i_z.start:self.i_z.stop]])
+
+    def energy_gradient(self, w, p_fixed) -> np.ndarray:
+        return np.array(self._energy_gradient(w, p_fixed), float).ravel()
+
+    @cached_property
     def info_function(self) -> ca.Function:
         G = self._graph
         return ca.Function("info", [G["w"], G["pf"]],
