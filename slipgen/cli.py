@@ -382,6 +382,38 @@ def continue_cmd(name, gait, from_, to, fix, set_, seed_file, max_points, ds, ds
     emit(data, as_json, "\n".join(lines))
 
 
+@cli.command()
+@click.argument("name")
+@click.option("--gait", default=None, help="the in-place gait to start from (default HP or RP)")
+@click.option("--out", "out_dir", default="atlas", show_default=True, type=click.Path())
+@click.option("--depth", default=1, show_default=True, type=click.IntRange(0, 5),
+              help="levels of branch switching")
+@click.option("--y-min", default=1.001, show_default=True, type=float)
+@click.option("--y-max", default=60.0, show_default=True, type=float)
+@click.option("--max-points", default=400, show_default=True, type=click.IntRange(2, 100000),
+              help="points of the in-place family (each direction)")
+@click.option("--branch-points", default=120, show_default=True, type=click.IntRange(2, 100000),
+              help="points of each bifurcating branch")
+@click.option("--ds-max", default=0.05, show_default=True, type=float)
+@json_opt
+@models_opt
+def atlas(name, gait, out_dir, depth, y_min, y_max, max_points, branch_points, ds_max, as_json,
+          models_dir):
+    """A gait family and every family bifurcating from it, classified and named."""
+    from .atlas import build_atlas, write_atlas
+
+    m = _load(name, models_dir)
+    if gait is not None and gait not in m.gaits:
+        raise ModelError(f"unknown gait {gait!r} for model {m.name}; known: "
+                         f"{', '.join(m.gaits)}")
+    cm = _compiled(m)
+    entries = build_atlas(cm, gait, (y_min, y_max), depth, max_points, branch_points, ds_max,
+                          progress=not as_json)
+    info = write_atlas(entries, Path(out_dir), m.name)
+    text = (Path(out_dir) / "summary.md").read_text() + f"\nwrote {out_dir}/"
+    emit(info, as_json, text)
+
+
 def main(argv=None) -> int:
     try:
         cli.main(args=argv, prog_name="slipgen", standalone_mode=False)
