@@ -49,3 +49,7 @@ model.damper("hip_damper", b_alpha, alpha)
 
 model.gait("HP", "hop", summary="hopping in place",
            seed={"apex": {"y": 1.5}, "controls": {"l_thrust": 0.2}, "fix": {"y": 1.5}})
+model.gait("G2", "hop", summary="galloping forward with swing-leg retraction (from HP)",
+           seed={"apex": {"y": 1.1554494313, "alpha": -0.085331895, "l": 1.0488813105,
+                          "dx": 1.9793297601, "dalpha": 2.0046041514, "dl": 0.1396442813},
+                 "controls": {"l_thrust": 0.5016928048}, "fix": {"dx": 2.0}})

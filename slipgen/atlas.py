@@ -73,15 +73,18 @@ def gait_name(model, pattern_name: str, cls: dict) -> str:
 
 def build_atlas(cm, gait: str | None = None, y_range: tuple[float, float] | None = None,
                 depth: int = 1, max_points: int = 150, branch_points: int = 120,
-                ds_max: float = 0.05, progress: bool = False) -> list[AtlasEntry]:
+                ds_max: float = 0.05, progress: bool = False, limits: bool = True
+                ) -> list[AtlasEntry]:
     m = cm.model
     if gait is None:
         gait = next((g for g in ("HP", "RP") if g in m.gaits), next(iter(m.gaits)))
     seed_y = m.gaits[gait]["seed"].get("fix", {}).get("y", 1.2)
     lo, hi = y_range or (1.0 + 1e-3, 60.0)
     entries: list[AtlasEntry] = []
-    down = continue_gait(cm, gait, "y", seed_y, lo, max_points=max_points, ds_max=ds_max)[0]
-    up = continue_gait(cm, gait, "y", seed_y, hi, max_points=max_points, ds_max=ds_max)[0]
+    down = continue_gait(cm, gait, "y", seed_y, lo, max_points=max_points, ds_max=ds_max,
+                         limits=limits)[0]
+    up = continue_gait(cm, gait, "y", seed_y, hi, max_points=max_points, ds_max=ds_max,
+                       limits=limits)[0]
     main = _join(down, up)
     from .orbit import orbit_solver
 
@@ -96,7 +99,7 @@ def build_atlas(cm, gait: str | None = None, y_range: tuple[float, float] | None
         for sp in parent.branch.special_points:
             if sp["type"] != "branch_point":
                 continue
-            br = _switch(cm, solver, parent.branch, sp, branch_points, ds_max)
+            br = _switch(cm, solver, parent.branch, sp, branch_points, ds_max, limits)
             if br is None:
                 continue
             cls = classify_branch(cm, solver, br)
@@ -125,10 +128,12 @@ def _join(down: Branch, up: Branch) -> Branch:
                   stats)
 
 
-def _switch(cm, solver, parent: Branch, sp: dict, max_points: int, ds_max: float):
+def _switch(cm, solver, parent: Branch, sp: dict, max_points: int, ds_max: float,
+            limits: bool = True):
     fixes = parent.provenance.get("fixes", {})
     p = parent.points[0].param_vector(cm.model)
-    opt = ContinuationOptions(max_points=max_points, ds=0.02, ds_max=max(ds_max, 0.2))
+    opt = ContinuationOptions(max_points=max_points, ds=0.02, ds_max=max(ds_max, 0.2),
+                              limits=limits)
     base = Continuation(solver, parent.parameter, fixes, p, opt)
     other = "dx" if parent.parameter != "dx" else "y"
     c2 = Continuation(solver, other, fixes, p, opt)

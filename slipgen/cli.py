@@ -332,10 +332,12 @@ def floquet_cmd(orbit_file, method, step, as_json, models_dir):
 @click.option("--out", type=click.Path(), help="branch file (JSON)")
 @click.option("--plot", type=click.Path(), help="figure of the branch(es)")
 @click.option("--quiet", is_flag=True, help="no progress bar")
+@click.option("--ignore-limits", is_flag=True,
+              help="do not stop at physical limits (negative contact force, ...)")
 @json_opt
 @models_opt
 def continue_cmd(name, gait, from_, to, fix, set_, seed_file, max_points, ds, ds_max, switch,
-                 out, plot, quiet, as_json, models_dir):
+                 out, plot, quiet, ignore_limits, as_json, models_dir):
     """Follow a gait family by pseudo-arclength continuation; locate its special points."""
     from .continuation import continue_gait
     from .io import read_json, write_json
@@ -352,7 +354,7 @@ def continue_cmd(name, gait, from_, to, fix, set_, seed_file, max_points, ds, ds
     branches = continue_gait(cm, gait, param, v0, v1, parse_pairs(fix, "--fix"),
                              parse_pairs(set_, "--set"), seed=seed, max_points=max_points,
                              ds=ds, ds_max=ds_max, switch=switch,
-                             progress=not (quiet or as_json))
+                             progress=not (quiet or as_json), limits=not ignore_limits)
     command = "slipgen continue " + " ".join(sys.argv[2:]) if len(sys.argv) > 2 else ""
     data = {"schema": "slipgen.branches/1", "model": m.name, "gait": gait, "parameter": param,
             "branches": [br.to_dict() for br in branches]}
@@ -395,10 +397,12 @@ def continue_cmd(name, gait, from_, to, fix, set_, seed_file, max_points, ds, ds
 @click.option("--branch-points", default=120, show_default=True, type=click.IntRange(2, 100000),
               help="points of each bifurcating branch")
 @click.option("--ds-max", default=0.05, show_default=True, type=float)
+@click.option("--ignore-limits", is_flag=True,
+              help="do not stop at physical limits (negative contact force, ...)")
 @json_opt
 @models_opt
-def atlas(name, gait, out_dir, depth, y_min, y_max, max_points, branch_points, ds_max, as_json,
-          models_dir):
+def atlas(name, gait, out_dir, depth, y_min, y_max, max_points, branch_points, ds_max,
+          ignore_limits, as_json, models_dir):
     """A gait family and every family bifurcating from it, classified and named."""
     from .atlas import build_atlas, write_atlas
 
@@ -408,10 +412,48 @@ def atlas(name, gait, out_dir, depth, y_min, y_max, max_points, branch_points, d
                          f"{', '.join(m.gaits)}")
     cm = _compiled(m)
     entries = build_atlas(cm, gait, (y_min, y_max), depth, max_points, branch_points, ds_max,
-                          progress=not as_json)
+                          progress=not as_json, limits=not ignore_limits)
     info = write_atlas(entries, Path(out_dir), m.name)
     text = (Path(out_dir) / "summary.md").read_text() + f"\nwrote {out_dir}/"
     emit(info, as_json, text)
+
+
+@cli.command()
+@click.argument("leg", type=click.Choice(["pantograph"]))
+@click.option("--evaluate", "evaluate_file", type=click.Path(),
+              help="evaluate this parameter set (JSON) instead of optimising")
+@click.option("--out", "out_dir", default="design", show_default=True, type=click.Path())
+@click.option("--seed", default=1, show_default=True, type=int)
+@click.option("--generations", default=60, show_default=True, type=click.IntRange(1, 10000))
+@click.option("--popsize", default=100, show_default=True, type=click.IntRange(4, 10000))
+@click.option("--target-model", default="nc_hopper", show_default=True,
+              help="SLIP template whose eigenfrequencies are the targets")
+@click.option("--no-study", is_flag=True, help="skip the stiffness study (Figs. 4.3-4.5)")
+@json_opt
+def design(leg, evaluate_file, out_dir, seed, generations, popsize, target_model, no_study,
+           as_json):
+    """Design the pantograph leg by CMA-ES, or evaluate a parameter set."""
+    from .design.pantograph import slip_targets
+    from .design.report import evaluate_file as evaluate, result_dict, stiffness_study, \
+        write_design
+    from .io import read_json
+
+    if evaluate_file:
+        d = evaluate(read_json(evaluate_file))
+        fr, fd = d["frequencies_rad_s"], d["frequencies_dimensionless"]
+        text = "\n".join(f"{k:13s} {fr[k]:10.4g} rad/s  {fd[k]:8.4g} [{d['frequency_unit']}]"
+                         for k in fr) + f"\ndamping ratio (swing angle) " \
+            f"{d['damping_ratio_swing_alpha']:.4g}; decoupling {d['decoupling']:.2e}"
+        emit(d, as_json, text)
+        return
+    from .design.optimize import design as run_design
+
+    targets = slip_targets(target_model)
+    best = run_design(targets, seed, popsize, generations, progress=not as_json)
+    study = [] if no_study else stiffness_study(best, seed, generations)
+    data = write_design(best, study or [(1.0, best.key["k_lin"], best)], Path(out_dir))
+    text = (Path(out_dir) / "design.md").read_text() + f"\nwrote {out_dir}/"
+    emit(data, as_json, text)
 
 
 def main(argv=None) -> int:

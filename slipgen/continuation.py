@@ -53,6 +53,7 @@ class ContinuationOptions:
     floquet: bool = True
     locate: bool = True
     locate_tol: float = 1e-6
+    limits: bool = True          # stop at physical limits (off: the thesis's unchecked search)
 
 
 @dataclasses.dataclass
@@ -230,7 +231,7 @@ class Continuation:
                     break
                 continue
             w_new = res.w
-            bad = cur.prob.violations(w_new, self.p)
+            bad = cur.prob.violations(w_new, self.p) if self.opt.limits else []
             if bad:
                 stop = "physical limit: " + "; ".join(f"{n} ({v:.3g})" for n, v in bad[:2])
                 break
@@ -239,7 +240,8 @@ class Continuation:
             if not (lo - 1e-12 <= lam_new <= hi + 1e-12):
                 end = self.solve_at(cur.prob, w_new, lam_to if lam_new > hi or direction > 0
                                     and lam_new > lam_to else lam_from)
-                if end.converged and not cur.prob.violations(end.w, self.p):
+                if end.converged and not (self.opt.limits and
+                                          cur.prob.violations(end.w, self.p)):
                     t_end = self.tangent(cur.prob, end.w, cur.t)
                     pts.append(self.make_point(cur.prob, end.w, t_end))
                     self._specials(pts[-2], pts[-1], specials)
