@@ -45,3 +45,9 @@ model.gait("RP", "single_stance", summary="running in place (legs half a stride 
            seed={"apex": {"y": 1.3}, "controls": {"l_thrust": 0.1}, "fix": {"y": 1.3}})
 model.gait("HP", "hop", summary="hopping in place, legs in phase",
            seed={"apex": {"y": 1.3}, "controls": {"l_thrust": 0.1}, "fix": {"y": 1.3}})
+model.gait("G2", "hop", summary="galloping, legs in phase, swing-leg retraction (from HP)",
+           seed={"apex": {"y": 1.6120948704, "alpha_R": -0.0357423003, "l_R": 1.0129482735,
+                          "alpha_L": -0.0357423003, "l_L": 1.0129482735, "dx": 1.9899303695,
+                          "dalpha_R": 1.728335034, "dl_R": 0.0027228161,
+                          "dalpha_L": 1.728335034, "dl_L": 0.0027228161},
+                 "controls": {"l_thrust": 0.4054151998}, "fix": {"dx": 2.0}})
