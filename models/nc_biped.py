@@ -51,3 +51,9 @@ model.gait("G2", "hop", summary="galloping, legs in phase, swing-leg retraction 
                           "dalpha_R": 1.728335034, "dl_R": 0.0027228161,
                           "dalpha_L": 1.728335034, "dl_L": 0.0027228161},
                  "controls": {"l_thrust": 0.4054151998}, "fix": {"dx": 2.0}})
+model.gait("R2", "single_stance", summary="running with swing-leg retraction (from RP)",
+           seed={"apex": {"y": 1.0177913711, "alpha_R": 0.4994862737, "l_R": 1.0022178478,
+                          "alpha_L": -0.7034781309, "l_L": 0.9985419098, "dx": 1.4951286131,
+                          "dalpha_R": -0.0190926627, "dl_R": -0.0059879256,
+                          "dalpha_L": 0.0756659018, "dl_L": 0.0070700431},
+                 "controls": {"l_thrust": 0.1927115257}, "fix": {"dx": 1.5}})

@@ -83,3 +83,6 @@ model.spring("hip_spring", k_lin, q1, rest=q1_rest)
 model.spring("pulley_spring", alpha * k_lin, q2, rest=q2_rest)
 model.damper("hip_damper", b_lin, q1)
 model.damper("pulley_damper", alpha * b_lin, q2)
+
+model.gait("HP", "hop", summary="hopping in place with thrust",
+           seed={"apex": {"y": 0.25}, "controls": {"l_thrust": 0.008}, "fix": {"y": 0.25}})

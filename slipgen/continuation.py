@@ -279,10 +279,12 @@ class Continuation:
         h_new = T / (np.array(target.segments) * np.array(target.steps))
         if np.all(h_now <= 1.5 * h_new) and np.all(h_now >= 0.5 * h_new):
             return pt
-        new_prob = self.solver.problem(target)
         x0 = prob.start_state(pt.w[prob.i_z], prob.full_params(pt.w, self.p))
         p_full = prob.full_params(pt.w, self.p)
         stride = self.solver.sim.stride(x0, p_full)
+        self.solver._rates = self.solver._phase_rates(stride, p_full)
+        target = self.solver.discretisation_for(T, p_full)
+        new_prob = self.solver.problem(target)
         w0 = new_prob.guess_from_stride(stride, p_full)
         res = self.solve_at(new_prob, w0, pt.lam)
         if not res.converged:

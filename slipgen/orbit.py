@@ -16,13 +16,14 @@ from .codegen import CompiledModel
 from .errors import ModelError, SimulationError, SolveError
 from .hybrid import HybridPattern, pattern_for
 from .model import Model
-from .shooting import Discretisation, ShootingProblem, choose_discretisation, newton
+from .shooting import Discretisation, ShootingProblem, newton
 from .simulate import Simulator
 
 SCHEMA = "slipgen.orbit/1"
 
 DEFAULT_STEP = 0.05       # DOP853 step, in units of the model's time scale sqrt(l/g)
 DEFAULT_SEGMENTS = 0.5    # shooting segments per unit time scale (at least one per phase)
+STABLE_RATE = 0.6         # largest rho * h for the explicit scheme (DOP853 is stable to ~4)
 
 
 def gait_pattern(model: Model, gait: str) -> HybridPattern:
@@ -95,6 +96,8 @@ class OrbitSolver:
         self.free_params = tuple(free_params)
         self._problems: dict = {}
         self._functions: dict = {}
+        self._rates: np.ndarray | None = None
+        self._jac = None
         self.sim = Simulator(cm, self.pattern)
 
     def timescale(self, p: np.ndarray) -> float:
@@ -116,9 +119,42 @@ class OrbitSolver:
         return self._functions[key]
 
     def discretisation_for(self, durations, p) -> Discretisation:
+        """Steps per phase: h = step * sqrt(l/g), and no more than STABLE_RATE / rho where rho
+        is the phase's fastest local rate (spectral radius of df/dx, from the last stride), so
+        that stiff swing modes (the pantograph's foot) stay inside the explicit scheme's
+        stability region."""
         ts = self.timescale(p)
-        return choose_discretisation(np.asarray(durations) / ts, self.segments, self.step,
-                                     self.method)
+        T = np.asarray(durations, float)
+        h = np.full(T.size, self.step * ts)
+        if self._rates is not None and len(self._rates) == T.size:
+            h = np.minimum(h, STABLE_RATE / np.maximum(self._rates, 1e-12))
+        segs, steps = [], []
+        for Tk, hk in zip(T, h):
+            m = max(1, int(np.ceil(Tk / ts * self.segments)))
+            segs.append(m)
+            steps.append(max(4, int(np.ceil(Tk / m / hk))))
+        return Discretisation(segs, steps, self.method)
+
+    def _phase_rates(self, stride, p) -> np.ndarray:
+        """Spectral radius of the dynamics Jacobian at the start and end of every phase."""
+        if self._jac is None:
+            import casadi as ca
+
+            X = ca.MX.sym("x", self.model.nx)
+            P = ca.MX.sym("p", len(self.model.params))
+            C = ca.MX.sym("c", len(self.model.legs))
+            S = ca.MX.sym("s", len(self.model.legs))
+            f = self.cm.functions["dynamics"](X, P, C, S)
+            self._jac = ca.Function("dfdx", [X, P, C, S], [ca.jacobian(f, X)])
+        starts = [stride.start] + [e.state_after for e in stride.events[:-1]]
+        ends = [e.state for e in stride.events]
+        rates = []
+        for ph, a, b in zip(self.pattern.phases, starts, ends):
+            c, s = ph.flags(self.model.leg_names)
+            r = max(float(np.max(np.abs(np.linalg.eigvals(np.array(self._jac(x, p, c, s))))))
+                    for x in (a, b))
+            rates.append(r)
+        return np.array(rates)
 
     def from_state(self, x0: np.ndarray, p: np.ndarray):
         """Problem and unknowns from an apex state by one event-based stride."""
@@ -127,6 +163,7 @@ class OrbitSolver:
         except SimulationError as e:
             raise SolveError(f"seed does not complete the {self.pattern.name} pattern: {e}")
         T = np.diff([0.0] + [e.time for e in stride.events])
+        self._rates = self._phase_rates(stride, p)
         prob = self.problem(self.discretisation_for(T, p))
         return prob, prob.guess_from_stride(stride, p)
 
@@ -241,19 +278,31 @@ def solve_gait(cm: CompiledModel, gait: str, fixes: dict[str, float] | None = No
 
 
 def apex_state(model: Model, given: dict[str, float], p: np.ndarray) -> np.ndarray:
-    """Full state from named values; unnamed states are 0 except leg lengths (rest length)."""
+    """Full state from named values. Unnamed velocities and x, y are 0; an unnamed coordinate
+    with a spring acting on it directly starts at that spring's rest value (leg lengths at the
+    rest length, the pantograph's joints at their rest angles), other coordinates at 0."""
     names = model.state_names
     for k in given:
         if k not in names:
             raise ModelError(f"unknown state {k!r} for model {model.name}; "
                              f"states: {', '.join(names)}")
-    pd = dict(zip(model.param_names, p))
+    rest = _rest_values(model, tuple(float(v) for v in p))
     x = np.zeros(model.nx)
-    lengths = {str(leg.length) for leg in model.legs if leg.length in model.q}
-    rest = pd.get("l_0", 1.0)
     for i, n in enumerate(names):
         if n in given:
             x[i] = float(given[n])
-        elif n in lengths:
-            x[i] = rest
+        elif i < model.nq and i in rest:
+            x[i] = rest[i]
     return x
+
+
+def _rest_values(model: Model, p: tuple) -> dict[int, float]:
+    import sympy as sp
+
+    vals = {sp.Symbol(n, real=True): v for n, v in zip(model.param_names, p)}
+    vals.update({leg.thrust: 0 for leg in model.legs})
+    out = {}
+    for s in model.springs:
+        if s.coordinate in model.q and s.coordinate not in (model.forward, model.vertical):
+            out[model.q.index(s.coordinate)] = float(sp.sympify(s.rest).subs(vals))
+    return out

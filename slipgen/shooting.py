@@ -405,14 +405,6 @@ class ShootingProblem:
         return w
 
 
-def choose_discretisation(durations, segments_per_unit: float, h: float,
-                          method: str = "rk4") -> Discretisation:
-    segs, steps = [], []
-    for T in durations:
-        m = max(1, int(math.ceil(T * segments_per_unit)))
-        segs.append(m)
-        steps.append(max(4, int(math.ceil(T / m / h))))
-    return Discretisation(segs, steps, method)
 
 
 @dataclasses.dataclass
