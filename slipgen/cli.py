@@ -429,9 +429,11 @@ def atlas(name, gait, out_dir, depth, y_min, y_max, max_points, branch_points, d
 @click.option("--target-model", default="nc_hopper", show_default=True,
               help="SLIP template whose eigenfrequencies are the targets")
 @click.option("--no-study", is_flag=True, help="skip the stiffness study (Figs. 4.3-4.5)")
+@click.option("--compare-gaits", is_flag=True,
+              help="also compare the pantograph's HP family with a matched nc_hopper")
 @json_opt
 def design(leg, evaluate_file, out_dir, seed, generations, popsize, target_model, no_study,
-           as_json):
+           compare_gaits, as_json):
     """Design the pantograph leg by CMA-ES, or evaluate a parameter set."""
     from .design.pantograph import slip_targets
     from .design.report import evaluate_file as evaluate, result_dict, stiffness_study, \
@@ -452,7 +454,18 @@ def design(leg, evaluate_file, out_dir, seed, generations, popsize, target_model
     best = run_design(targets, seed, popsize, generations, progress=not as_json)
     study = [] if no_study else stiffness_study(best, seed, generations)
     data = write_design(best, study or [(1.0, best.key["k_lin"], best)], Path(out_dir))
-    text = (Path(out_dir) / "design.md").read_text() + f"\nwrote {out_dir}/"
+    text = (Path(out_dir) / "design.md").read_text()
+    if compare_gaits:
+        from .design.transfer import compare_hopping
+        from .io import write_json
+
+        tr = compare_hopping(out=Path(out_dir) / "gait_transfer.png")
+        write_json(Path(out_dir) / "gait_transfer.json", tr)
+        data["gait_transfer"] = tr
+        text += (f"\nHP of the pantograph vs a matched nc_hopper: largest thrust difference "
+                 f"{tr.get('max_thrust_difference', float('nan')):.3g} l_0 over the common "
+                 f"height range (gait_transfer.png)")
+    text += f"\nwrote {out_dir}/"
     emit(data, as_json, text)
 
 

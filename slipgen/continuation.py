@@ -238,14 +238,15 @@ class Continuation:
             t_new = self.tangent(cur.prob, w_new, cur.t)
             lam_new, _ = self.lam(cur.prob, w_new)
             if not (lo - 1e-12 <= lam_new <= hi + 1e-12):
-                end = self.solve_at(cur.prob, w_new, lam_to if lam_new > hi or direction > 0
-                                    and lam_new > lam_to else lam_from)
+                bound = hi if lam_new > hi else lo      # the end the branch leaves through
+                end = self.solve_at(cur.prob, cur.w + (bound - cur.lam) / (lam_new - cur.lam)
+                                    * (w_new - cur.w), bound)
                 if end.converged and not (self.opt.limits and
                                           cur.prob.violations(end.w, self.p)):
                     t_end = self.tangent(cur.prob, end.w, cur.t)
                     pts.append(self.make_point(cur.prob, end.w, t_end))
                     self._specials(pts[-2], pts[-1], specials)
-                stop = f"parameter bound {self.parameter} = {lam_to if lam_new > hi else lo:g}"
+                stop = f"parameter bound {self.parameter} = {bound:g}"
                 break
             new = self.make_point(cur.prob, w_new, t_new)
             if "singular" in new.tests:

@@ -71,3 +71,36 @@ def test_special_point_fields_and_branch_file(hp_branches, tmp_path):
     for key in ("type", "apex", "controls", "multipliers", "value"):
         assert key in sp
     assert d["provenance"]["model_hash"]
+
+
+def test_fold_is_passed_slip_saddle_node(compiled):
+    """SLIP running at a fixed angle of attack: the stable fixed point meets an unstable one at
+    a minimum energy (saddle-node). Continuation in energy passes the fold and returns on the
+    unstable side; the fold is located with a multiplier at +1."""
+    cm = compiled("slip")
+    br = continue_gait(cm, "run", "energy", 1784.8, 1000.0, max_points=120, ds_max=0.2)[0]
+    E = br.values("energy")
+    y = br.values("y")
+    folds = [sp for sp in br.special_points if sp["type"] == "fold"]
+    assert len(folds) == 1
+    Ef = folds[0]["value"]
+    assert 1000 < Ef < 1784.8 and abs(E.min() - Ef) < 1.0
+    assert "parameter bound energy = 1784.8" in br.stop_reason       # came back up
+    assert np.all(np.diff(y) > 0)                                      # y grows through the fold
+    assert br.points[0].stable and not br.points[-1].stable
+    assert any(sp["type"] == "mu=+1" and abs(sp["value"] - Ef) < 1e-3
+               for sp in br.special_points)
+
+
+def test_continuation_in_a_model_parameter(compiled):
+    """nc_hopper HP at fixed apex height, continued in the radial damping b_l: less damping
+    needs less thrust."""
+    cm = compiled("nc_hopper")
+    br = continue_gait(cm, "HP", "b_l", 1.0, 0.5, fixes={"y": 1.5}, max_points=30,
+                       ds_max=0.2)[0]
+    b = br.values("b_l")
+    lt = br.values("l_thrust")
+    assert b[0] == pytest.approx(1.0) and b[-1] == pytest.approx(0.5)
+    assert np.all(np.diff(b) < 0) and np.all(np.diff(lt) < 0)
+    assert all(o.apex["y"] == pytest.approx(1.5, abs=1e-9) for o in br.points)
+    assert "parameter bound b_l = 0.5" in br.stop_reason

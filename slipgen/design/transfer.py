@@ -1,0 +1,92 @@
+"""Do gaits transfer? The pantograph's hopping in place against an nc_hopper matched to it.
+
+The nc_hopper's eigenfrequencies (dimensionless, l_0 = g = m_tot = 1) are
+    swing angle sqrt(k_a / m_f), swing length sqrt(k_l / m_f),
+    stance angle sqrt(k_a / m_b), stance length sqrt(k_l / m_b),
+three degrees of freedom for four numbers (swing/stance ratios are both sqrt(m_b / m_f)). The
+matched hopper takes the pantograph's swing angle, stance angle and stance length (the terms of
+cost 4.26): m_f = 1 / (1 + (w_sw,a / w_st,a)^2), m_b = 1 - m_f, k_a = w_st,a^2 m_b,
+k_l = w_st,l^2 m_b; the polar damping gives the pantograph's swing damping ratio and the radial
+damping the same damping-to-stiffness ratio. Both HP families are continued in apex height and
+compared in the hopper's units (y / l_0, l_thrust / l_0).
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from ..codegen import compile_model
+from ..continuation import continue_gait
+from ..model import load_model
+from .pantograph import analysis
+
+
+def matched_nc_hopper(pant_params: dict[str, float], g: float) -> dict[str, float]:
+    fr = analysis().frequencies(pant_params, g)
+    w = fr["frequencies_dimensionless"]
+    zeta = fr["damping_ratio_swing_alpha"]
+    m_f = 1.0 / (1.0 + (w["swing_alpha"] / w["stance_alpha"]) ** 2)
+    m_b = 1.0 - m_f
+    k_a = w["stance_alpha"] ** 2 * m_b
+    k_l = w["stance_l"] ** 2 * m_b
+    b_over_k = pant_params["b_lin"] / pant_params["k_lin"] * np.sqrt(g / pant_params["l_0"])
+    return {"m_b": m_b, "m_f": m_f, "k_alpha": k_a, "k_l": k_l,
+            "b_alpha": 2 * zeta * np.sqrt(k_a * m_f), "b_l": b_over_k * k_l,
+            "l_0": 1.0, "g": 1.0}
+
+
+def compare_hopping(y_max: float = 3.0, points: int = 40, out: Path | None = None) -> dict:
+    pm = load_model("pantograph")
+    cm_p = compile_model(pm)
+    pd = pm.default_params()
+    g, l0 = pd["g"], pd["l_0"]
+    seed_y = pm.gaits["HP"]["seed"]["fix"]["y"]
+    # the joint velocities in the shooting nodes dominate the arclength: larger steps
+    bp = continue_gait(cm_p, "HP", "y", seed_y, y_max * l0, max_points=points, ds=0.1,
+                       ds_max=5.0)[0]
+    nc_params = matched_nc_hopper({k: pd[k] for k in ("m_trunk", "m_thigh", "m_shank", "m_foot",
+                                                       "l_thigh", "l_shank", "l_foot", "k_lin",
+                                                       "b_lin", "beta", "alpha", "l_0")}, g)
+    cm_n = compile_model(load_model("nc_hopper"))
+    bn = continue_gait(cm_n, "HP", "y", seed_y / l0, y_max, params=nc_params,
+                       max_points=points, ds=0.05, ds_max=0.2)[0]
+    res = {"pantograph": {"y": list(bp.values("y") / l0),
+                          "l_thrust": list(bp.values("l_thrust") / l0),
+                          "stop": bp.stop_reason},
+           "matched_nc_hopper": {"params": nc_params, "y": list(bn.values("y")),
+                                 "l_thrust": list(bn.values("l_thrust")),
+                                 "stop": bn.stop_reason}}
+    yp, lp = np.array(res["pantograph"]["y"]), np.array(res["pantograph"]["l_thrust"])
+    yn, ln = np.array(res["matched_nc_hopper"]["y"]), np.array(res["matched_nc_hopper"]["l_thrust"])
+    lo, hi = max(yp.min(), yn.min()), min(yp.max(), yn.max())
+    if hi > lo:
+        grid = np.linspace(lo, hi, 20)
+        res["max_thrust_difference"] = float(np.max(np.abs(np.interp(grid, yp, lp) -
+                                                            np.interp(grid, yn, ln))))
+    if out is not None:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+
+        fig, axes = plt.subplots(1, 2, figsize=(10, 3.8))
+        axes[0].plot(yp, lp, "o-", ms=3, label="pantograph (Table 4.3 set)")
+        axes[0].plot(yn, ln, "s-", ms=3, label="nc_hopper matched to its frequencies")
+        axes[0].set_xlabel("apex height y / l_0")
+        axes[0].set_ylabel("l_thrust / l_0")
+        axes[0].legend(fontsize=8)
+        for br, lab, scale in ((bp, "pantograph", l0), (bn, "nc_hopper", 1.0)):
+            mu = [max((abs(complex(*m)) for m, t in zip(o.multipliers, o.multiplier_labels)
+                       if not t), default=np.nan) for o in br.points]
+            axes[1].plot(br.values("y") / scale, mu, ".-", label=lab)
+        axes[1].axhline(1, color="k", lw=0.8)
+        axes[1].set_xlabel("apex height y / l_0")
+        axes[1].set_ylabel("max |non-trivial multiplier|")
+        axes[1].legend(fontsize=8)
+        fig.suptitle("hopping in place: does the SLIP gait transfer to the pantograph leg?",
+                     fontsize=9)
+        fig.tight_layout()
+        fig.savefig(out, dpi=110)
+        plt.close(fig)
+    return res
