@@ -218,7 +218,76 @@ def monodromy_section(quick: bool, figures: Path):
             "Figure: benchmarks/figures/monodromy_error.png")
 
 
+def continuation_section(quick: bool):
+    from slipgen.continuation import continue_gait
+
+    cases = [("nc_hopper", "HP", 1.1, 3.0, 20 if quick else 100)]
+    if not quick:
+        cases.append(("nc_biped", "RP", 1.3, 3.0, 40))
+    rows = []
+    for name, gait, a, b, n in cases:
+        cm = compile_model(load_model(name))
+        continue_gait(cm, gait, "y", a, a + 0.01, max_points=3)      # build the functions
+        t0 = time.perf_counter()
+        br = continue_gait(cm, gait, "y", a, b, max_points=n, ds_max=0.1)[0]
+        dt = time.perf_counter() - t0
+        k = len(br.points)
+        rows.append([f"{name} {gait}", f"y {a} -> {br.values('y')[-1]:.3g}", k, f"{dt:.2f}",
+                     f"{k / dt:.1f}", f"{br.stats['newton_iterations'] / k:.1f}",
+                     len(br.special_points)])
+    return ("Continuation (exact multipliers and test functions at every point)",
+            ["branch", "range", "points", "time s", "points/s", "Newton its/point",
+             "special points"], rows, "Goal: a 100-point nc_hopper HP branch in about 1 s.")
+
+
+def scaling_section(quick: bool):
+    """Residual + Jacobian evaluation of the shooting system against model size and nodes."""
+    from slipgen.orbit import orbit_solver
+
+    rows = []
+    models = [("nc_hopper", "HP"), ("nc_biped", "HP")] if quick else \
+        [("extended_slip_hopper", "HP"), ("nc_hopper", "HP"), ("extended_slip_biped", "RP"),
+         ("nc_biped", "RP"), ("pantograph", "HP")]
+    for name, gait in models:
+        cm = compile_model(load_model(name))
+        o = solve_gait(cm, gait)
+        s = orbit_solver(cm, gait)
+        prob = s.problem_of(o)
+        F = s.residual(prob, list(o.fixes))
+        w, p = np.array(o.unknowns), o.param_vector(cm.model)
+        v = list(o.fixes.values())
+        F(w, p, v)
+        t = best(lambda: F(w, p, v), 3)
+        stages = sum(prob.disc.steps[k] * prob.disc.segments[k] for k in range(prob.P)) * 12
+        rows.append([f"{name} {gait}", cm.model.nq, len(cm.model.legs), prob.nw, stages,
+                     f"{t * 1e3:.2f}", f"{t / stages * 1e6:.2f}"])
+    # shooting nodes: same orbit, more segments per phase
+    cm = compile_model(load_model("nc_hopper"))
+    o = solve_gait(cm, "HP")
+    node_rows, ts, ns = [], [], []
+    for segs in ([0.5, 2.0] if quick else [0.5, 1.0, 2.0, 4.0, 8.0]):
+        o2 = solve_gait(cm, "HP", segments=segs)
+        s2 = orbit_solver(cm, "HP", segments=segs)
+        prob = s2.problem_of(o2)
+        F = s2.residual(prob, ["y"])
+        w, p = np.array(o2.unknowns), o2.param_vector(cm.model)
+        F(w, p, [1.5])
+        t = best(lambda: F(w, p, [1.5]), 3)
+        ts.append(t)
+        ns.append(prob.S)
+        node_rows.append([f"nc_hopper HP, {prob.S} segments", 4, 1, prob.nw, "-",
+                          f"{t * 1e3:.2f}", "-"])
+    slope = np.polyfit(np.log(ns), np.log(ts), 1)[0] if len(ns) > 1 else float("nan")
+    return ("Scaling of one residual + exact Jacobian evaluation",
+            ["system", "dof", "legs", "unknowns", "RK stages", "time ms", "us per stage"],
+            rows + node_rows,
+            f"Cost grows with the RK stages (mesh set by the fastest local rate) and with dof "
+            f"roughly as the dynamics Jacobian's size; against shooting segments it grows as "
+            f"segments^{slope:.2f} (the integration work is the same, only the unknowns grow).")
+
+
 def run_all(quick: bool, figures: Path):
     out = [codegen_section(quick), optlevel_section(quick), rhs_section(quick),
-           stride_section(quick), solve_section(quick), monodromy_section(quick, figures)]
+           stride_section(quick), solve_section(quick), monodromy_section(quick, figures),
+           continuation_section(quick), scaling_section(quick)]
     return out

@@ -105,3 +105,17 @@ def test_cli_design_writes_files(tmp_path, capsys):
     assert set(d["parameters"]) == set(PARAMETER_NAMES)
     assert set(d["achieved"]) == set(FREQ_KEYS) | {"damping_ratio"}
     assert (out / "stiffness_study.png").exists() and (out / "allometry.png").exists()
+
+
+def test_matched_nc_hopper_has_the_pantographs_frequencies():
+    from slipgen.design.transfer import matched_nc_hopper
+
+    par = full_parameters(KEY)
+    nc = matched_nc_hopper(par, 9.81)
+    got = slip_targets("nc_hopper", nc)
+    want = analysis().frequencies(par, 9.81)
+    w = want["frequencies_dimensionless"]
+    for k in ("swing_alpha", "stance_alpha", "stance_l"):
+        assert got[k] == pytest.approx(w[k], rel=1e-10)
+    assert got["damping_ratio_swing_alpha"] == pytest.approx(
+        want["damping_ratio_swing_alpha"], rel=1e-10)

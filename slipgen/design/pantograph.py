@@ -209,12 +209,12 @@ def analysis() -> PantographAnalysis:
     return PantographAnalysis()
 
 
-def slip_targets(model_name: str = "nc_hopper") -> dict:
+def slip_targets(model_name: str = "nc_hopper", params: dict | None = None) -> dict:
     """Target eigenfrequencies of the SLIP template (thesis Table 3.1), derived from its model:
     swing = joint block (alpha, l) with the body fixed, stance = body with the foot pinned."""
     m = load_model(model_name)
     me = Mechanics(m)
-    p = np.array(m.param_vector(), float)
+    p = np.array(m.param_vector(params), float)
     args = [list(me.q), me.p, me.thrust]
     pd = dict(zip(m.param_names, p))
     q = np.array([0.0, 1.0, pd.get("alpha_0", 0.0), pd.get("l_0", 1.0)])
