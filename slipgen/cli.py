@@ -235,13 +235,16 @@ def simulate(name, apex, set_, control, gait, orbit_file, strides, tol, plot, an
 @click.option("--fix", multiple=True, help="select the orbit: a section state, control or energy")
 @click.option("--set", "set_", multiple=True, help="parameters, e.g. b_l=0.5")
 @click.option("--seed", "seed_file", type=click.Path(), help="start from this orbit file")
+@click.option("--from-passive", "passive_file", type=click.Path(),
+              help="two-stage transfer from a passive gait's orbit file (thesis 3.5.1)")
 @click.option("--out", type=click.Path(), help="write the orbit file here")
 @click.option("--no-floquet", is_flag=True, help="skip the exact Floquet analysis")
 @click.option("--check/--no-check", default=True, show_default=True,
               help="re-simulate the orbit event-based and report the periodicity residual")
 @json_opt
 @models_opt
-def solve(name, gait, fix, set_, seed_file, out, no_floquet, check, as_json, models_dir):
+def solve(name, gait, fix, set_, seed_file, passive_file, out, no_floquet, check, as_json,
+          models_dir):
     """Solve for a periodic orbit of a gait (multiple shooting, exact Newton)."""
     from .floquet import attach, floquet
     from .io import read_json, write_json
@@ -256,7 +259,14 @@ def solve(name, gait, fix, set_, seed_file, out, no_floquet, check, as_json, mod
     if seed is not None and seed.model != m.name:
         raise ModelError(f"seed orbit is of model {seed.model}, not {m.name}")
     cm = _compiled(m)
-    orbit = solve_gait(cm, gait, fixes, params, seed)
+    if passive_file:
+        from .orbit import transfer_from_passive
+
+        passive = Orbit.from_dict(read_json(passive_file))
+        orbit, stage1 = transfer_from_passive(cm, gait, passive, fixes=fixes)
+        orbit.stats["transfer_stage1"] = stage1
+    else:
+        orbit = solve_gait(cm, gait, fixes, params, seed)
     solver = orbit_solver(cm, gait)
     if not no_floquet:
         attach(orbit, floquet(solver, orbit, "exact"))

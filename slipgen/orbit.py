@@ -306,3 +306,36 @@ def _rest_values(model: Model, p: tuple) -> dict[int, float]:
         if s.coordinate in model.q and s.coordinate not in (model.forward, model.vertical):
             out[model.q.index(s.coordinate)] = float(sp.sympify(s.rest).subs(vals))
     return out
+
+
+def transfer_from_passive(cm: CompiledModel, gait: str, passive: Orbit,
+                          hold: tuple[str, ...] | None = None,
+                          fixes: dict[str, float] | None = None) -> tuple[Orbit, dict]:
+    """Thesis 3.5.1: a non-conservative gait from a passive (extended SLIP) one, in two stages.
+
+    1. The passive apex states shared by name (all but the leg lengths and their rates) are
+       held; the remaining unknowns (l, dl, l_thrust, durations, nodes) are fitted by
+       Gauss-Newton, the system being overdetermined (nearly periodic).
+    2. Everything is freed but the gait's fix (by default the passive apex height), and
+       Newton solves the square system.
+    """
+    model = cm.model
+    solver = orbit_solver(cm, gait)
+    spec = model.gaits.get(gait)
+    if spec is None:
+        raise ModelError(f"unknown gait {gait!r} for model {model.name}")
+    p = np.array(model.param_vector(spec["seed"].get("controls", {})), float)
+    shared = {k: v for k, v in passive.apex.items() if k in model.state_names}
+    lengths = {str(leg.length) for leg in model.legs}
+    lengths |= {"d" + n for n in lengths}
+    hold = hold or tuple(k for k in shared if k not in lengths and k not in ("x", "dy"))
+    x0 = apex_state(model, {k: shared[k] for k in hold}, p)
+    prob, w0 = solver.from_state(x0, p)
+    held = [h for h in hold if h in prob.z_names]
+    F1 = solver.residual(prob, held)
+    r1 = newton(lambda w: F1(w, p, [shared[h] for h in held]), w0, tol=1e-12, max_iter=15,
+                feasible=lambda w: bool(np.all(w[prob.i_T] > 0)))
+    stage1 = {"held": held, "residual": r1.residual, "iterations": r1.iterations}
+    fixes = dict(fixes) if fixes else {"y": shared.get("y", x0[1])}
+    orbit = solver.solve(r1.w, prob, p, fixes)
+    return orbit, stage1

@@ -119,3 +119,17 @@ def test_solve_from_neighbour_is_fast_and_consistent(orbits, compiled):
     assert o2.stats["iterations"] <= 4
     assert o2.apex["y"] == pytest.approx(1.52, abs=1e-12)
     assert o2.controls["l_thrust"] > orbit.controls["l_thrust"]   # higher hop needs more thrust
+
+
+def test_two_stage_transfer_from_passive_gait(compiled):
+    """Thesis 3.5.1: passive extended-SLIP HP -> nc_hopper HP by holding the shared states,
+    fitting l, dl, l_thrust first, then freeing everything."""
+    from slipgen.orbit import transfer_from_passive
+
+    passive = solve_gait(compiled("extended_slip_hopper"), "HP", {"y": 1.4})
+    cm = compiled("nc_hopper")
+    orbit, stage1 = transfer_from_passive(cm, "HP", passive)
+    assert stage1["held"] == ["y", "alpha", "dx", "dalpha"]
+    assert orbit.apex["y"] == pytest.approx(1.4) and orbit.controls["l_thrust"] > 0
+    direct = solve_gait(cm, "HP", {"y": 1.4})
+    assert orbit.controls["l_thrust"] == pytest.approx(direct.controls["l_thrust"], abs=1e-9)
