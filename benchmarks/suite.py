@@ -286,8 +286,35 @@ def scaling_section(quick: bool):
             f"segments^{slope:.2f} (the integration work is the same, only the unknowns grow).")
 
 
+def batch_section(quick: bool):
+    """Throughput of `slipgen batch` with 1 and 2 local workers on the same orbit solves."""
+    from slipgen.batch import Job, run_batch
+
+    n = 12 if quick else 40
+    ys = np.linspace(1.2, 3.0, n)
+    jobs = [Job(i + 1, {"command": "solve", "model": "nc_hopper", "gait": "HP",
+                        "fix": {"y": float(y)}}) for i, y in enumerate(ys)]
+    rows, rates = [], {}
+    for w in (1, 2):
+        with tempfile.TemporaryDirectory() as d:
+            t0 = time.perf_counter()
+            s = run_batch(jobs, Path(d), workers=w, progress=False)
+            dt = time.perf_counter() - t0
+        tj = s["timing"]["jobs_s"]
+        rates[w] = (n / dt, n / tj)
+        rows.append([w, n, s["counts"]["done"], f"{dt:.2f}", f"{s['timing']['warmup_s']:.2f}",
+                     f"{tj:.2f}", f"{n / tj:.1f}"])
+    return ("Batch throughput (nc_hopper HP solves from the seed, each with exact Floquet "
+            "and re-simulation)", ["workers", "jobs", "done", "wall s", "warm-up s",
+                                   "job phase s", "jobs/s (job phase)"], rows,
+            f"2 workers / 1 worker: {rates[2][1] / rates[1][1]:.2f}x in the job phase, "
+            f"{rates[2][0] / rates[1][0]:.2f}x in wall time with the one-off warm-up "
+            "(building the shooting functions once in the parent before forking). Goal: "
+            ">= 1.8x on 2 cores.")
+
+
 def run_all(quick: bool, figures: Path):
     out = [codegen_section(quick), optlevel_section(quick), rhs_section(quick),
            stride_section(quick), solve_section(quick), monodromy_section(quick, figures),
-           continuation_section(quick), scaling_section(quick)]
+           continuation_section(quick), scaling_section(quick), batch_section(quick)]
     return out

@@ -479,10 +479,35 @@ def design(leg, evaluate_file, out_dir, seed, generations, popsize, target_model
     emit(data, as_json, text)
 
 
+@cli.command()
+@click.argument("jobs_file", type=click.Path())
+@click.option("--workers", type=click.IntRange(1, 1024), default=None,
+              help="local worker processes (default: the number of cores)")
+@click.option("--scheduler", default=None, help="address of a dask.distributed scheduler")
+@click.option("--out", "out_dir", default="batch", show_default=True, type=click.Path())
+@json_opt
+def batch(jobs_file, workers, scheduler, out_dir, as_json):
+    """Run a TOML file of jobs; rerunning resumes (finished jobs are skipped)."""
+    from .batch import load_jobs, run_batch
+
+    jobs = load_jobs(jobs_file)
+    summary = run_batch(jobs, Path(out_dir), workers, scheduler, progress=not as_json)
+    c = summary["counts"]
+    rows = [f"{r['index']:4d}  {r['status']:8s} {(r.get('time_s') or 0):8.2f} s  {r['job']}"
+            + (f"\n        {r['error']}" if r.get("error") else "")
+            + ("  (done earlier)" if r.get("skipped") else "") for r in summary["jobs"]]
+    text = "\n".join(rows) + (f"\n{c['done']} done ({c['skipped']} earlier), {c['failed']} "
+                              f"failed, {c['timeout']} timed out; results in {out_dir}/jobs, "
+                              f"summary in {out_dir}/summary.json")
+    emit(summary, as_json, text)
+    if c["failed"] or c["timeout"]:
+        raise click.exceptions.Exit(1)
+
+
 def main(argv=None) -> int:
     try:
-        cli.main(args=argv, prog_name="slipgen", standalone_mode=False)
-        return 0
+        rv = cli.main(args=argv, prog_name="slipgen", standalone_mode=False)
+        return rv if isinstance(rv, int) else 0
     except click.exceptions.Exit as e:
         return e.exit_code
     except click.exceptions.Abort:

@@ -221,7 +221,10 @@ class Continuation:
         specials: list[dict] = []
         ds = self.opt.ds
         stop = "max_points reached"
+        from .deadline import check
+
         while len(pts) < self.opt.max_points:
+            check()
             cur = pts[-1]
             res = self.correct(cur.prob, cur.w + ds * cur.t, cur.t)
             if not res.converged:

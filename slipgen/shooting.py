@@ -432,7 +432,10 @@ def newton(fun, w0: np.ndarray, tol: float = 1e-10, max_iter: int = 30,
     hist = [float(np.max(np.abs(R)))]
     it = 0
     msg = ""
+    from .deadline import check
+
     while hist[-1] > tol and it < max_iter:
+        check()
         it += 1
         if not np.all(np.isfinite(J)) or not np.all(np.isfinite(R)):
             msg = "non-finite residual or Jacobian"

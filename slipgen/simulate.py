@@ -22,6 +22,7 @@ import casadi as ca
 import numpy as np
 
 from .codegen import LEG_FIELDS, CompiledModel
+from .deadline import check
 from .errors import SimulationError
 from .hybrid import Event, HybridPattern, Phase
 
@@ -193,6 +194,7 @@ class Simulator:
             chunk = self._last_duration.get(k, 0.5 * ts) * 1.2
             t_phase = 0.0
             while True:
+                check()
                 if t_phase > t_max:
                     raise SimulationError(f"no {phase.end.name} event within t = {t_max:.3g} "
                                           f"(phase {k + 1} of {self.pattern.name})")

@@ -80,7 +80,10 @@ def design(targets: dict | None = None, seed: int = 1, popsize: int = 100,
 
         bar = tqdm(total=max_generations, desc="CMA-ES", unit="gen", file=__import__("sys").stderr)
     n_eval = 0
+    from ..deadline import check
+
     while not es.stop():
+        check()
         X = es.ask()
         F = [evaluate_key(key_of(x), targets)[0] for x in X]
         n_eval += len(X)

@@ -1,0 +1,446 @@
+"""Batches of jobs from a TOML file, on local worker processes or a dask.distributed cluster.
+
+Job file:
+
+    [defaults]                 # optional: merged into every job
+    timeout = 600              # seconds per job
+
+    [[jobs]]
+    command = "solve"          # solve | continue | atlas | design
+    model = "nc_hopper"
+    gait = "HP"
+    fix = { y = 2.0 }          # as --fix;  set = {...} as --set;  control = {...} as --control
+    [jobs.sweep]               # optional: the cartesian product of these lists
+    "fix.y" = [1.2, 1.5, 2.0]
+
+    continue: from = { y = 1.1 }, to = { y = 3.0 }, max_points, ds_max, switch
+    atlas:    depth, y_max, max_points, branch_points, ds_max
+    design:   seed, generations, popsize  (model = "pantograph")
+
+Everything is validated before anything runs; an error names the job and the field. Each
+expanded job has a content hash; its result goes to DIR/jobs/<index>-<name>-<hash>.json (an
+orbit file for solve, a branch file for continue, a summary for atlas/design, whose other files
+go to a directory beside it), written atomically. DIR/summary.json lists every job with its
+status, time and error and is rewritten atomically after every job. Running the same command
+again skips the jobs whose result file exists, so a crashed or killed batch resumes; a lock
+file keeps two batches out of one directory. Workers load compiled models from the cache by
+hash: nothing compiled crosses a process boundary, only the job's plain data.
+"""
+from __future__ import annotations
+
+import dataclasses
+import fcntl
+import hashlib
+import itertools
+import json
+import os
+import time
+import tomllib
+from pathlib import Path
+from typing import Any
+
+from .errors import ModelError, SlipgenError
+
+COMMANDS = ("solve", "continue", "atlas", "design")
+COMMON = {"command", "model", "gait", "fix", "set", "control", "sweep", "timeout", "name"}
+EXTRA = {"solve": set(),
+         "continue": {"from", "to", "max_points", "ds", "ds_max", "switch"},
+         "atlas": {"depth", "y_min", "y_max", "max_points", "branch_points", "ds_max"},
+         "design": {"seed", "generations", "popsize"}}
+INT_FIELDS = {"max_points", "depth", "branch_points", "seed", "generations", "popsize"}
+FLOAT_FIELDS = {"ds", "ds_max", "y_min", "y_max", "timeout"}
+
+
+class JobFileError(SlipgenError):
+    """A job file that cannot run; names the job and the field."""
+
+
+@dataclasses.dataclass
+class Job:
+    index: int
+    spec: dict
+
+    @property
+    def key(self) -> str:
+        return hashlib.sha256(json.dumps(self.spec, sort_keys=True).encode()).hexdigest()[:12]
+
+    @property
+    def label(self) -> str:
+        s = self.spec
+        name = s.get("name") or "-".join(str(v) for v in (s["command"], s["model"],
+                                                          s.get("gait")) if v)
+        return "".join(c if c.isalnum() or c in "-_." else "_" for c in name)
+
+    @property
+    def filename(self) -> str:
+        return f"{self.index:04d}-{self.label}-{self.key}.json"
+
+    def describe(self) -> str:
+        s = self.spec
+        parts = [f"{k}={v}" for k in ("fix", "set", "control") for v in [s.get(k)] if v]
+        return f"{s['command']} {s['model']} {s.get('gait') or ''} " + " ".join(parts)
+
+
+# -- parsing and validation ---------------------------------------------------------------------
+
+def load_jobs(path: str | Path) -> list[Job]:
+    path = Path(path)
+    try:
+        data = tomllib.loads(path.read_text())
+    except FileNotFoundError:
+        raise JobFileError(f"no such job file: {path}") from None
+    except tomllib.TOMLDecodeError as e:
+        raise JobFileError(f"{path}: not valid TOML ({e})") from None
+    unknown = set(data) - {"jobs", "defaults"}
+    if unknown:
+        raise JobFileError(f"{path}: unknown top-level key(s) {', '.join(sorted(unknown))}")
+    raw = data.get("jobs")
+    if not isinstance(raw, list) or not raw:
+        raise JobFileError(f"{path}: no [[jobs]]")
+    defaults = data.get("defaults", {})
+    jobs: list[Job] = []
+    for n, spec in enumerate(raw, start=1):
+        if not isinstance(spec, dict):
+            raise JobFileError(f"job {n}: not a table")
+        spec = {**defaults, **spec}
+        for expanded in _expand(n, spec):
+            _validate(n, expanded)
+            jobs.append(Job(len(jobs) + 1, expanded))
+    keys = [j.key for j in jobs]
+    dup = {k for k in keys if keys.count(k) > 1}
+    if dup:
+        first = next(j for j in jobs if j.key in dup)
+        raise JobFileError(f"job {first.index} ({first.describe()}) appears more than once")
+    return jobs
+
+
+def _expand(n: int, spec: dict) -> list[dict]:
+    sweep = spec.pop("sweep", None)
+    if not sweep:
+        return [spec]
+    if not isinstance(sweep, dict):
+        raise JobFileError(f"job {n}: field sweep must be a table of lists")
+    names, values = [], []
+    for k, v in sweep.items():
+        if not isinstance(v, list) or not v:
+            raise JobFileError(f"job {n}: field sweep.{k} must be a non-empty list")
+        names.append(k)
+        values.append(v)
+    out = []
+    for combo in itertools.product(*values):
+        s = json.loads(json.dumps(spec))
+        for k, v in zip(names, combo):
+            if "." in k:
+                table, field = k.split(".", 1)
+                if table not in ("fix", "set", "control", "from", "to"):
+                    raise JobFileError(f"job {n}: field sweep.{k}: unknown table {table!r}")
+                s.setdefault(table, {})
+                s[table][field] = v
+            else:
+                s[k] = v
+        out.append(s)
+    return out
+
+
+def _validate(n: int, s: dict) -> None:
+    from .model import load_model
+
+    def fail(field, msg):
+        raise JobFileError(f"job {n} ({s.get('command', '?')} {s.get('model', '?')}): "
+                           f"field {field}: {msg}")
+
+    cmd = s.get("command")
+    if cmd not in COMMANDS:
+        fail("command", f"{cmd!r} is not one of {', '.join(COMMANDS)}")
+    allowed = COMMON | EXTRA[cmd]
+    for k in s:
+        if k not in allowed:
+            fail(k, f"unknown for command {cmd} (allowed: {', '.join(sorted(allowed))})")
+    if not isinstance(s.get("model"), str):
+        fail("model", "missing or not a string")
+    try:
+        m = load_model(s["model"])
+    except ModelError as e:
+        fail("model", str(e))
+    if cmd == "design":
+        if m.name != "pantograph":
+            fail("model", "design is for the pantograph")
+    else:
+        g = s.get("gait")
+        if g is None and cmd != "atlas":
+            fail("gait", "missing")
+        if g is not None and g not in m.gaits:
+            fail("gait", f"unknown gait {g!r}; known: {', '.join(m.gaits)}")
+    fixable = set(m.state_names) | set(m.param_names) | {"energy"}
+    for table, names in (("fix", fixable), ("set", set(m.param_names) - set(m.control_names)),
+                         ("control", set(m.control_names)), ("from", fixable), ("to", fixable)):
+        v = s.get(table)
+        if v is None:
+            continue
+        if not isinstance(v, dict):
+            fail(table, "must be a table of NAME = number")
+        for k, x in v.items():
+            if k not in names:
+                fail(f"{table}.{k}", f"unknown name; allowed: {', '.join(sorted(names))}")
+            if isinstance(x, bool) or not isinstance(x, (int, float)):
+                fail(f"{table}.{k}", f"must be a number, got {type(x).__name__}")
+    if cmd == "continue":
+        for t in ("from", "to"):
+            if not s.get(t) or len(s[t]) != 1:
+                fail(t, "must name exactly one quantity, e.g. { y = 1.1 }")
+        if set(s["from"]) != set(s["to"]):
+            fail("to", "must name the same quantity as from")
+    for k in INT_FIELDS & set(s):
+        if isinstance(s[k], bool) or not isinstance(s[k], int) or s[k] < 0:
+            fail(k, f"must be a non-negative integer, got {s[k]!r}")
+    for k in FLOAT_FIELDS & set(s):
+        if isinstance(s[k], bool) or not isinstance(s[k], (int, float)) or s[k] <= 0:
+            fail(k, f"must be a positive number, got {s[k]!r}")
+    if "switch" in s and not isinstance(s["switch"], bool):
+        fail("switch", "must be true or false")
+    for k in ("set", "control"):
+        for name, val in (s.get(k) or {}).items():
+            try:
+                m.param_vector({name: val})
+            except ModelError as e:
+                fail(f"{k}.{name}", str(e))
+
+
+# -- running one job ------------------------------------------------------------------------------
+
+def run_job(spec: dict, result_path: str) -> dict:
+    """Run one job in this process; write its result atomically; return its status record."""
+    from .deadline import JobTimeout, limit
+    from .io import write_json
+
+    t0 = time.perf_counter()
+    rec: dict[str, Any] = {"status": "done", "error": None, "result": Path(result_path).name}
+    try:
+        with limit(spec.get("timeout")):
+            data = _execute(spec, Path(result_path))
+        write_json(result_path, {"job": spec, "status": "done", **data})
+    except JobTimeout as e:
+        rec.update(status="timeout", error=str(e), result=None)
+    except SlipgenError as e:
+        rec.update(status="failed", error=str(e), result=None)
+    except Exception as e:  # a job's unexpected failure is recorded, the batch goes on
+        rec.update(status="failed", error=f"{type(e).__name__}: {e}", result=None)
+    rec["time_s"] = time.perf_counter() - t0
+    return rec
+
+
+def _execute(spec: dict, result_path: Path) -> dict:
+    from .codegen import compile_model
+    from .model import load_model
+
+    m = load_model(spec["model"])
+    cm = compile_model(m)
+    cmd = spec["command"]
+    params = {**(spec.get("set") or {}), **(spec.get("control") or {})}
+    if cmd == "solve":
+        from .floquet import attach, floquet
+        from .orbit import orbit_solver, solve_gait
+
+        orbit = solve_gait(cm, spec["gait"], spec.get("fix") or None, params)
+        solver = orbit_solver(cm, spec["gait"])
+        attach(orbit, floquet(solver, orbit, "exact"))
+        orbit.resimulation_residual = solver.resimulate(orbit)
+        return {"orbit": orbit.to_dict()}
+    if cmd == "continue":
+        from .continuation import continue_gait
+
+        (q, a), = spec["from"].items()
+        opts = {k: spec[k] for k in ("max_points", "ds", "ds_max") if k in spec}
+        brs = continue_gait(cm, spec["gait"], q, a, spec["to"][q], spec.get("fix") or {},
+                            params, switch=spec.get("switch", False), **opts)
+        return {"branches": [b.to_dict() for b in brs]}
+    out_dir = result_path.with_suffix("")
+    tmp = out_dir.with_name(out_dir.name + ".partial")
+    import shutil
+
+    shutil.rmtree(tmp, ignore_errors=True)
+    if cmd == "atlas":
+        from .atlas import build_atlas, write_atlas
+
+        entries = build_atlas(cm, spec.get("gait"), (spec.get("y_min", 1.001),
+                                                     spec.get("y_max", 60.0)),
+                              spec.get("depth", 1), spec.get("max_points", 400),
+                              spec.get("branch_points", 120), spec.get("ds_max", 0.05))
+        info = write_atlas(entries, tmp, m.name)
+    else:
+        from .design.optimize import design
+        from .design.pantograph import slip_targets
+        from .design.report import write_design
+
+        best = design(slip_targets(), spec.get("seed", 1), spec.get("popsize", 100),
+                      spec.get("generations", 60))
+        info = write_design(best, [(1.0, best.key["k_lin"], best)], tmp)
+    shutil.rmtree(out_dir, ignore_errors=True)
+    os.replace(tmp, out_dir)
+    info["directory"] = str(out_dir)
+    return {"summary": info}
+
+
+# -- the batch --------------------------------------------------------------------------------
+
+class BatchLock:
+    def __init__(self, directory: Path):
+        self.path = directory / ".batch.lock"
+        self.fd = None
+
+    def __enter__(self):
+        self.fd = open(self.path, "w")
+        try:
+            fcntl.flock(self.fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            self.fd.close()
+            raise SlipgenError(f"another batch is running in {self.path.parent}") from None
+        return self
+
+    def __exit__(self, *exc):
+        fcntl.flock(self.fd, fcntl.LOCK_UN)
+        self.fd.close()
+
+
+def _finished(path: Path) -> bool:
+    try:
+        return json.loads(path.read_text()).get("status") == "done"
+    except (OSError, ValueError):
+        return False
+
+
+def run_batch(jobs: list[Job], out: Path, workers: int | None = None,
+              scheduler: str | None = None, progress: bool = True) -> dict:
+    """Run every job not finished before; return the summary (also written to summary.json)."""
+    from .io import write_json
+
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "jobs").mkdir(exist_ok=True)
+    with BatchLock(out):
+        records: dict[int, dict] = {}
+        todo = []
+        for j in jobs:
+            path = out / "jobs" / j.filename
+            base = {"index": j.index, "job": j.describe(), "key": j.key, "spec": j.spec}
+            if _finished(path):
+                records[j.index] = {**base, "status": "done", "skipped": True,
+                                    "result": j.filename, "error": None, "time_s": 0.0}
+            else:
+                todo.append((j, path, base))
+
+        def save():
+            rows = [records[k] for k in sorted(records)]
+            pending = [{"index": j.index, "job": j.describe(), "key": j.key, "status": "pending"}
+                       for j, _, _ in todo if j.index not in records]
+            write_json(out / "summary.json", {
+                "schema": "slipgen.batch/1", "jobs": sorted(rows + pending,
+                                                            key=lambda r: r["index"]),
+                "counts": _counts(records, len(jobs))})
+
+        save()
+        bar = None
+        if progress and todo:
+            from tqdm import tqdm
+
+            bar = tqdm(total=len(todo), desc="jobs", unit="job",
+                       file=__import__("sys").stderr)
+
+        def done(j, base, rec):
+            records[j.index] = {**base, **rec}
+            save()
+            if bar is not None:
+                bar.update(1)
+                bar.set_postfix(failed=sum(r["status"] != "done" for r in records.values()))
+
+        timing = {}
+        if scheduler:
+            t0 = time.perf_counter()
+            _run_dask(todo, scheduler, done)
+            timing["jobs_s"] = time.perf_counter() - t0
+        else:
+            _run_local(todo, workers or os.cpu_count() or 1, done, timing)
+        if bar is not None:
+            bar.close()
+        save()
+        summary = json.loads((out / "summary.json").read_text())
+        summary["timing"] = timing
+        return summary
+
+
+def _counts(records, total):
+    c = {"total": total, "done": 0, "failed": 0, "timeout": 0, "skipped": 0}
+    for r in records.values():
+        c[r["status"]] = c.get(r["status"], 0) + 1
+        if r.get("skipped"):
+            c["skipped"] += 1
+    return c
+
+
+def _prewarm(todo) -> None:
+    """Load each model and build each gait's shooting functions once, before forking: the
+    workers inherit them (fork copies memory; nothing is pickled)."""
+    from .codegen import compile_model
+    from .model import load_model
+    from .orbit import solve_gait
+
+    seen = set()
+    for j, _, _ in todo:
+        s = j.spec
+        key = (s["model"], s.get("gait"))
+        if key in seen or s["command"] not in ("solve", "continue"):
+            continue
+        seen.add(key)
+        try:
+            solve_gait(compile_model(load_model(s["model"])), s["gait"])
+        except SlipgenError:
+            pass   # the job itself will report what is wrong
+
+
+def _run_local(todo, workers: int, done, timing: dict) -> None:
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+    import multiprocessing as mp
+
+    if not todo:
+        return
+    t0 = time.perf_counter()
+    _prewarm(todo)
+    t1 = time.perf_counter()
+    timing["warmup_s"] = t1 - t0
+    ctx = mp.get_context("fork")
+    with ProcessPoolExecutor(max_workers=min(workers, len(todo)), mp_context=ctx) as pool:
+        futs = {pool.submit(run_job, j.spec, str(path)): (j, base) for j, path, base in todo}
+        for f in as_completed(futs):
+            j, base = futs[f]
+            try:
+                rec = f.result()
+            except Exception as e:   # a worker that died (killed, out of memory)
+                rec = {"status": "failed", "error": f"worker died: {e}", "time_s": None,
+                       "result": None}
+            done(j, base, rec)
+    timing["jobs_s"] = time.perf_counter() - t1
+
+
+def _run_dask(todo, address: str, done) -> None:
+    try:
+        from distributed import Client, as_completed
+    except ImportError:
+        raise SlipgenError("--scheduler needs dask.distributed (pip install distributed)")
+    try:
+        client = Client(address, timeout="10s")
+    except (OSError, TimeoutError) as e:
+        raise SlipgenError(f"cannot reach the dask scheduler at {address}: {e}") from None
+    try:
+        futs = {}
+        for j, path, base in todo:
+            f = client.submit(run_job, j.spec, str(path.resolve()), pure=False, key=f"job-{j.key}")
+            futs[f] = (j, base)
+        for f in as_completed(list(futs)):
+            j, base = futs[f]
+            try:
+                rec = f.result()
+            except Exception as e:
+                rec = {"status": "failed", "error": f"worker failed: {e}", "time_s": None,
+                       "result": None}
+            done(j, base, rec)
+    finally:
+        client.close()

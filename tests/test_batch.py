@@ -1,0 +1,143 @@
+"""Batches: validation, atomic results, SIGKILL and resume, a real Dask cluster, timeouts."""
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from slipgen.batch import JobFileError, load_jobs, run_batch
+from slipgen.cli import main
+
+SOLVES = """
+[defaults]
+timeout = 300
+
+[[jobs]]
+command = "solve"
+model = "nc_hopper"
+gait = "HP"
+[jobs.sweep]
+"fix.y" = [{ys}]
+"""
+
+
+def write(tmp_path, text, name="jobs.toml"):
+    f = tmp_path / name
+    f.write_text(text)
+    return f
+
+
+@pytest.mark.parametrize("body,needle", [
+    ('command = "fly"\nmodel = "nc_hopper"', "job 1 (fly nc_hopper): field command"),
+    ('command = "solve"\nmodel = "nc_hoper"\ngait = "HP"', "field model: unknown model"),
+    ('command = "solve"\nmodel = "nc_hopper"\ngait = "G9"', "field gait: unknown gait 'G9'"),
+    ('command = "solve"\nmodel = "nc_hopper"\ngait = "HP"\nset = { k_q = 1 }',
+     "field set.k_q: unknown name"),
+    ('command = "solve"\nmodel = "nc_hopper"\ngait = "HP"\nfix = { y = "high" }',
+     "field fix.y: must be a number"),
+    ('command = "solve"\nmodel = "nc_hopper"\ngait = "HP"\nset = { k_l = -2 }',
+     "field set.k_l: parameter k_l=-2.0 is below"),
+    ('command = "continue"\nmodel = "nc_hopper"\ngait = "HP"\nfrom = { y = 1 }',
+     "field to: must name exactly one"),
+    ('command = "solve"\nmodel = "nc_hopper"\ngait = "HP"\nmax_points = 3',
+     "field max_points: unknown for command solve"),
+])
+def test_bad_job_files_name_job_and_field(tmp_path, body, needle, capsys):
+    f = write(tmp_path, "[[jobs]]\n" + body + "\n")
+    with pytest.raises(JobFileError, match=needle.replace("(", r"\(").replace(")", r"\)")):
+        load_jobs(f)
+    assert main(["batch", str(f), "--out", str(tmp_path / "out")]) == 2
+    assert needle in capsys.readouterr().err
+    assert not (tmp_path / "out").exists()            # nothing started
+
+
+def test_sweep_expands_cartesian_product(tmp_path):
+    f = write(tmp_path, SOLVES.format(ys="1.2, 1.5") + '"set.b_l" = [0.5, 1.0, 2.0]\n')
+    jobs = load_jobs(f)
+    assert len(jobs) == 6 and len({j.key for j in jobs}) == 6
+    assert {(j.spec["fix"]["y"], j.spec["set"]["b_l"]) for j in jobs} == \
+        {(y, b) for y in (1.2, 1.5) for b in (0.5, 1.0, 2.0)}
+
+
+def test_failures_recorded_rest_goes_on_and_timeout(tmp_path, capsys):
+    f = write(tmp_path, SOLVES.format(ys="1.5, 30.0") + """
+[[jobs]]
+command = "continue"
+model = "nc_hopper"
+gait = "HP"
+from = { y = 1.1 }
+to = { y = 8 }
+timeout = 0.05
+""")
+    code = main(["batch", str(f), "--out", str(tmp_path / "o"), "--workers", "2", "--json"])
+    assert code == 1
+    s = json.loads(capsys.readouterr().out)
+    st = {r["index"]: r["status"] for r in s["jobs"]}
+    assert st == {1: "done", 2: "failed", 3: "timeout"}
+    assert "physically invalid" in s["jobs"][1]["error"]
+    orbit = json.loads((tmp_path / "o" / "jobs" / s["jobs"][0]["result"]).read_text())["orbit"]
+    assert orbit["apex"]["y"] == 1.5 and orbit["resimulation_residual"] < 1e-8
+
+
+def test_sigkill_then_resume_runs_every_job_exactly_once(tmp_path):
+    ys = [round(1.2 + 0.05 * k, 2) for k in range(30)]
+    f = write(tmp_path, SOLVES.format(ys=", ".join(map(str, ys))))
+    out = tmp_path / "o"
+    cmd = [sys.executable, "-m", "slipgen.cli", "batch", str(f), "--out", str(out),
+           "--workers", "1", "--json"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                            start_new_session=True)
+    deadline = time.time() + 240
+    while time.time() < deadline:
+        done = list((out / "jobs").glob("*.json")) if (out / "jobs").exists() else []
+        if len(done) >= 3:
+            break
+        time.sleep(0.05)
+    os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait()
+    first = {p.name: p.stat().st_mtime_ns for p in (out / "jobs").glob("*.json")}
+    assert 3 <= len(first) < 30
+    for p in (out / "jobs").glob("*.json"):
+        json.loads(p.read_text())                    # every file written is whole
+    r = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    s = json.loads(r.stdout)
+    assert s["counts"]["done"] == 30 and s["counts"]["skipped"] == len(first)
+    files = sorted(p.name for p in (out / "jobs").iterdir())
+    assert len(files) == 30                          # one result per job, no second copies
+    assert {p: (out / "jobs" / p).stat().st_mtime_ns for p in first} == first
+    ys_done = sorted(json.loads((out / "jobs" / p).read_text())["orbit"]["apex"]["y"]
+                     for p in files)
+    assert ys_done == ys
+    assert not [p for p in out.rglob("*") if p.name.startswith(".") and p.suffix != ".lock"]
+
+
+def test_dask_local_cluster_matches_local_run(tmp_path):
+    distributed = pytest.importorskip("distributed")
+    f = write(tmp_path, SOLVES.format(ys="1.3, 1.6, 1.9"))
+    jobs = load_jobs(f)
+    local = run_batch(jobs, tmp_path / "local", workers=1, progress=False)
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                                  dashboard_address=None) as cluster:
+        remote = run_batch(jobs, tmp_path / "dask", scheduler=cluster.scheduler_address,
+                           progress=False)
+    assert remote["counts"]["done"] == 3
+
+    def thrusts(root, summary):
+        return [json.loads((root / "jobs" / r["result"]).read_text())["orbit"]["controls"]
+                ["l_thrust"] for r in summary["jobs"]]
+
+    a = thrusts(tmp_path / "local", local)
+    b = thrusts(tmp_path / "dask", remote)
+    assert a == pytest.approx(b, abs=1e-12)
+
+
+def test_unreachable_scheduler_is_a_clear_error(tmp_path, capsys):
+    f = write(tmp_path, SOLVES.format(ys="1.3"))
+    assert main(["batch", str(f), "--out", str(tmp_path / "o"), "--scheduler",
+                 "tcp://127.0.0.1:9"]) == 2
+    assert "cannot reach the dask scheduler" in capsys.readouterr().err
