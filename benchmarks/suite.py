@@ -71,8 +71,8 @@ def _jac_eval_time(cm, n=2000):
     L = len(m.legs)
     X = ca.MX.sym("x", m.nx)
     P = ca.MX.sym("p", len(m.params))
-    J = ca.Function("J", [X, P], [ca.jacobian(cm.functions["dynamics"](X, P, [1.0] * L,
-                                                                        [0.0] * L), X)])
+    J = ca.Function("J", [X, P], [ca.jacobian(cm.mode("dynamics", [1.0] * L)(X, P, [0.0] * L),
+                                              X)])
     Jm = J.map(n)
     rng = np.random.default_rng(0)
     x = np.tile(apex_state(m, {"y": 0.9}, cm.params())[:, None], (1, n))
@@ -95,16 +95,16 @@ def rhs_section(quick: bool):
         X = np.tile(x0[:, None], (1, n)) + 1e-3 * np.random.default_rng(1).standard_normal(
             (m.nx, n))
         c, s = [1.0] * L, [0.0] * L
-        fC = cm.functions["dynamics"].map(n)
-        fS = cm.symbolic.functions["dynamics"].map(n)
-        fC(X, p, c, s)
-        fS(X, p, c, s)
-        tC = best(lambda: fC(X, p, c, s), 3) / n
-        tS = best(lambda: fS(X, p, c, s), 3) / n
+        fC = cm.mode("dynamics", c).map(n)
+        fS = cm.symbolic.mode("dynamics", c).map(n)
+        fC(X, p, s)
+        fS(X, p, s)
+        tC = best(lambda: fC(X, p, s), 3) / n
+        tS = best(lambda: fS(X, p, s), 3) / n
         ref = ReferenceModel(m)
         k = 200
         tN = best(lambda: [ref.dynamics(X[:, i], p, c, s) for i in range(k)], 3) / k
-        tP = best(lambda: cm.functions["dynamics"](x0, p, c, s), 3, 200)
+        tP = best(lambda: cm.mode("dynamics", c)(x0, p, s), 3, 200)
         rows.append([name, f"{tC * 1e6:.2f}", f"{tS * 1e6:.2f}", f"{tN * 1e6:.1f}",
                      f"{tP * 1e6:.1f}", f"{tN / tC:.0f}x", f"{tS / tC:.1f}x"])
     return ("Right-hand side (stance dynamics incl. contact KKT solve), per evaluation",

@@ -300,7 +300,8 @@ def _fmt_mu(mu, label):
 @cli.command("floquet")
 @click.argument("orbit_file", type=click.Path())
 @click.option("--method", type=click.Choice(["exact", "fd"]), default="exact", show_default=True)
-@click.option("--step", default=1e-6, show_default=True, type=float, help="finite-difference step")
+@click.option("--step", default=1e-5, show_default=True, type=float,
+              help="finite-difference step (the error V-curve has its minimum near 1e-5)")
 @json_opt
 @models_opt
 def floquet_cmd(orbit_file, method, step, as_json, models_dir):

@@ -1,12 +1,14 @@
 """sympy -> CasADi SX -> C -> shared library loaded with casadi.external, cached by content hash.
 
 Every function takes the state x = (q, qd), the parameter vector p (parameters then controls, in
-declaration order) and, where the mode matters, 0/1 flags per leg: c (foot pinned) and s (thrust
-on). One compiled function therefore serves every mode a gait can be in.
+declaration order) and, where it matters, 0/1 thrust flags per leg s. The contact set is part of
+the function: one function per set of pinned feet ("mode" bits, one per leg: dynamics_10 has
+leg 1 pinned and leg 2 free), so that CasADi sees the KKT system's structure (a flight mode
+needs only M's solve).
 
-    dynamics(x, p, c, s)      -> xdot = (qd, qdd)
-    contact_force(x, p, c, s) -> lambda (2 per leg, zero for legs not in contact)
-    impact(x, p, c)           -> x+ after touchdown into contact set c (impulse map 3.11)
+    dynamics_<mode>(x, p, s)      -> xdot = (qd, qdd)
+    contact_force_<mode>(x, p, s) -> lambda (2 per leg, zero for legs not in contact)
+    impact_<mode>(x, p)           -> x+ after touchdown into that contact set (impulse map 3.11)
     liftoff(x, p, m)          -> x+ after legs in mask m lift off (massless legs: held length)
     legs(x, p)                -> per leg: foot x, foot y, foot dx, foot dy, length, rate, angle
     energy(x, p, s)           -> (kinetic, gravitational, elastic)
@@ -41,7 +43,20 @@ from .errors import CodegenError
 from .mechanics import Mechanics
 from .model import Model
 
-FUNCTIONS = ("dynamics", "contact_force", "impact", "liftoff", "legs", "energy", "damping_power")
+MODE_FUNCTIONS = ("dynamics", "contact_force", "impact")
+COMMON_FUNCTIONS = ("liftoff", "legs", "energy", "damping_power")
+
+
+def mode_bits(c) -> str:
+    """'10' for contact flags (1, 0): the suffix of a mode function's name."""
+    return "".join("1" if float(v) > 0.5 else "0" for v in c)
+
+
+def function_names(n_legs: int) -> list[str]:
+    import itertools
+
+    modes = ["".join(b) for b in itertools.product("01", repeat=n_legs)]
+    return [f"{f}_{m}" for f in MODE_FUNCTIONS for m in modes] + list(COMMON_FUNCTIONS)
 LEG_FIELDS = ("foot_x", "foot_y", "foot_dx", "foot_dy", "length", "length_rate", "angle")
 
 DEFAULT_OPTIONS = {"cflags": ["-O1", "-fPIC", "-shared"], "compiler": "gcc"}
@@ -221,12 +236,12 @@ class SymbolicFunctions:
                 rows.append((idx, i, rhs_new))
         return A, rows
 
-    @cached_property
-    def functions(self) -> dict[str, ca.Function]:
+    def _mode_functions(self, c: list[float]) -> dict[str, ca.Function]:
         P, mdl = self.parts, self.model
         n, L = mdl.nq, len(mdl.legs)
-        x, p, c, s, m = self.x, self.p, self.c, self.s, self.m
+        x, p, s = self.x, self.p, self.s
         qd = x[n:]
+        bits = mode_bits(c)
         A, rows = self._kkt(c, velocity_rows=False)
         rhs = ca.vertcat(-(P["b"] + P["dUe"] + P["d"]),
                          ca.vertcat(*[-c[i] * P["Jdqd"][i] for i in range(L)]))
@@ -234,17 +249,29 @@ class SymbolicFunctions:
             rhs[idx] = c[i] * rhs[idx] + (1 - c[i]) * r
         z = ca.solve(A, rhs)
         qdd, lam = z[:n], z[n:]
-        F = {}
-        F["dynamics"] = ca.Function("dynamics", [x, p, c, s], [ca.vertcat(qd, qdd)],
-                                    ["x", "p", "c", "s"], ["xdot"])
-        F["contact_force"] = ca.Function("contact_force", [x, p, c, s], [lam],
-                                         ["x", "p", "c", "s"], ["lam"])
-        Av, vrows = self._kkt(c, velocity_rows=True)
+        F = {f"dynamics_{bits}": ca.Function(f"dynamics_{bits}", [x, p, s],
+                                             [ca.vertcat(qd, qdd)], ["x", "p", "s"], ["xdot"]),
+             f"contact_force_{bits}": ca.Function(f"contact_force_{bits}", [x, p, s], [lam],
+                                                  ["x", "p", "s"], ["lam"])}
+        Av, _ = self._kkt(c, velocity_rows=True)
         Mv = Av[:n, :n]
         rhs_v = ca.vertcat(ca.mtimes(Mv, qd), ca.SX(2 * L, 1))
         qd_plus = ca.solve(Av, rhs_v)[:n]
-        F["impact"] = ca.Function("impact", [x, p, c], [ca.vertcat(x[:n], qd_plus)],
-                                  ["x", "p", "c"], ["xplus"])
+        F[f"impact_{bits}"] = ca.Function(f"impact_{bits}", [x, p],
+                                          [ca.vertcat(x[:n], qd_plus)], ["x", "p"], ["xplus"])
+        return F
+
+    @cached_property
+    def functions(self) -> dict[str, ca.Function]:
+        import itertools
+
+        P, mdl = self.parts, self.model
+        n, L = mdl.nq, len(mdl.legs)
+        x, p, s, m = self.x, self.p, self.s, self.m
+        qd = x[n:]
+        F = {}
+        for c in itertools.product((0.0, 1.0), repeat=L):
+            F.update(self._mode_functions(list(c)))
         xp = ca.SX(x)
         for i, states in enumerate(P["liftoff"]):
             for k, v in states.items():
@@ -265,6 +292,9 @@ class SymbolicFunctions:
         F["damping_power"] = ca.Function("damping_power", [x, p],
                                          [ca.dot(P["d"], qd)], ["x", "p"], ["power"])
         return F
+
+    def mode(self, name: str, c) -> ca.Function:
+        return self.functions[f"{name}_{mode_bits(c)}"]
 
 
 # -- cache and compilation --------------------------------------------------------------------
@@ -337,7 +367,8 @@ class CompiledModel:
             return False
 
     def _load(self) -> dict[str, ca.Function]:
-        return {name: ca.external(name, str(self.library)) for name in FUNCTIONS}
+        return {name: ca.external(name, str(self.library))
+                for name in function_names(len(self.model.legs))}
 
     def _load_or_build(self) -> dict[str, ca.Function]:
         t0 = time.perf_counter()
@@ -368,7 +399,7 @@ class CompiledModel:
             os.chdir(tmp)
             try:
                 # one translation unit per function (+ its Jacobian), compiled in parallel
-                for name in FUNCTIONS:
+                for name in function_names(len(self.model.legs)):
                     cg = ca.CodeGenerator(f"{name}.c", {"with_header": False})
                     cg.add(funcs[name])
                     cg.add(funcs[name].jacobian())
@@ -427,6 +458,10 @@ class CompiledModel:
     def call(self, name: str, *args) -> np.ndarray:
         out = self.functions[name](*args)
         return np.array(out, dtype=float).ravel()
+
+    def mode(self, name: str, c) -> ca.Function:
+        """The compiled `name` function of the contact set c (flags per leg)."""
+        return self.functions[f"{name}_{mode_bits(c)}"]
 
 
 _COMPILED: dict[tuple[str, str], CompiledModel] = {}

@@ -8,8 +8,8 @@ than equations; its solutions form a curve. From a point w_k with unit tangent t
     corrector   Newton on  [R(w); t_k . (w - w~)] = 0,  Jacobian [J(w); t_k^T]
 
 ds grows by 1.5 after an easy corrector (<= 3 iterations) and halves after a failure. Test
-functions along the branch (a sign change brackets a special point, located by bisection in
-arclength until the continuation parameter is known to 1e-6):
+functions along the branch (a sign change brackets a special point, located by a bracketing
+secant (Illinois) in arclength until the continuation parameter is known to 1e-6):
 
     fold            d(lambda)/ds                 (the tangent's parameter component)
     branch point    det [J; t^T]                 (J loses rank: another family crosses)
@@ -123,6 +123,7 @@ class Continuation:
         self.n_newton = 0
         self.n_points = 0
         self.on_point = None
+        self._last = None
 
     # -- functions of a problem ----------------------------------------------------------------
     def _fun(self, prob: ShootingProblem):
@@ -138,9 +139,16 @@ class Continuation:
         return self._funcs[key]
 
     def residual(self, prob, w):
+        """R and J at w; the last evaluation is reused (corrector, tangent and test functions
+        all need it at the same point)."""
+        key = (prob.disc.key(), w.tobytes())
+        if self._last is not None and self._last[0] == key:
+            return self._last[1]
         F, _ = self._fun(prob)
         R, J = F(w, self.p, [self.fixes[k] for k in self.fixes])
-        return np.array(R, float).ravel(), np.array(J, float)
+        out = (np.array(R, float).ravel(), np.array(J, float))
+        self._last = (key, out)
+        return out
 
     def lam(self, prob, w) -> tuple[float, np.ndarray]:
         _, L = self._fun(prob)
@@ -164,7 +172,7 @@ class Continuation:
     # -- corrector ------------------------------------------------------------------------------
     def correct(self, prob, w_pred, t):
         def fun(w):
-            R, J = self.residual(prob, w)
+            R, J = self.residual(prob, np.asarray(w, float))
             return np.r_[R, t @ (w - w_pred)], np.vstack([J, t])
 
         res = newton(fun, w_pred, tol=self.opt.tol, max_iter=self.opt.max_corrector,
@@ -187,14 +195,14 @@ class Continuation:
         lam, g = self.lam(prob, w)
         _, J = self.residual(prob, w)
         tests = {"fold": float(g @ t)}
-        sign, _ = np.linalg.slogdet(np.vstack([J, t]))
-        tests["branch_point"] = float(sign)
+        sign, logdet = np.linalg.slogdet(np.vstack([J, t]))
+        tests["branch_point"] = float(sign * np.exp(min(logdet, 700.0)))
         orbit = self.solver.make_orbit(prob, w, self.p, list(self.fixes),
                                        [self.fixes[k] for k in self.fixes],
                                        {"converged": True})
         if self.opt.floquet:
             try:
-                M = monodromy_exact(self.solver, orbit)
+                M = self._monodromy(prob, w, J, orbit)
             except np.linalg.LinAlgError:
                 tests["singular"] = 1.0
                 return Point(w.copy(), t.copy(), lam, orbit, tests, prob)
@@ -207,6 +215,21 @@ class Continuation:
             tests["mu_plus_one"] = float(np.real(np.prod([m - 1 for m in nt]))) if nt else 1.0
             tests["mu_minus_one"] = float(np.real(np.prod([m + 1 for m in nt]))) if nt else 1.0
         return Point(w.copy(), t.copy(), lam, orbit, tests, prob)
+
+    def _monodromy(self, prob, w, J, orbit):
+        """dP/dz from the residual Jacobian already at hand: its internal rows are G and, when
+        every free section state has a periodicity row, those rows are Z - z (so Z_w = J_per +
+        [I 0]). Otherwise (conservative models drop one row) from the stride-map function."""
+        n_int = prob.nx * (prob.S - 1) + prob.P
+        if prob.periodic_rows != prob.free_section:
+            return monodromy_exact(self.solver, orbit)
+        JG = J[:n_int]
+        JZ = J[n_int:n_int + len(prob.free_section)].copy()
+        iz = np.arange(prob.i_z.start, prob.i_z.stop)
+        JZ[:, iz] += np.eye(iz.size)
+        iv = np.r_[np.arange(prob.i_T.start, prob.i_T.stop),
+                   np.arange(prob.i_nodes.start, prob.i_nodes.stop)].astype(int)
+        return JZ[:, iz] - JZ[:, iv] @ np.linalg.solve(JG[:, iv], JG[:, iz])
 
     # -- the main loop ----------------------------------------------------------------------------
     def run(self, start: Orbit, lam_from: float, lam_to: float,
@@ -319,26 +342,36 @@ class Continuation:
                             "discretisation": o.discretisation, "orbit": _point_dict(o)})
 
     def _locate(self, a: Point, b: Point, key: str) -> Point:
-        """Bisection in arclength between a and b on the sign of test function `key`."""
-
+        """Bracketing secant (Illinois) in arclength on test function `key` between a and b,
+        until the continuation parameter is known to locate_tol (folds: the arclength)."""
         prob = a.prob
         s_lo, s_hi = 0.0, float(np.linalg.norm(b.w - a.w))
         lo_pt, hi_pt = a, b
-        ga = np.sign(a.tests[key])
-        for _ in range(60):
+        f_lo, f_hi = a.tests[key], b.tests[key]
+        side = 0
+        for _ in range(40):
             if abs(hi_pt.lam - lo_pt.lam) < self.opt.locate_tol and \
                     (key != "fold" or s_hi - s_lo < 1e-8):
                 break
-            s = 0.5 * (s_lo + s_hi)
+            s = s_hi - f_hi * (s_hi - s_lo) / (f_hi - f_lo) if f_hi != f_lo else 0.5 * (
+                s_lo + s_hi)
+            if not (s_lo < s < s_hi):
+                s = 0.5 * (s_lo + s_hi)
             res = self.correct(prob, a.w + s * a.t, a.t)
             if not res.converged:
                 break
-            t = self.tangent(prob, res.w, a.t)
-            mid = self.make_point(prob, res.w, t)
-            if np.sign(mid.tests[key]) == ga:
-                s_lo, lo_pt = s, mid
+            mid = self.make_point(prob, res.w, self.tangent(prob, res.w, a.t))
+            fm = mid.tests[key]
+            if np.sign(fm) == np.sign(f_lo):
+                s_lo, lo_pt, f_lo = s, mid, fm
+                if side == -1:
+                    f_hi /= 2
+                side = -1
             else:
-                s_hi, hi_pt = s, mid
+                s_hi, hi_pt, f_hi = s, mid, fm
+                if side == 1:
+                    f_lo /= 2
+                side = 1
         return hi_pt if abs(hi_pt.tests.get(key, 1)) < abs(lo_pt.tests.get(key, 1)) else lo_pt
 
     # -- branch switching ---------------------------------------------------------------------

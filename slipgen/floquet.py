@@ -61,7 +61,7 @@ def energy_gradient(solver: OrbitSolver, orbit: Orbit) -> np.ndarray | None:
     return prob.energy_gradient(np.array(orbit.unknowns, float), orbit.param_vector(solver.model))
 
 
-def monodromy_fd(solver: OrbitSolver, orbit: Orbit, step: float = 1e-6,
+def monodromy_fd(solver: OrbitSolver, orbit: Orbit, step: float = 1e-5,
                  tol: float = 1e-12) -> np.ndarray:
     prob = solver.problem_of(orbit)
     p = orbit.param_vector(solver.model)
@@ -113,7 +113,7 @@ def classify(model, prob, Mono: np.ndarray, energy_gradient: np.ndarray | None =
 
 
 def floquet(solver: OrbitSolver, orbit: Orbit, method: str = "exact",
-            step: float = 1e-6) -> FloquetResult:
+            step: float = 1e-5) -> FloquetResult:
     import time
 
     t0 = time.perf_counter()

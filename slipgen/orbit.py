@@ -137,21 +137,23 @@ class OrbitSolver:
 
     def _phase_rates(self, stride, p) -> np.ndarray:
         """Spectral radius of the dynamics Jacobian at the start and end of every phase."""
-        if self._jac is None:
-            import casadi as ca
+        import casadi as ca
 
-            X = ca.MX.sym("x", self.model.nx)
-            P = ca.MX.sym("p", len(self.model.params))
-            C = ca.MX.sym("c", len(self.model.legs))
-            S = ca.MX.sym("s", len(self.model.legs))
-            f = self.cm.functions["dynamics"](X, P, C, S)
-            self._jac = ca.Function("dfdx", [X, P, C, S], [ca.jacobian(f, X)])
+        if self._jac is None:
+            self._jac = {}
         starts = [stride.start] + [e.state_after for e in stride.events[:-1]]
         ends = [e.state for e in stride.events]
         rates = []
         for ph, a, b in zip(self.pattern.phases, starts, ends):
             c, s = ph.flags(self.model.leg_names)
-            r = max(float(np.max(np.abs(np.linalg.eigvals(np.array(self._jac(x, p, c, s))))))
+            key = tuple(c)
+            if key not in self._jac:
+                X = ca.MX.sym("x", self.model.nx)
+                P = ca.MX.sym("p", len(self.model.params))
+                S = ca.MX.sym("s", len(self.model.legs))
+                f = self.cm.mode("dynamics", c)(X, P, S)
+                self._jac[key] = ca.Function("dfdx", [X, P, S], [ca.jacobian(f, X)])
+            r = max(float(np.max(np.abs(np.linalg.eigvals(np.array(self._jac[key](x, p, s))))))
                     for x in (a, b))
             rates.append(r)
         return np.array(rates)

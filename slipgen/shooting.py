@@ -201,14 +201,14 @@ class ShootingProblem:
         x = ca.MX.sym("x", self.nx)
         ph = ca.MX.sym("ph", self.np + 1)
         p, h = ph[:self.np], ph[self.np]
-        f = self.cm.functions["dynamics"]
+        f = self.cm.mode("dynamics", c)
         ks = []
         for i in range(len(B)):
             xi = x
             for j, a in enumerate(A[i]):
                 if a != 0:
                     xi = xi + h * a * ks[j]
-            ks.append(f(xi, p, c, s))
+            ks.append(f(xi, p, s))
         xn = x + h * sum(b * k for b, k in zip(B, ks) if b != 0)
         return ca.Function("rkstep", [x, ph], [xn])
 
@@ -238,7 +238,7 @@ class ShootingProblem:
                 out.append(("leg length " + leg, ca.mmin(legs[NF * i + 4, :]) /
                             self.scales["length"] - FULLY_COMPRESSED))
                 if inner.shape[1]:
-                    lam = self.cm.functions["contact_force"].map(inner.shape[1])(inner, p, c, s)
+                    lam = self.cm.mode("contact_force", c).map(inner.shape[1])(inner, p, s)
                     out.append(("contact force " + leg,
                                 ca.mmin(lam[2 * i + 1, :]) / self.scales["force"]))
             elif len(self.legs) == 1 and inner.shape[1]:
@@ -302,7 +302,7 @@ class ShootingProblem:
     def _reset_expr(self, event, phase_after, x, p):
         if event.kind == "touchdown":
             c, _ = phase_after.flags(self.legs)
-            return self.cm.functions["impact"](x, p, c)
+            return self.cm.mode("impact", c)(x, p)
         if event.kind == "liftoff":
             mask = [1.0 if n in event.legs else 0.0 for n in self.legs]
             return self.cm.functions["liftoff"](x, p, mask)

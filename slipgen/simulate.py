@@ -85,7 +85,7 @@ class Simulator:
         if key not in self._integrators:
             X = ca.MX.sym("x", self.nx + 1)
             P = ca.MX.sym("p", self.np + 1)
-            f = self.cm.functions["dynamics"](X[:self.nx], P[:self.np], c, s)
+            f = self.cm.mode("dynamics", c)(X[:self.nx], P[:self.np], s)
             pd = self.cm.functions["damping_power"](X[:self.nx], P[:self.np])
             dae = {"x": X, "p": P, "ode": P[self.np] * ca.vertcat(f, pd)}
             tf = list(np.linspace(0, 1, self.K + 1)[1:]) if grid else 1.0
@@ -105,7 +105,7 @@ class Simulator:
         if event.kind == "thrust":
             return -legs[NF * i + 5]
         c, s = phase.flags(self.legs)
-        return self.cm.functions["contact_force"](x, p, c, s)[2 * i + 1]
+        return self.cm.mode("contact_force", c)(x, p, s)[2 * i + 1]
 
     def _guard(self, phase: Phase):
         key = (phase.contact, phase.thrust, phase.end)
@@ -114,7 +114,7 @@ class Simulator:
             p = ca.MX.sym("p", self.np)
             g = self.guard_expr(phase.end, phase, x, p)
             c, s = phase.flags(self.legs)
-            f = self.cm.functions["dynamics"](x, p, c, s)
+            f = self.cm.mode("dynamics", c)(x, p, s)
             gd = ca.jtimes(g, x, f)
             legs = self.cm.functions["legs"](x, p)
             lengths = ca.vertcat(*[legs[NF * k + 4] for k in range(len(self.legs))])
@@ -148,7 +148,7 @@ class Simulator:
     def reset(self, event: Event, phase_after: Phase, x: np.ndarray, p: np.ndarray) -> np.ndarray:
         if event.kind == "touchdown":
             c, _ = phase_after.flags(self.legs)
-            return self.cm.call("impact", x, p, c)
+            return np.array(self.cm.mode("impact", c)(x, p), float).ravel()
         if event.kind == "liftoff":
             mask = [1.0 if n in event.legs else 0.0 for n in self.legs]
             return self.cm.call("liftoff", x, p, mask)
@@ -190,7 +190,7 @@ class Simulator:
             if g0 <= 0 and not (k > 0 and g0 > -1e-9 * (1.0 + float(np.max(np.abs(x))))):
                 raise SimulationError(self._invalid_start(phase, x, g0))
             chunk_fn, _ = self._fused(phase)
-            # horizon: 1.2x this phase's last duration (events then fall on the first chunk)
+            # horizon: 1.2x this phase's first duration (events then fall on the first chunk)
             chunk = self._last_duration.get(k, 0.5 * ts) * 1.2
             t_phase = 0.0
             while True:
@@ -225,7 +225,9 @@ class Simulator:
                 g0 = float(gs[-1])
                 t_phase += chunk
                 chunk = min(2 * chunk, 4 * ts)
-            self._last_duration[k] = t_phase
+            # the first stride sets each phase's horizon for good: later strides (finite
+            # differences) then integrate on the same grids, keeping the stride map smooth
+            self._last_duration.setdefault(k, t_phase)
             t += t_phase
             x_ev, ed = xe[:self.nx], float(xe[self.nx])
             after = self._phase_after(k)

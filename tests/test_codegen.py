@@ -9,23 +9,21 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from slipgen.codegen import CompiledModel, FUNCTIONS, build_key
+from slipgen.codegen import CompiledModel, build_key
 from slipgen.model import load_model
 
 from conftest import MODEL_NAMES, random_state
 
 
-def _inputs(cm, rng, name):
+def _inputs(cm, rng, f):
+    """Random inputs for a function by its input names: x, p, s (thrust) or m (liftoff mask)."""
     m = cm.model
     p = cm.params()
-    x = random_state(m, rng, p)
     L = len(m.legs)
-    flags = rng.integers(0, 2, L).astype(float)
-    extra = {"dynamics": [flags, rng.integers(0, 2, L).astype(float)],
-             "contact_force": [flags, rng.integers(0, 2, L).astype(float)],
-             "impact": [flags], "liftoff": [flags], "legs": [],
-             "energy": [rng.integers(0, 2, L).astype(float)], "damping_power": []}[name]
-    return [x, p, *extra]
+    by_name = {"x": random_state(m, rng, p), "p": p,
+               "s": rng.integers(0, 2, L).astype(float),
+               "m": rng.integers(0, 2, L).astype(float)}
+    return [by_name[f.name_in(i)] for i in range(f.n_in())]
 
 
 @pytest.mark.parametrize("name", MODEL_NAMES)
@@ -33,9 +31,10 @@ def test_compiled_equals_symbolic(name, compiled):
     cm = compiled(name)
     sym = cm.symbolic.functions
     rng = np.random.default_rng(7)
-    for fname in FUNCTIONS:
+    assert set(sym) == set(cm.functions)
+    for fname in cm.functions:
         for _ in range(5):
-            args = _inputs(cm, rng, fname)
+            args = _inputs(cm, rng, cm.functions[fname])
             a = np.array(cm.functions[fname](*args), float)
             b = np.array(sym[fname](*args), float)
             assert np.allclose(a, b, rtol=1e-12, atol=1e-12), fname
@@ -45,9 +44,12 @@ def test_compiled_equals_symbolic(name, compiled):
 def test_compiled_jacobian_matches_finite_differences(name, compiled):
     cm = compiled(name)
     rng = np.random.default_rng(11)
-    for fname in ("dynamics", "contact_force", "impact", "legs", "energy"):
+    L = len(cm.model.legs)
+    mode = "1" + "0" * (L - 1)
+    for fname in (f"dynamics_{mode}", f"contact_force_{mode}", f"impact_{mode}",
+                  f"dynamics_{'0' * L}", "legs", "energy"):
         f = cm.functions[fname]
-        args = _inputs(cm, rng, fname)
+        args = _inputs(cm, rng, f)
         X = ca.MX.sym("x", cm.model.nx)
         Jf = ca.Function("J", [X], [ca.jacobian(f(X, *args[1:]), X)])
         J = np.array(Jf(args[0]), float)
@@ -75,8 +77,9 @@ def test_pinned_feet_do_not_accelerate(name, compiled):
     for _ in range(5):
         c = np.ones(L)
         x = random_state(m, rng, p)
-        x = cm.call("impact", x, p, c)           # consistent: pinned feet at rest
-        xd = cm.call("dynamics", x, p, c, rng.integers(0, 2, L).astype(float))
+        x = np.array(cm.mode("impact", c)(x, p), float).ravel()  # consistent: feet at rest
+        xd = np.array(cm.mode("dynamics", c)(x, p, rng.integers(0, 2, L).astype(float)),
+                      float).ravel()
         # foot acceleration = d/dt (foot velocity) along the flow
         jac = np.array(ca.Function("J", [X], [ca.jacobian(legvel(X), X)])(x), float)
         acc = jac @ xd
@@ -95,7 +98,7 @@ def test_impact_map_removes_foot_velocity_and_never_adds_energy(name, compiled):
         x = random_state(m, rng, p)
         c = np.zeros(L)
         c[rng.integers(0, L)] = 1
-        xp = cm.call("impact", x, p, c)
+        xp = np.array(cm.mode("impact", c)(x, p), float).ravel()
         legs = cm.call("legs", xp, p)
         for i in range(L):
             if c[i]:

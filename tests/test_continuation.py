@@ -104,3 +104,17 @@ def test_continuation_in_a_model_parameter(compiled):
     assert np.all(np.diff(b) < 0) and np.all(np.diff(lt) < 0)
     assert all(o.apex["y"] == pytest.approx(1.5, abs=1e-9) for o in br.points)
     assert "parameter bound b_l = 0.5" in br.stop_reason
+
+
+def test_monodromy_from_residual_jacobian_equals_stride_map(compiled):
+    from slipgen.floquet import monodromy_exact
+
+    cm = compiled("nc_hopper")
+    solver = orbit_solver(cm, "HP")
+    o = solve_gait(cm, "HP", {"y": 1.7})
+    c = Continuation(solver, "y", {}, o.param_vector(cm.model))
+    prob = solver.problem_of(o)
+    w = np.array(o.unknowns)
+    _, J = c.residual(prob, w)
+    assert np.allclose(c._monodromy(prob, w, J, o), monodromy_exact(solver, o),
+                       rtol=1e-10, atol=1e-12)

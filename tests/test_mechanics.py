@@ -60,7 +60,7 @@ def test_nc_hopper_contact_force_formula_3_10_matches_kkt(compiled):
         x = np.array([0, 1.0, *rng.uniform(-0.4, 0.4, 1), rng.uniform(0.8, 1.0),
                       *rng.uniform(-1, 1, 4)])
         ref = np.ravel(f(x[:4], x[4:], p, [1.0]))
-        got = cm.call("contact_force", x, p, [1.0], [1.0])
+        got = np.array(cm.mode("contact_force", [1.0])(x, p, [1.0]), float).ravel()
         assert np.allclose(got, ref, rtol=1e-11, atol=1e-12)
 
 
