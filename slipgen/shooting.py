@@ -32,28 +32,13 @@ from functools import cached_property
 import casadi as ca
 import numpy as np
 
+from . import rk
 from .codegen import CompiledModel
 from .errors import ModelError, SolveError
 from .hybrid import HybridPattern
 from .simulate import Simulator
 
 FULLY_COMPRESSED = 0.01   # a stance leg shorter than this fraction of l_0 is fully compressed
-
-# Butcher tableaux (a, b, c) of explicit Runge-Kutta methods
-TABLEAUX = {
-    "rk4": ([[], [0.5], [0.0, 0.5], [0.0, 0.0, 1.0]], [1 / 6, 1 / 3, 1 / 3, 1 / 6],
-            [0.0, 0.5, 0.5, 1.0]),
-}
-
-
-def _dop853():
-    """Dormand-Prince 8th-order tableau (12 stages), taken from scipy's DOP853 coefficients."""
-    from scipy.integrate._ivp import dop853_coefficients as dc
-
-    s = dc.N_STAGES
-    A = [list(dc.A[i, :i]) for i in range(s)]
-    return A, list(dc.B), list(dc.C[:s])
-
 
 @dataclasses.dataclass
 class Discretisation:
@@ -191,25 +176,14 @@ class ShootingProblem:
 
     # -- integration ----------------------------------------------------------------------------
     def _step(self, c, s):
-        """One explicit RK step of h: x -> x + h sum b_i k_i, inputs (x, [p; h])."""
-        if self.disc.method == "rk4":
-            A, B, C = TABLEAUX["rk4"]
-        elif self.disc.method == "dop853":
-            A, B, C = _dop853()
-        else:
-            raise ModelError(f"unknown integration method {self.disc.method!r}")
+        """One explicit RK step of h, x -> x+, with inputs (x, [p; h]), on the compiled mode
+        dynamics. (Compiling whole 12-stage steps was measured: at -O1 it builds ~50 s per
+        model, at -O0 it runs slower than CasADi's virtual machine on these calls.)"""
         x = ca.MX.sym("x", self.nx)
         ph = ca.MX.sym("ph", self.np + 1)
         p, h = ph[:self.np], ph[self.np]
         f = self.cm.mode("dynamics", c)
-        ks = []
-        for i in range(len(B)):
-            xi = x
-            for j, a in enumerate(A[i]):
-                if a != 0:
-                    xi = xi + h * a * ks[j]
-            ks.append(f(xi, p, s))
-        xn = x + h * sum(b * k for b, k in zip(B, ks) if b != 0)
+        xn = rk.step(lambda xi: f(xi, p, s), x, h, self.disc.method)
         return ca.Function("rkstep", [x, ph], [xn])
 
     @cached_property

@@ -1,0 +1,39 @@
+"""Explicit Runge-Kutta steps: Butcher tableaux and one step as a CasADi expression.
+
+    x+ = x + h sum_i b_i k_i,   k_i = f(x + h sum_j a_ij k_j)
+
+rk4 is the classical scheme; dop853 the Dormand-Prince 8th-order scheme (12 stages), with
+coefficients taken from scipy's DOP853 implementation.
+"""
+from __future__ import annotations
+
+from functools import lru_cache
+
+
+@lru_cache(maxsize=None)
+def tableau(method: str):
+    if method == "rk4":
+        return ([[], [0.5], [0.0, 0.5], [0.0, 0.0, 1.0]], [1 / 6, 1 / 3, 1 / 3, 1 / 6])
+    if method == "dop853":
+        from scipy.integrate._ivp import dop853_coefficients as dc
+
+        s = dc.N_STAGES
+        return ([list(map(float, dc.A[i, :i])) for i in range(s)], list(map(float, dc.B)))
+    raise ValueError(f"unknown integration method {method!r} (rk4 or dop853)")
+
+
+def step(f, x, h, method: str):
+    """One step of x' = f(x) with step h; f maps a state expression to its derivative."""
+    A, B = tableau(method)
+    ks = []
+    for i in range(len(B)):
+        xi = x
+        for j, a in enumerate(A[i]):
+            if a != 0:
+                xi = xi + h * a * ks[j]
+        ks.append(f(xi))
+    out = x
+    for b, k in zip(B, ks):
+        if b != 0:
+            out = out + h * b * k
+    return out
