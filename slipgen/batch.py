@@ -335,7 +335,7 @@ def run_batch(jobs: list[Job], out: Path, workers: int | None = None,
             write_json(out / "summary.json", {
                 "schema": "slipgen.batch/1", "jobs": sorted(rows + pending,
                                                             key=lambda r: r["index"]),
-                "counts": _counts(records, len(jobs))})
+                "counts": _counts(records, len(jobs))}, durable=False)
 
         save()
         bar = None

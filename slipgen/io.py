@@ -42,8 +42,10 @@ def dumps(data) -> str:
     return json.dumps(_clean(json.loads(json.dumps(data, default=_default))), indent=1)
 
 
-def write_json(path: str | Path, data) -> Path:
-    """Write JSON atomically: readers see the old file or the whole new one, never a part."""
+def write_json(path: str | Path, data, durable: bool = True) -> Path:
+    """Write JSON atomically: readers see the old file or the whole new one, never a part.
+
+    durable=True also fsyncs before the rename (survives power loss, not only a crash)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     text = dumps(data)
@@ -51,8 +53,9 @@ def write_json(path: str | Path, data) -> Path:
     try:
         with os.fdopen(fd, "w") as f:
             f.write(text)
-            f.flush()
-            os.fsync(f.fileno())
+            if durable:
+                f.flush()
+                os.fsync(f.fileno())
         os.replace(tmp, path)
     except BaseException:
         try:
