@@ -20,7 +20,10 @@ demo: $(VENV)/.installed
 	$(BIN)/slipgen simulate nc_hopper --orbit $(OUT)/nc_hopper_HP.json --strides 2 \
 		--plot $(OUT)/nc_hopper_HP_stride.png --animate $(OUT)/nc_hopper_HP.gif
 	$(BIN)/slipgen solve slip --gait run --out $(OUT)/slip_run.json
-	@echo "figures and orbit files in $(OUT)/"
+	$(BIN)/slipgen continue nc_hopper --gait HP --from y=1.1 --to y=8.78 --switch \
+		--max-points 60 --quiet --out $(OUT)/nc_hopper_HP_branches.json \
+		--plot $(OUT)/nc_hopper_HP_branches.png
+	@echo "figures, orbit and branch files in $(OUT)/"
 
 test: $(VENV)/.installed
 	$(BIN)/python -m pytest -q
