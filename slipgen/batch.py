@@ -20,7 +20,8 @@ Job file:
 Everything is validated before anything runs; an error names the job and the field. Each
 expanded job has a content hash; its result goes to DIR/jobs/<index>-<name>-<hash>.json (an
 orbit file for solve, a branch file for continue, a summary for atlas/design, whose other files
-go to a directory beside it), written atomically. DIR/summary.json lists every job with its
+go to a directory beside it), written atomically; a solve's result is an orbit file (plus the
+job and its status), a continue's a branch file. DIR/summary.json lists every job with its
 status, time and error and is rewritten atomically after every job. Running the same command
 again skips the jobs whose result file exists, so a crashed or killed batch resumes; a lock
 file keeps two batches out of one directory. Workers load compiled models from the cache by
@@ -218,7 +219,7 @@ def run_job(spec: dict, result_path: str) -> dict:
     try:
         with limit(spec.get("timeout")):
             data = _execute(spec, Path(result_path))
-        write_json(result_path, {"job": spec, "status": "done", **data})
+        write_json(result_path, {**data, "job": spec, "status": "done"})
     except JobTimeout as e:
         rec.update(status="timeout", error=str(e), result=None)
     except SlipgenError as e:
@@ -245,7 +246,7 @@ def _execute(spec: dict, result_path: Path) -> dict:
         solver = orbit_solver(cm, spec["gait"])
         attach(orbit, floquet(solver, orbit, "exact"))
         orbit.resimulation_residual = solver.resimulate(orbit)
-        return {"orbit": orbit.to_dict()}
+        return orbit.to_dict()          # the result file is an orbit file (slipgen floquet F)
     if cmd == "continue":
         from .continuation import continue_gait
 
@@ -253,7 +254,10 @@ def _execute(spec: dict, result_path: Path) -> dict:
         opts = {k: spec[k] for k in ("max_points", "ds", "ds_max") if k in spec}
         brs = continue_gait(cm, spec["gait"], q, a, spec["to"][q], spec.get("fix") or {},
                             params, switch=spec.get("switch", False), **opts)
-        return {"branches": [b.to_dict() for b in brs]}
+        if len(brs) == 1:
+            return brs[0].to_dict()     # a branch file, as `slipgen continue --out`
+        return {"schema": "slipgen.branches/1", "model": m.name, "gait": spec["gait"],
+                "parameter": q, "branches": [b.to_dict() for b in brs]}
     out_dir = result_path.with_suffix("")
     tmp = out_dir.with_name(out_dir.name + ".partial")
     import shutil

@@ -79,8 +79,11 @@ timeout = 0.05
     st = {r["index"]: r["status"] for r in s["jobs"]}
     assert st == {1: "done", 2: "failed", 3: "timeout"}
     assert "physically invalid" in s["jobs"][1]["error"]
-    orbit = json.loads((tmp_path / "o" / "jobs" / s["jobs"][0]["result"]).read_text())["orbit"]
+    res_file = tmp_path / "o" / "jobs" / s["jobs"][0]["result"]
+    orbit = json.loads(res_file.read_text())
     assert orbit["apex"]["y"] == 1.5 and orbit["resimulation_residual"] < 1e-8
+    assert main(["floquet", str(res_file), "--json"]) == 0      # a plain orbit file
+    assert json.loads(capsys.readouterr().out)["method"] == "exact"
 
 
 def test_sigkill_then_resume_runs_every_job_exactly_once(tmp_path):
@@ -110,8 +113,7 @@ def test_sigkill_then_resume_runs_every_job_exactly_once(tmp_path):
     files = sorted(p.name for p in (out / "jobs").iterdir())
     assert len(files) == 30                          # one result per job, no second copies
     assert {p: (out / "jobs" / p).stat().st_mtime_ns for p in first} == first
-    ys_done = sorted(json.loads((out / "jobs" / p).read_text())["orbit"]["apex"]["y"]
-                     for p in files)
+    ys_done = sorted(json.loads((out / "jobs" / p).read_text())["apex"]["y"] for p in files)
     assert ys_done == ys
     assert not [p for p in out.rglob("*") if p.name.startswith(".") and p.suffix != ".lock"]
 
@@ -128,8 +130,8 @@ def test_dask_local_cluster_matches_local_run(tmp_path):
     assert remote["counts"]["done"] == 3
 
     def thrusts(root, summary):
-        return [json.loads((root / "jobs" / r["result"]).read_text())["orbit"]["controls"]
-                ["l_thrust"] for r in summary["jobs"]]
+        return [json.loads((root / "jobs" / r["result"]).read_text())["controls"]["l_thrust"]
+                for r in summary["jobs"]]
 
     a = thrusts(tmp_path / "local", local)
     b = thrusts(tmp_path / "dask", remote)
