@@ -7,7 +7,9 @@ than equations; its solutions form a curve. From a point w_k with unit tangent t
     predictor   w~ = w_k + ds t_k
     corrector   Newton on  [R(w); t_k . (w - w~)] = 0,  Jacobian [J(w); t_k^T]
 
-ds grows by 1.5 after an easy corrector (<= 3 iterations) and halves after a failure. Test
+The corrector is a chord iteration on residuals with the previous point's Jacobian (refreshed
+only when convergence slows); ds grows by 1.5 after an easy corrector (no refresh, <= 10
+iterations) and halves after a failure. Test
 functions along the branch (a sign change brackets a special point, located by a bracketing
 secant (Illinois) in arclength until the continuation parameter is known to 1e-6):
 
@@ -64,6 +66,7 @@ class Point:
     orbit: Orbit
     tests: dict[str, float]
     prob: ShootingProblem
+    J: np.ndarray | None = None
 
 
 @dataclasses.dataclass
@@ -170,13 +173,23 @@ class Continuation:
         return t / np.linalg.norm(t)
 
     # -- corrector ------------------------------------------------------------------------------
-    def correct(self, prob, w_pred, t):
+    def correct(self, prob, w_pred, t, J0=None):
+        """Pseudo-arclength corrector; with J0 (the previous point's Jacobian) a chord
+        iteration on residuals alone, the Jacobian refreshed only if convergence slows."""
+        Fr = self.solver.residual_only(prob, list(self.fixes))
+        v = [self.fixes[k] for k in self.fixes]
+
         def fun(w):
             R, J = self.residual(prob, np.asarray(w, float))
             return np.r_[R, t @ (w - w_pred)], np.vstack([J, t])
 
-        res = newton(fun, w_pred, tol=self.opt.tol, max_iter=self.opt.max_corrector,
-                     feasible=lambda w: bool(np.all(w[prob.i_T] > 0)))
+        def fun_r(w):
+            R = np.array(Fr(w, self.p, v), float).ravel()
+            return np.r_[R, t @ (w - w_pred)]
+
+        res = newton(fun, w_pred, tol=self.opt.tol, max_iter=2 * self.opt.max_corrector,
+                     feasible=lambda w: bool(np.all(w[prob.i_T] > 0)), fun_r=fun_r,
+                     J0=None if J0 is None else np.vstack([J0, t]))
         self.n_newton += res.iterations
         return res
 
@@ -200,12 +213,13 @@ class Continuation:
         orbit = self.solver.make_orbit(prob, w, self.p, list(self.fixes),
                                        [self.fixes[k] for k in self.fixes],
                                        {"converged": True})
+        point_J = J
         if self.opt.floquet:
             try:
                 M = self._monodromy(prob, w, J, orbit)
             except np.linalg.LinAlgError:
                 tests["singular"] = 1.0
-                return Point(w.copy(), t.copy(), lam, orbit, tests, prob)
+                return Point(w.copy(), t.copy(), lam, orbit, tests, prob, point_J)
             eg = prob.energy_gradient(w, self.p) if self.model.conservative else None
             mu, labels, stable = classify(self.model, prob, M, eg)
             orbit.multipliers = [[float(m.real), float(m.imag)] for m in mu]
@@ -214,7 +228,7 @@ class Continuation:
             nt = [m for m, l in zip(mu, labels) if not l]
             tests["mu_plus_one"] = float(np.real(np.prod([m - 1 for m in nt]))) if nt else 1.0
             tests["mu_minus_one"] = float(np.real(np.prod([m + 1 for m in nt]))) if nt else 1.0
-        return Point(w.copy(), t.copy(), lam, orbit, tests, prob)
+        return Point(w.copy(), t.copy(), lam, orbit, tests, prob, point_J)
 
     def _monodromy(self, prob, w, J, orbit):
         """dP/dz from the residual Jacobian already at hand: its internal rows are G and, when
@@ -249,7 +263,7 @@ class Continuation:
         while len(pts) < self.opt.max_points:
             check()
             cur = pts[-1]
-            res = self.correct(cur.prob, cur.w + ds * cur.t, cur.t)
+            res = self.correct(cur.prob, cur.w + ds * cur.t, cur.t, cur.J)
             if not res.converged:
                 ds /= 2
                 if ds < self.opt.ds_min:
@@ -283,7 +297,7 @@ class Continuation:
             if self.on_point is not None:
                 self.on_point(len(pts))
             self._specials(pts[-2], pts[-1], specials)
-            if res.iterations <= 3:
+            if res.jacobians == 0 and res.iterations <= 10:   # easy: the chord sufficed
                 ds = min(ds * 1.5, self.opt.ds_max)
         self.n_points = len(pts)
         m = self.model
@@ -357,7 +371,7 @@ class Continuation:
                 s_lo + s_hi)
             if not (s_lo < s < s_hi):
                 s = 0.5 * (s_lo + s_hi)
-            res = self.correct(prob, a.w + s * a.t, a.t)
+            res = self.correct(prob, a.w + s * a.t, a.t, a.J)
             if not res.converged:
                 break
             mid = self.make_point(prob, res.w, self.tangent(prob, res.w, a.t))

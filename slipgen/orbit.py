@@ -26,6 +26,10 @@ DEFAULT_SEGMENTS = 0.5    # shooting segments per unit time scale (at least one 
 STABLE_RATE = 0.6         # largest rho * h for the explicit scheme (DOP853 is stable to ~4)
 
 
+def F_r_call(Fr, w, p, v) -> np.ndarray:
+    return np.array(Fr(w, p, v), float).ravel()
+
+
 def gait_pattern(model: Model, gait: str) -> HybridPattern:
     if gait not in model.gaits:
         raise ModelError(f"unknown gait {gait!r} for model {model.name}; known: "
@@ -98,6 +102,7 @@ class OrbitSolver:
         self._functions: dict = {}
         self._rates: np.ndarray | None = None
         self._jac = None
+        self._jacobians: dict = {}
         self.sim = Simulator(cm, self.pattern)
 
     def timescale(self, p: np.ndarray) -> float:
@@ -116,6 +121,12 @@ class OrbitSolver:
         key = (prob.disc.key(), tuple(fixes))
         if key not in self._functions:
             self._functions[key] = prob.residual_function(fixes)
+        return self._functions[key]
+
+    def residual_only(self, prob: ShootingProblem, fixes: list[str]):
+        key = ("R", prob.disc.key(), tuple(fixes))
+        if key not in self._functions:
+            self._functions[key] = prob.residual_only_function(fixes)
         return self._functions[key]
 
     def discretisation_for(self, durations, p) -> Discretisation:
@@ -179,13 +190,20 @@ class OrbitSolver:
                              f"(got {len(names)}: {', '.join(names) or 'none'}); "
                              f"choose from {', '.join(prob.z_names + prob.free + ['energy'])}")
         F = self.residual(prob, names)
+        Fr = self.residual_only(prob, names)
         v = [fixes[n] for n in names]
+        jkey = (prob.disc.key(), tuple(names))
         res = newton(lambda w: F(w, p, v), w0, tol=tol, max_iter=max_iter,
                      names=prob.equation_names(names),
-                     feasible=lambda w: bool(np.all(w[prob.i_T] > 0)))
-        stats = {"iterations": res.iterations, "residual_history": res.history,
-                 "time_s": res.time, "converged": res.converged, "unknowns": prob.nw,
-                 "method": "newton (exact Jacobian, Armijo backtracking)"}
+                     feasible=lambda w: bool(np.all(w[prob.i_T] > 0)),
+                     fun_r=lambda w: F_r_call(Fr, w, p, v), J0=self._jacobians.get(jkey))
+        if res.jacobian is not None:
+            self._jacobians[jkey] = res.jacobian   # a later neighbouring solve starts from it
+        stats = {"iterations": res.iterations, "jacobian_evaluations": res.jacobians,
+                 "residual_history": res.history, "time_s": res.time,
+                 "converged": res.converged, "unknowns": prob.nw,
+                 "method": "chord Newton (exact Jacobian, refreshed when convergence slows; "
+                           "Armijo backtracking)"}
         if not res.converged:
             raise SolveError(f"solve did not converge: residual {res.residual:.3g} after "
                              f"{res.iterations} iterations ({res.message})", stats)

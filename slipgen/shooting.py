@@ -298,6 +298,18 @@ class ShootingProblem:
                          f"or 'energy' (section: {', '.join(self.z_names)}; free: "
                          f"{', '.join(self.free) or 'none'})")
 
+    def residual_only_function(self, fixes: list[str]) -> ca.Function:
+        """R(w, p, v) alone: about 10x cheaper than R with its Jacobian (chord iterations)."""
+        G = self._graph
+        v = ca.MX.sym("v", len(fixes))
+        rows = [G["internal"], G["periodic"]]
+        if fixes:
+            vs = [v[k] / self.scales["energy"] if f == "energy" else v[k]
+                  for k, f in enumerate(fixes)]
+            rows.append(ca.vertcat(*[self.fix_expr(f) for f in fixes]) - ca.vertcat(*vs))
+        return ca.Function("shooting_r", [G["w"], G["pf"], v], [ca.vertcat(*rows)],
+                           ["w", "p", "v"], ["R"])
+
     def residual_function(self, fixes: list[str]) -> ca.Function:
         """R(w, p, v) and its Jacobian dR/dw; v holds the fix values in order."""
         G = self._graph
@@ -390,24 +402,41 @@ class NewtonResult:
     history: list[float]
     time: float
     message: str = ""
+    jacobians: int = 0
+    jacobian: np.ndarray | None = None   # the last Jacobian evaluated (for reuse)
 
 
 def newton(fun, w0: np.ndarray, tol: float = 1e-10, max_iter: int = 30,
-           names: list[str] | None = None, feasible=None) -> NewtonResult:
+           names: list[str] | None = None, feasible=None, fun_r=None,
+           J0: np.ndarray | None = None) -> NewtonResult:
     """Damped Newton with exact Jacobian and Armijo backtracking on ||R||_2.
 
-    Square systems use LU (numpy.linalg.solve); non-square ones least squares. A step whose
-    point is not `feasible` (e.g. a negative phase duration) is shortened like a rejected one.
+    fun(w) -> (R, J). With fun_r(w) -> R (a residual without its Jacobian, ~10x cheaper) the
+    iteration is a chord method: one Jacobian (J0, or fun at w0) is factorised and reused while
+    each step at least halves ||R||; otherwise the Jacobian is re-evaluated at the current point
+    (a full Newton step). Square systems use LU, non-square ones least squares (always full
+    Newton). A step to a point that is not `feasible` (e.g. a negative phase duration) is
+    shortened like a rejected one.
     """
+    import scipy.linalg as sl
+
+    from .deadline import check
+
     t0 = time.perf_counter()
     w = np.array(w0, float)
-    R, J = (np.array(a, float) for a in fun(w))
-    R = R.ravel()
+    n_jac = 0
+    if fun_r is not None and J0 is not None:
+        R, J = np.asarray(fun_r(w), float).ravel(), np.asarray(J0, float)
+    else:
+        R, J = (np.array(a, float) for a in fun(w))
+        R = R.ravel()
+        n_jac += 1
+    chord = fun_r is not None and J.shape[0] == J.shape[1]
+    lu = None
     hist = [float(np.max(np.abs(R)))]
     it = 0
     msg = ""
-    from .deadline import check
-
+    fresh = not (fun_r is not None and J0 is not None)   # J belongs to the current w
     while hist[-1] > tol and it < max_iter:
         check()
         it += 1
@@ -416,33 +445,61 @@ def newton(fun, w0: np.ndarray, tol: float = 1e-10, max_iter: int = 30,
             break
         try:
             if J.shape[0] == J.shape[1]:
-                dw = np.linalg.solve(J, -R)
+                if lu is None:
+                    lu = sl.lu_factor(J, check_finite=False)
+                    if not np.all(np.isfinite(lu[0])) or np.min(np.abs(np.diag(lu[0]))) == 0:
+                        raise np.linalg.LinAlgError
+                dw = -sl.lu_solve(lu, R, check_finite=False)
             else:
                 dw = np.linalg.lstsq(J, -R, rcond=None)[0]
-        except np.linalg.LinAlgError:
+        except (np.linalg.LinAlgError, ValueError):
             msg = "singular Jacobian"
             break
         n0 = float(np.linalg.norm(R))
         alpha = 1.0
+        J_try = None
         while True:
             w_try = w + alpha * dw
-            R_try, J_try = (np.array(a, float) for a in fun(w_try))
-            R_try = R_try.ravel()
+            if chord:
+                R_try = np.asarray(fun_r(w_try), float).ravel()
+            else:
+                R_try, J_try = (np.array(a, float) for a in fun(w_try))
+                R_try = R_try.ravel()
+                n_jac += 1
             n1 = float(np.linalg.norm(R_try))
             ok = feasible is None or feasible(w_try)
             if ok and np.isfinite(n1) and n1 <= (1 - 1e-4 * alpha) * n0:
                 break
             alpha *= 0.5
-            if alpha < 1e-6:
+            if alpha < 1e-6 or (chord and not fresh and alpha < 0.3):
                 break
-        if alpha < 1e-6:
+        accepted = ok and np.isfinite(n1) and n1 <= (1 - 1e-4 * alpha) * n0
+        if chord and (not accepted or n1 > 0.5 * n0):
+            if accepted:
+                w, R = w_try, R_try
+                hist.append(float(np.max(np.abs(R))))
+            if fresh and not accepted:
+                msg = "line search failed (no descent within positive phase durations)"
+                break
+            R, J = (np.array(a, float) for a in fun(w))      # refresh the Jacobian here
+            R = R.ravel()
+            n_jac += 1
+            lu = None
+            fresh = True
+            continue
+        if not accepted:
             msg = "line search failed (no descent within positive phase durations)"
             break
-        w, R, J = w_try, R_try, J_try
+        w, R = w_try, R_try
+        if not chord:
+            J, lu = J_try, None
+        else:
+            fresh = False
         hist.append(float(np.max(np.abs(R))))
     converged = hist[-1] <= tol
     if not converged and not msg:
         msg = f"no convergence in {max_iter} iterations"
     if not converged and names is not None and np.all(np.isfinite(R)):
         msg += f"; largest residual in {names[int(np.argmax(np.abs(R)))]}"
-    return NewtonResult(w, converged, it, hist[-1], hist, time.perf_counter() - t0, msg)
+    return NewtonResult(w, converged, it, hist[-1], hist, time.perf_counter() - t0, msg, n_jac,
+                        J if n_jac else None)
