@@ -4,8 +4,8 @@ From the in-place gait (HP; RP for single-stance bipeds) the family is continued
 height; at each branch point the crossing family is followed (in dx, forward direction; the
 backward one is its mirror image) and searched for branch points again, to a chosen depth.
 
-Each branch is classified on a representative orbit (the point in the middle of the branch),
-re-simulated event-based:
+Each branch is classified on a representative orbit (a quarter along the branch, near its
+bifurcation), re-simulated event-based:
 
     swing oscillations   (sign changes of the leg-angle rate over the stride, the jump at
                           touchdown included) / 2
@@ -38,12 +38,15 @@ class AtlasEntry:
 
 
 def classify_branch(cm, solver, br: Branch) -> dict:
-    """Swing oscillations per stride and retraction, from the middle orbit of the branch."""
+    """Swing oscillations per stride and retraction, from an orbit a quarter along the branch
+    (near its bifurcation, where the family's character is set; far out a family may change)."""
     m = cm.model
-    o = br.points[len(br.points) // 2]
+    o = br.points[min(len(br.points) - 1, max(3, len(br.points) // 4))]
     x0 = o.apex_vector(m)
     p = o.param_vector(m)
-    st = solver.sim.stride(x0, p)
+    from .simulate import Simulator
+
+    st = Simulator(cm, solver.pattern, samples=400).stride(x0, p)   # dense: count sign changes
     names = m.state_names
     leg = m.legs[0]
     ia = names.index("d" + str(leg.angle)) if str(leg.angle) in names else None
@@ -81,11 +84,15 @@ def build_atlas(cm, gait: str | None = None, y_range: tuple[float, float] | None
     seed_y = m.gaits[gait]["seed"].get("fix", {}).get("y", 1.2)
     lo, hi = y_range or (1.0 + 1e-3, 60.0)
     entries: list[AtlasEntry] = []
-    down = continue_gait(cm, gait, "y", seed_y, lo, max_points=max_points, ds_max=ds_max,
-                         limits=limits)[0]
-    up = continue_gait(cm, gait, "y", seed_y, hi, max_points=max_points, ds_max=ds_max,
+    start = min(max(seed_y, lo), hi)        # follow the family both ways from inside the range
+    up = continue_gait(cm, gait, "y", start, hi, max_points=max_points, ds_max=ds_max,
                        limits=limits)[0]
-    main = _join(down, up)
+    if start > lo:
+        down = continue_gait(cm, gait, "y", start, lo, max_points=max_points, ds_max=ds_max,
+                             limits=limits)[0]
+        main = _join(down, up)
+    else:
+        main = up
     from .orbit import orbit_solver
 
     solver = orbit_solver(cm, gait)

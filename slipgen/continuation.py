@@ -9,7 +9,8 @@ than equations; its solutions form a curve. From a point w_k with unit tangent t
 
 The corrector is a chord iteration on residuals with the previous point's Jacobian (refreshed
 only when convergence slows); ds grows by 1.5 after an easy corrector (no refresh, <= 10
-iterations) and halves after a failure. Test
+iterations) and halves after a failure or when a non-trivial multiplier moves by more than 0.3
+(so that closely spaced crossings are resolved, not stepped over). Test
 functions along the branch (a sign change brackets a special point, located by a bracketing
 secant (Illinois) in arclength until the continuation parameter is known to 1e-6):
 
@@ -56,6 +57,7 @@ class ContinuationOptions:
     locate: bool = True
     locate_tol: float = 1e-6
     limits: bool = True          # stop at physical limits (off: the thesis's unchecked search)
+    max_mu_jump: float = 0.3     # largest change of a non-trivial multiplier in one step
 
 
 @dataclasses.dataclass
@@ -91,6 +93,24 @@ class Branch:
 
     def values(self, name: str) -> np.ndarray:
         return np.array([_quantity(o, name) for o in self.points])
+
+
+def _multiplier_jump(a: Point, b: Point) -> float:
+    """Largest change between non-trivial multipliers of two points that are near +1 or -1
+    (sorted by modulus, capped at modulus 2)."""
+    def nt(o):
+        if not o.multipliers:
+            return np.array([])
+        mu = [complex(*m) for m, l in zip(o.multipliers, o.multiplier_labels) if not l]
+        return np.array(sorted((min(abs(m), 2.0) * np.exp(1j * np.angle(m)) for m in mu),
+                               key=abs))
+
+    x, y = nt(a.orbit), nt(b.orbit)
+    if x.size != y.size or x.size == 0:
+        return 0.0
+    # only moves near +1 or -1 can hide crossings of the test functions
+    near = np.minimum.reduce([np.abs(x - 1), np.abs(x + 1), np.abs(y - 1), np.abs(y + 1)]) < 0.5
+    return float(np.max(np.abs(x - y)[near])) if np.any(near) else 0.0
 
 
 def _point_dict(o: Orbit) -> dict:
@@ -292,11 +312,13 @@ class Continuation:
             if "singular" in new.tests:
                 stop = "singular stride map (event guards degenerate)"
                 break
-            new = self._remesh(new)
-            pts.append(new)
+            if ds > 4 * self.opt.ds_min and _multiplier_jump(cur, new) > self.opt.max_mu_jump:
+                ds /= 2          # resolve closely spaced crossings instead of stepping over
+                continue
+            self._specials(cur, new, specials)   # on the same mesh, before any remeshing
+            pts.append(self._remesh(new))
             if self.on_point is not None:
                 self.on_point(len(pts))
-            self._specials(pts[-2], pts[-1], specials)
             if res.jacobians == 0 and res.iterations <= 10:   # easy: the chord sufficed
                 ds = min(ds * 1.5, self.opt.ds_max)
         self.n_points = len(pts)
@@ -348,11 +370,15 @@ class Continuation:
             if np.sign(a.tests[key]) * np.sign(b.tests[key]) < 0:
                 sp = self._locate(a, b, key) if self.opt.locate else b
                 o = sp.orbit
+                # the old branch's direction through the point: the bracket's secant (at a
+                # branch point the null space is 2-D, so an SVD tangent there is ambiguous)
+                sec = b.w - a.w
+                sec = sec / np.linalg.norm(sec) if np.linalg.norm(sec) > 0 else sp.t
                 out.append({"type": kind, "parameter": self.parameter, "value": sp.lam,
                             "apex": o.apex, "controls": o.controls,
                             "multipliers": o.multipliers, "stable": o.stable,
                             "unknowns": [float(v) for v in sp.w],
-                            "tangent": [float(v) for v in sp.t],
+                            "tangent": [float(v) for v in sec],
                             "discretisation": o.discretisation, "orbit": _point_dict(o)})
 
     def _locate(self, a: Point, b: Point, key: str) -> Point:

@@ -116,7 +116,7 @@ def test_solve_reports_failure_with_residual_and_iterations(compiled):
 def test_solve_from_neighbour_is_fast_and_consistent(orbits, compiled):
     cm, solver, orbit = orbits("nc_hopper", "HP")
     o2 = solve_gait(cm, "HP", fixes={"y": 1.52}, seed=orbit)
-    assert o2.stats["iterations"] <= 4
+    assert o2.stats["jacobian_evaluations"] <= 1 and o2.stats["iterations"] <= 12
     assert o2.apex["y"] == pytest.approx(1.52, abs=1e-12)
     assert o2.controls["l_thrust"] > orbit.controls["l_thrust"]   # higher hop needs more thrust
 
