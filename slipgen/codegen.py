@@ -305,9 +305,9 @@ def cache_dir() -> Path:
     if env:
         return Path(env)
     repo = Path(__file__).resolve().parent.parent
-    if (repo / "pyproject.toml").is_file() and (repo / "generated").is_dir() \
-            and os.access(repo / "generated", os.W_OK):
-        return repo / "generated"
+    if (repo / "pyproject.toml").is_file() and (repo / "models").is_dir() \
+            and os.access(repo, os.W_OK):
+        return repo / "generated"          # a checkout (or editable install)
     base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
     return Path(base) / "slipgen"
 
