@@ -1,7 +1,6 @@
 """The benchmark sections. Each returns (title, header, rows, note)."""
 from __future__ import annotations
 
-import os
 import tempfile
 import time
 from pathlib import Path

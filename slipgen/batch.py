@@ -428,7 +428,8 @@ def _run_dask(todo, address: str, done) -> None:
     try:
         from distributed import Client, as_completed
     except ImportError:
-        raise SlipgenError("--scheduler needs dask.distributed (pip install distributed)")
+        raise SlipgenError("--scheduler needs dask.distributed (pip install distributed)"
+                           ) from None
     try:
         client = Client(address, timeout="10s")
     except (OSError, TimeoutError) as e:

@@ -73,7 +73,7 @@ def models(as_json, models_dir):
     from .model import available_models, load_model_file
 
     rows = []
-    for name, path in available_models(models_dir).items():
+    for path in available_models(models_dir).values():
         m = load_model_file(path)
         rows.append({"name": m.name, "dof": m.nq, "legs": m.leg_names, "summary": m.summary,
                      "gaits": list(m.gaits), "parameters": m.param_names,
@@ -447,7 +447,7 @@ def design(leg, evaluate_file, out_dir, seed, generations, popsize, target_model
            compare_gaits, as_json):
     """Design the pantograph leg by CMA-ES, or evaluate a parameter set."""
     from .design.pantograph import slip_targets
-    from .design.report import evaluate_file as evaluate, result_dict, stiffness_study, \
+    from .design.report import evaluate_file as evaluate, stiffness_study, \
         write_design
     from .io import read_json
 

@@ -190,8 +190,7 @@ class SymbolicFunctions:
 
     @cached_property
     def parts(self) -> dict:
-        me, mdl = self.mech, self.model
-        n, L = mdl.nq, len(mdl.legs)
+        me = self.mech
         P = {"M": self.cx(me.M), "b": self.cx(me.b), "dUe": self.cx(me.dUe),
              "d": self.cx(me.damping)}
         P["J"] = [self.cx(t.J) for t in me.legs]

@@ -29,7 +29,6 @@ the reason recorded; so do the parameter bounds.
 from __future__ import annotations
 
 import dataclasses
-import math
 import time
 from typing import Any
 
@@ -479,7 +478,7 @@ def continue_gait(cm, gait: str, parameter: str, start: float, end: float,
     main = cont.run(orbit0, start, end, label="main")
     branches = [main]
     if switch:
-        for k, sp in enumerate(main.special_points):
+        for sp in main.special_points:
             if sp["type"] != "branch_point":
                 continue
             from .shooting import Discretisation

@@ -174,7 +174,8 @@ class OrbitSolver:
         try:
             stride = self.sim.stride(x0, p)
         except SimulationError as e:
-            raise SolveError(f"seed does not complete the {self.pattern.name} pattern: {e}")
+            raise SolveError(f"seed does not complete the {self.pattern.name} pattern: "
+                             f"{e}") from None
         T = np.diff([0.0] + [e.time for e in stride.events])
         self._rates = self._phase_rates(stride, p)
         prob = self.problem(self.discretisation_for(T, p))

@@ -34,7 +34,7 @@ import numpy as np
 
 from . import rk
 from .codegen import CompiledModel
-from .errors import ModelError, SolveError
+from .errors import ModelError
 from .hybrid import HybridPattern
 from .simulate import Simulator
 
@@ -228,7 +228,6 @@ class ShootingProblem:
     # -- the system -----------------------------------------------------------------------------
     @cached_property
     def _graph(self):
-        m, P = self.model, self.P
         w = ca.MX.sym("w", self.nw)
         pf = ca.MX.sym("p", self.np)
         p = self.full_params(w, pf)

@@ -16,7 +16,6 @@ where E = T + U_g + U_e(s) with the thrust switches s of the current mode.
 from __future__ import annotations
 
 import dataclasses
-from functools import cached_property
 
 import casadi as ca
 import numpy as np

@@ -1,5 +1,4 @@
 """Shared fixtures: models are compiled once per session (the cache makes reruns fast)."""
-import numpy as np
 import pytest
 
 from slipgen.codegen import compile_model

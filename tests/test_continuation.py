@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from slipgen.continuation import Continuation, ContinuationOptions, continue_gait
+from slipgen.continuation import Continuation, continue_gait
 from slipgen.floquet import floquet
 from slipgen.orbit import orbit_solver, solve_gait
 
