@@ -134,7 +134,9 @@ def test_dask_local_cluster_matches_local_run(tmp_path):
 
     a = thrusts(tmp_path / "local", local)
     b = thrusts(tmp_path / "dask", remote)
-    assert a == pytest.approx(b, abs=1e-12)
+    # the same orbits to the solver's tolerance (residual < 1e-10): local workers start Newton
+    # from the parent's warm Jacobian, Dask workers from a fresh one
+    assert a == pytest.approx(b, abs=1e-9)
 
 
 def test_unreachable_scheduler_is_a_clear_error(tmp_path, capsys):
