@@ -221,9 +221,10 @@ class ShootingProblem:
                             self.scales["length"]))
         return out
 
-    def _guard_and_reset(self):
-        sim = Simulator(self.cm, self.pattern)
-        return sim
+    @cached_property
+    def _events(self) -> Simulator:
+        """The pattern's guard expressions and phase order (shared with the simulator)."""
+        return Simulator(self.cm, self.pattern)
 
     # -- the system -----------------------------------------------------------------------------
     @cached_property
@@ -234,7 +235,7 @@ class ShootingProblem:
         z = w[self.i_z]
         T = w[self.i_T]
         nodes = ca.reshape(w[self.i_nodes], self.nx, self.S - 1) if self.S > 1 else None
-        sim = self._guard_and_reset()
+        sim = self._events
         x = self.start_state(z, p)
         x0 = x
         cont, guards, ends, margins = [], [], [], []
