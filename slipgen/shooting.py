@@ -466,7 +466,8 @@ def newton(fun, w0: np.ndarray, tol: float = 1e-10, max_iter: int = 30,
                 R_try, J_try = (np.array(a, float) for a in fun(w_try))
                 R_try = R_try.ravel()
                 n_jac += 1
-            n1 = float(np.linalg.norm(R_try))
+            with np.errstate(over="ignore", invalid="ignore"):   # a diverging trial step
+                n1 = float(np.linalg.norm(R_try))
             ok = feasible is None or feasible(w_try)
             if ok and np.isfinite(n1) and n1 <= (1 - 1e-4 * alpha) * n0:
                 break
