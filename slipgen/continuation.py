@@ -37,7 +37,7 @@ import numpy as np
 
 from . import __version__
 from .errors import SolveError
-from .floquet import classify, monodromy_exact
+from .floquet import classify, implicit_monodromy, monodromy_exact
 from .orbit import Orbit, OrbitSolver
 from .shooting import ShootingProblem, newton
 
@@ -253,16 +253,12 @@ class Continuation:
         """dP/dz from the residual Jacobian already at hand: its internal rows are G and, when
         every free section state has a periodicity row, those rows are Z - z (so Z_w = J_per +
         [I 0]). Otherwise (conservative models drop one row) from the stride-map function."""
-        n_int = prob.nx * (prob.S - 1) + prob.P
         if prob.periodic_rows != prob.free_section:
             return monodromy_exact(self.solver, orbit)
-        JG = J[:n_int]
-        JZ = J[n_int:n_int + len(prob.free_section)].copy()
-        iz = np.arange(prob.i_z.start, prob.i_z.stop)
-        JZ[:, iz] += np.eye(iz.size)
-        iv = np.r_[np.arange(prob.i_T.start, prob.i_T.stop),
-                   np.arange(prob.i_nodes.start, prob.i_nodes.stop)].astype(int)
-        return JZ[:, iz] - JZ[:, iv] @ np.linalg.solve(JG[:, iv], JG[:, iz])
+        n = prob.n_internal
+        JZ = J[n:n + len(prob.free_section)].copy()
+        JZ[:, prob.i_z] += np.eye(prob.i_z.stop - prob.i_z.start)
+        return implicit_monodromy(prob, J[:n], JZ)
 
     # -- the main loop ----------------------------------------------------------------------------
     def run(self, start: Orbit, lam_from: float, lam_to: float,

@@ -41,16 +41,21 @@ class FloquetResult:
                 "multiplier_labels": self.labels, "stable": self.stable, "time_s": self.time}
 
 
+def implicit_monodromy(prob, JG: np.ndarray, JZ: np.ndarray) -> np.ndarray:
+    """dP/dz = Z_z - Z_v G_v^-1 G_z from the Jacobians (w.r.t. all unknowns) of the internal
+    equations G and of the section end state Z."""
+    iz = np.arange(prob.i_z.start, prob.i_z.stop)
+    iv = np.r_[np.arange(prob.i_T.start, prob.i_T.stop),
+               np.arange(prob.i_nodes.start, prob.i_nodes.stop)].astype(int)
+    return JZ[:, iz] - JZ[:, iv] @ np.linalg.solve(JG[:, iv], JG[:, iz])
+
+
 def monodromy_exact(solver: OrbitSolver, orbit: Orbit) -> np.ndarray:
     prob = solver.problem_of(orbit)
     w = np.array(orbit.unknowns, float)
     p = orbit.param_vector(solver.model)
-    G, Z, JG, JZ = (np.array(a, float) for a in prob.stride_map_function(w, p))
-    iz = np.arange(prob.i_z.start, prob.i_z.stop)
-    iv = np.r_[np.arange(prob.i_T.start, prob.i_T.stop),
-               np.arange(prob.i_nodes.start, prob.i_nodes.stop)].astype(int)
-    dv_dz = -np.linalg.solve(JG[:, iv], JG[:, iz])
-    return JZ[:, iz] + JZ[:, iv] @ dv_dz
+    _, _, JG, JZ = (np.array(a, float) for a in prob.stride_map_function(w, p))
+    return implicit_monodromy(prob, JG, JZ)
 
 
 def energy_gradient(solver: OrbitSolver, orbit: Orbit) -> np.ndarray | None:

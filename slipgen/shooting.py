@@ -121,7 +121,8 @@ class ShootingProblem:
         off += self.nx * (self.S - 1)
         self.i_u = slice(off, off + len(self.free))
         self.nw = off + len(self.free)
-        self.n_eq_base = self.nx * (self.S - 1) + P + len(self.periodic_rows)
+        self.n_internal = self.nx * (self.S - 1) + P      # continuity and guard rows
+        self.n_eq_base = self.n_internal + len(self.periodic_rows)
 
     def unknown_names(self) -> list[str]:
         names = list(self.z_names) + [f"T_{e}" for e in self.pattern.event_names]
@@ -298,8 +299,8 @@ class ShootingProblem:
                          f"or 'energy' (section: {', '.join(self.z_names)}; free: "
                          f"{', '.join(self.free) or 'none'})")
 
-    def residual_only_function(self, fixes: list[str]) -> ca.Function:
-        """R(w, p, v) alone: about 10x cheaper than R with its Jacobian (chord iterations)."""
+    def _residual(self, fixes: list[str]):
+        """(v, R): internal rows, periodicity rows and one row per fix (value v[k])."""
         G = self._graph
         v = ca.MX.sym("v", len(fixes))
         rows = [G["internal"], G["periodic"]]
@@ -307,19 +308,18 @@ class ShootingProblem:
             vs = [v[k] / self.scales["energy"] if f == "energy" else v[k]
                   for k, f in enumerate(fixes)]
             rows.append(ca.vertcat(*[self.fix_expr(f) for f in fixes]) - ca.vertcat(*vs))
-        return ca.Function("shooting_r", [G["w"], G["pf"], v], [ca.vertcat(*rows)],
-                           ["w", "p", "v"], ["R"])
+        return v, ca.vertcat(*rows)
+
+    def residual_only_function(self, fixes: list[str]) -> ca.Function:
+        """R(w, p, v) alone: about 10x cheaper than R with its Jacobian (chord iterations)."""
+        G = self._graph
+        v, R = self._residual(fixes)
+        return ca.Function("shooting_r", [G["w"], G["pf"], v], [R], ["w", "p", "v"], ["R"])
 
     def residual_function(self, fixes: list[str]) -> ca.Function:
         """R(w, p, v) and its Jacobian dR/dw; v holds the fix values in order."""
         G = self._graph
-        v = ca.MX.sym("v", len(fixes))
-        rows = [G["internal"], G["periodic"]]
-        if fixes:
-            vs = [v[k] / self.scales["energy"] if f == "energy" else v[k]
-                  for k, f in enumerate(fixes)]
-            rows.append(ca.vertcat(*[self.fix_expr(f) for f in fixes]) - ca.vertcat(*vs))
-        R = ca.vertcat(*rows)
+        v, R = self._residual(fixes)
         return ca.Function("shooting", [G["w"], G["pf"], v], [R, ca.jacobian(R, G["w"])],
                            ["w", "p", "v"], ["R", "J"])
 

@@ -82,20 +82,16 @@ def write_design(best, study, out: Path) -> dict:
     axes[0].set_ylabel("frequency [sqrt(g/l_0)]")
     axes[0].set_title("Fig. 4.3: frequencies reached")
     axes[0].legend(fontsize=7)
-    for name in ("m_trunk", "m_thigh", "m_shank", "m_foot"):
-        axes[1].plot(ks, [r.parameters[name] / r.key["m_tot"] for _, _, r in study], "o-",
-                     label=name)
-    axes[1].set_xlabel("k_lin [N m/rad]")
-    axes[1].set_ylabel("mass / m_tot")
-    axes[1].set_title("Fig. 4.4: mass distribution")
-    axes[1].legend(fontsize=7)
-    for name in ("l_thigh", "l_shank", "l_foot"):
-        axes[2].plot(ks, [r.parameters[name] / r.key["l_tot"] for _, _, r in study], "o-",
-                     label=name)
-    axes[2].set_xlabel("k_lin [N m/rad]")
-    axes[2].set_ylabel("length / l_tot")
-    axes[2].set_title("Fig. 4.5: length distribution")
-    axes[2].legend(fontsize=7)
+    for ax, names, total, what, fig_no in (
+            (axes[1], ("m_trunk", "m_thigh", "m_shank", "m_foot"), "m_tot", "mass", "4.4"),
+            (axes[2], ("l_thigh", "l_shank", "l_foot"), "l_tot", "length", "4.5")):
+        for name in names:
+            ax.plot(ks, [r.parameters[name] / r.key[total] for _, _, r in study], "o-",
+                    label=name)
+        ax.set_xlabel("k_lin [N m/rad]")
+        ax.set_ylabel(f"{what} / {total}")
+        ax.set_title(f"Fig. {fig_no}: {what} distribution")
+        ax.legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(out / "stiffness_study.png", dpi=110)
     plt.close(fig)
