@@ -46,7 +46,8 @@ def classify_branch(cm, solver, br: Branch) -> dict:
     p = o.param_vector(m)
     from .simulate import Simulator
 
-    st = Simulator(cm, solver.pattern, samples=400).stride(x0, p)   # dense: count sign changes
+    period = Simulator(cm, solver.pattern).stride(x0, p).period
+    st = Simulator(cm, solver.pattern, max_step=period / 400).stride(x0, p)  # dense samples
     names = m.state_names
     leg = m.legs[0]
     ia = names.index("d" + str(leg.angle)) if str(leg.angle) in names else None

@@ -205,7 +205,10 @@ def simulate(name, apex, set_, control, gait, orbit_file, strides, tol, plot, an
                        for e in st.events],
             "apex_end": dict(zip(names, st.end.tolist())),
             "period": st.period, "energy": st.energy})
-    pairs = [(st, sims[i % len(sims)]) for i, st in enumerate(result)]
+    if plot or animate:     # the same strides with dense samples (steps <= period / 300)
+        dense = simulate_strides(cm, pattern, x0, p, strides, tol,
+                                 max_step=result[0].period / 300)
+        pairs = [(st, sims[i % len(sims)]) for i, st in enumerate(dense)]
     if plot:
         from .plot import plot_strides
 

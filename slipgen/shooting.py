@@ -256,7 +256,7 @@ class ShootingProblem:
                                   / self.guard_scale(phase.end))
                     ends.append(xe)
                     after = sim._phase_after(k)
-                    xe = self._reset_expr(phase.end, after, xe, p)
+                    xe = sim.reset_expr(phase.end, after, xe, p)
                 seg += 1
                 if seg < self.S:
                     nxt = nodes[:, seg - 1]
@@ -273,15 +273,6 @@ class ShootingProblem:
         return dict(w=w, pf=pf, p=p, x0=x0, internal=internal, periodic=periodic,
                     guards=ca.vertcat(*guards), section_end=section_end, energy=energy,
                     ends=ends, margins=margins)
-
-    def _reset_expr(self, event, phase_after, x, p):
-        if event.kind == "touchdown":
-            c, _ = phase_after.flags(self.legs)
-            return self.cm.mode("impact", c)(x, p)
-        if event.kind == "liftoff":
-            mask = [1.0 if n in event.legs else 0.0 for n in self.legs]
-            return self.cm.functions["liftoff"](x, p, mask)
-        return x
 
     def fix_expr(self, name: str):
         """The quantity a --fix NAME=V pins, as an expression of the unknowns."""
@@ -372,20 +363,17 @@ class ShootingProblem:
         T = np.diff(times)
         w[self.i_T] = T
         w[self.i_u] = p_full[self.free_idx]
-        sim = Simulator(self.cm, self.pattern)
+        sim = self._events
         nodes = []
-        x = x0.copy()
-        for k, phase in enumerate(self.pattern.phases):
+        z = np.append(x0, 0.0)
+        for k in range(len(self.pattern.phases)):
             mk = self.disc.segments[k]
-            F1 = sim._integrator(phase, grid=False)
             for j in range(mk):
                 if j > 0 or k > 0:
-                    nodes.append(x.copy())
-                xe = np.array(F1(x0=np.append(x, 0.0), p=np.append(p_full, T[k] / mk))["xf"]
-                              ).ravel()[:self.nx]
+                    nodes.append(z[:self.nx].copy())
+                z, _ = sim.integrate(k, z, p_full, T[k] / mk)
                 if j == mk - 1:
-                    xe = sim.reset(phase.end, sim._phase_after(k), xe, p_full)
-                x = xe
+                    z = sim.apply_reset(k, z, p_full)[1]
         if nodes:
             w[self.i_nodes] = np.concatenate(nodes)
         return w

@@ -1,13 +1,17 @@
 """Strides of the hybrid dynamics: event-based and timing-based, with an energy ledger.
 
-Each phase is integrated by CVODES (CasADi integrator) on the compiled right-hand side over
-normalised time tau in [0, 1], t = H tau, with the horizon H a parameter, so one integrator per
-mode serves every duration. Event-based: the phase's guard is sampled on a grid per horizon
-chunk; the first sign change is refined by safeguarded Newton on the sub-step length,
-g(delta) -> 0 with g' = grad g . f. Timing-based (thesis 3.3.3): each phase runs for a given
-duration and the guard residuals at the given times are returned.
+Each phase is integrated by compiled Dormand-Prince 8(5,3) steps (flow.py) on the augmented
+state z = (x, E_d), E_d' = d(qd) . qd the dissipated energy. Event-based: steps of size h_k are
+taken in chunks; the phase's guard is evaluated at every node, and the step in which it first
+changes sign is cut at the event by Newton on the step length (g(Phi_d(z)) = 0, g' = grad g . F).
+The step of each phase is set by the DOP853 error estimate on the first stride (h <- h
+min(10, 0.9 err^(-1/8)) per accepted chunk, as in Hairer & Wanner's controller) and then kept,
+only shrinking when a chunk fails the tolerance: later strides (finite differences, Newton on
+the stride map) integrate on the same grid, so the stride map stays smooth. Timing-based
+(thesis 3.3.3): each phase runs for a given duration in equal steps, and the guard residuals at
+the given times are returned.
 
-The state is augmented by the dissipated energy E_d' = d(qd) . qd, so over a stride
+Over a stride
 
     E_end - E_start = thrust input + liftoff switch - touchdown losses - E_d      (ledger)
 
@@ -16,16 +20,20 @@ where E = T + U_g + U_e(s) with the thrust switches s of the current mode.
 from __future__ import annotations
 
 import dataclasses
+import math
+from functools import cached_property
 
-import casadi as ca
 import numpy as np
 
 from .codegen import LEG_FIELDS, CompiledModel
 from .deadline import check
 from .errors import SimulationError
+from .flow import CHUNKS, PhaseFlow, build_flows, guard_expression, phase_after, \
+    reset_expression
 from .hybrid import Event, HybridPattern, Phase
 
 NF = len(LEG_FIELDS)
+SAFETY, MIN_FACTOR, MAX_FACTOR = 0.9, 0.2, 10.0       # step-size controller (Hairer & Wanner)
 
 
 @dataclasses.dataclass
@@ -42,7 +50,7 @@ class EventRecord:
 class Stride:
     start: np.ndarray
     events: list[EventRecord]
-    times: np.ndarray         # samples for plots
+    times: np.ndarray         # samples for plots: the integration nodes and the events
     states: np.ndarray        # (len(times), nx)
     modes: list[int]          # phase index of each sample
     energy: dict
@@ -58,108 +66,45 @@ class Stride:
 
 
 class Simulator:
-    """Event- and timing-based strides of one compiled model along a hybrid pattern."""
+    """Event- and timing-based strides of one compiled model along a hybrid pattern.
+
+    tol: relative and absolute tolerance of the DOP853 error estimate per step;
+    max_step: an upper bound on the step (denser samples for plots), in model time units."""
 
     def __init__(self, cm: CompiledModel, pattern: HybridPattern, tol: float = 1e-12,
-                 samples: int = 16, max_time: float | None = None):
+                 max_step: float | None = None, max_time: float | None = None):
+        if not tol > 0:
+            raise SimulationError(f"tolerance must be positive, got {tol}")
         self.cm = cm
         self.model = cm.model
         self.pattern = pattern
         self.tol = tol
-        self.K = samples
+        self.max_step = max_step
         self.max_time = max_time
         self.n = self.model.nq
         self.nx = self.model.nx
         self.np = len(self.model.params)
         self.legs = self.model.leg_names
         self.iy = self.model.q.index(self.model.vertical)
-        self._integrators: dict = {}
-        self._guards: dict = {}
-        self._last_duration: dict[int, float] = {}
+        self._h: dict[int, float] = {}        # step per phase, set on the first stride
+        self._steps: dict[int, int] = {}      # steps to the event on the last stride
+        self._ts: float | None = None         # time scale sqrt(l / g), from the first stride
+        self._event_names = pattern.event_names
 
-    # -- building blocks ------------------------------------------------------------------------
-    def _integrator(self, phase: Phase, grid: bool):
-        c, s = phase.flags(self.legs)
-        key = (tuple(c), tuple(s), grid)
-        if key not in self._integrators:
-            X = ca.MX.sym("x", self.nx + 1)
-            P = ca.MX.sym("p", self.np + 1)
-            f = self.cm.mode("dynamics", c)(X[:self.nx], P[:self.np], s)
-            pd = self.cm.functions["damping_power"](X[:self.nx], P[:self.np])
-            dae = {"x": X, "p": P, "ode": P[self.np] * ca.vertcat(f, pd)}
-            tf = list(np.linspace(0, 1, self.K + 1)[1:]) if grid else 1.0
-            opts = {"abstol": self.tol, "reltol": self.tol, "max_num_steps": 200000,
-                    "linear_multistep_method": "adams", "nonlinear_solver_iteration": "functional"}
-            self._integrators[key] = ca.integrator("phase", "cvodes", dae, 0.0, tf, opts)
-        return self._integrators[key]
+    @cached_property
+    def flows(self) -> list[PhaseFlow]:
+        return build_flows(self.cm, self.pattern)
 
+    # -- expressions shared with the shooting formulation --------------------------------------
     def guard_expr(self, event: Event, phase: Phase, x, p):
         """Signed guard: positive during the phase, crossing zero downwards at the event."""
-        i = self.legs.index(event.legs[0]) if event.legs else None
-        if event.kind == "apex":
-            return x[self.n + self.iy]
-        legs = self.cm.functions["legs"](x, p)
-        if event.kind == "touchdown":
-            return legs[NF * i + 1]
-        if event.kind == "thrust":
-            return -legs[NF * i + 5]
-        c, s = phase.flags(self.legs)
-        return self.cm.mode("contact_force", c)(x, p, s)[2 * i + 1]
+        return guard_expression(self.cm, self.legs, self.iy, self.n, event, phase, x, p)
 
-    def _guard(self, phase: Phase):
-        key = (phase.contact, phase.thrust, phase.end)
-        if key not in self._guards:
-            x = ca.MX.sym("x", self.nx)
-            p = ca.MX.sym("p", self.np)
-            g = self.guard_expr(phase.end, phase, x, p)
-            c, s = phase.flags(self.legs)
-            f = self.cm.mode("dynamics", c)(x, p, s)
-            gd = ca.jtimes(g, x, f)
-            legs = self.cm.functions["legs"](x, p)
-            lengths = ca.vertcat(*[legs[NF * k + 4] for k in range(len(self.legs))])
-            G = ca.Function("guard", [x, p], [g, gd, lengths])
-            self._guards[key] = (G, G.map(self.K))
-        return self._guards[key]
-
-    def _fused(self, phase: Phase):
-        """One CasADi call per chunk and per Newton step of event location.
-
-        chunk(x, p, H)   -> states on the grid (nx+1 x K), guard values, leg lengths
-        advance(x, p, d) -> state after d, guard, guard rate
-        """
-        key = ("fused", phase.contact, phase.thrust, phase.end)
-        if key not in self._guards:
-            G, Gmap = self._guard(phase)
-            Fg = self._integrator(phase, grid=True)
-            F1 = self._integrator(phase, grid=False)
-            x = ca.MX.sym("x", self.nx + 1)
-            p = ca.MX.sym("p", self.np)
-            H = ca.MX.sym("H")
-            Xg = Fg(x0=x, p=ca.vertcat(p, H))["xf"]
-            g, _, lens = Gmap(Xg[:self.nx, :], ca.repmat(p, 1, self.K))
-            chunk = ca.Function("chunk", [x, p, H], [Xg, g, lens])
-            xe = F1(x0=x, p=ca.vertcat(p, H))["xf"]
-            ge, gde, _ = G(xe[:self.nx], p)
-            advance = ca.Function("advance", [x, p, H], [xe, ge, gde])
-            self._guards[key] = (chunk, advance)
-        return self._guards[key]
-
-    def reset(self, event: Event, phase_after: Phase, x: np.ndarray, p: np.ndarray) -> np.ndarray:
-        if event.kind == "touchdown":
-            c, _ = phase_after.flags(self.legs)
-            return np.array(self.cm.mode("impact", c)(x, p), float).ravel()
-        if event.kind == "liftoff":
-            mask = [1.0 if n in event.legs else 0.0 for n in self.legs]
-            return self.cm.call("liftoff", x, p, mask)
-        return x.copy()
-
-    def energy(self, x: np.ndarray, p: np.ndarray, phase: Phase) -> float:
-        _, s = phase.flags(self.legs)
-        return float(np.sum(self.cm.call("energy", x, p, s)))
+    def reset_expr(self, event: Event, phase_after: Phase, x, p):
+        return reset_expression(self.cm, self.legs, event, phase_after, x, p)
 
     def _phase_after(self, k: int) -> Phase:
-        phases = self.pattern.phases
-        return phases[k + 1] if k + 1 < len(phases) else phases[0]
+        return phase_after(self.pattern, k)
 
     def _timescale(self, x, p) -> float:
         legs = self.cm.call("legs", x, p)
@@ -168,71 +113,93 @@ class Simulator:
             if str(self.model.gravity) in self.model.param_names else 1.0
         return float(np.sqrt(L / max(g, 1e-12)))
 
-    # -- event-based ------------------------------------------------------------------------------
-    def stride(self, x0, p) -> Stride:
-        """One pass through the pattern from x0 (an apex state), events located to tolerance."""
-        x = np.asarray(x0, dtype=float).copy()
+    def _check_inputs(self, x0, p):
+        x = np.asarray(x0, dtype=float)
         p = np.asarray(p, dtype=float)
         if x.shape != (self.nx,):
             raise SimulationError(f"state has {x.size} entries, model needs {self.nx}")
-        ts = self._timescale(x, p)
+        if p.shape != (self.np,):
+            raise SimulationError(f"parameter vector has {p.size} entries, model needs "
+                                  f"{self.np}")
+        if not (np.all(np.isfinite(x)) and np.all(np.isfinite(p))):
+            raise SimulationError("state or parameters are not finite")
+        return x, p
+
+    def _initial_step(self, k: int, ts: float) -> float:
+        h = self._h.get(k, 0.01 * ts)
+        return min(h, self.max_step) if self.max_step else h
+
+    # -- event-based ------------------------------------------------------------------------------
+    def stride(self, x0, p) -> Stride:
+        """One pass through the pattern from x0 (an apex state), events located to tolerance."""
+        x, p = self._check_inputs(x0, p)
+        flows = self.flows
+        flows[0].ws.p[:] = p
+        if self._ts is None:
+            self._ts = self._timescale(x, p)
+        ts = self._ts
         t_max = self.max_time or 400 * ts
-        t, ed = 0.0, 0.0
-        times, states, modes, records = [0.0], [x.copy()], [0], []
-        E_start = self.energy(x, p, self.pattern.phases[0])
+        tol = self.tol
+        z = np.append(x, 0.0)
+        t = 0.0
+        times, blocks, modes, records = [np.zeros(1)], [x[None, :]], [0], []
         ledger = dict(touchdown_loss=0.0, thrust_input=0.0, liftoff_input=0.0)
+        E_start = None
         for k, phase in enumerate(self.pattern.phases):
-            G, Gmap = self._guard(phase)
-            g0 = float(G(x, p)[0])
-            # right after an event a guard may start at zero (a massless leg touches down with
-            # its spring at rest, so lambda_y = 0): allow round-off there, nowhere else
-            if g0 <= 0 and not (k > 0 and g0 > -1e-9 * (1.0 + float(np.max(np.abs(x))))):
-                raise SimulationError(self._invalid_start(phase, x, g0))
-            chunk_fn, _ = self._fused(phase)
-            # horizon: 1.2x this phase's first duration (events then fall on the first chunk)
-            chunk = self._last_duration.get(k, 0.5 * ts) * 1.2
-            t_phase = 0.0
+            fl = flows[k]
+            calibrating = k not in self._h
+            h = self._initial_step(k, ts)
+            expected = self._steps.get(k, 8)
+            t_phase, taken, first = 0.0, 0, True
+            bound = np.inf          # calibration: the largest step every chunk would accept
             while True:
                 check()
                 if t_phase > t_max:
                     raise SimulationError(f"no {phase.end.name} event within t = {t_max:.3g} "
                                           f"(phase {k + 1} of {self.pattern.name})")
-                Xg, gs, lens = (np.array(v) for v in chunk_fn(np.append(x, ed), p, chunk))
-                gs = gs.ravel()
-                for j, leg in enumerate(self.legs):
-                    if leg in phase.contact and np.any(lens[j] <= 0):
-                        raise SimulationError(f"leg {leg} fully compressed (length <= 0) "
-                                              f"in phase {k + 1}")
-                hit = np.flatnonzero(gs <= 0)
-                if hit.size:
-                    j = int(hit[0])
-                    xa = np.append(x, ed) if j == 0 else Xg[:, j - 1]
-                    ga = g0 if j == 0 else float(gs[j - 1])
-                    h = chunk / self.K
-                    for jj in range(j):
-                        times.append(t + t_phase + (jj + 1) * h)
-                        states.append(Xg[:self.nx, jj])
-                        modes.append(k)
-                    delta, xe = self._locate(phase, xa, p, ga, float(gs[j]), h)
-                    t_phase += j * h + delta
+                K = _chunk_size(expected - taken + 1)
+                Z, G, Gd, (j, e, lmin, E0, _) = fl.chunk(K, z, h, tol)
+                if first:
+                    self._check_phase_start(k, phase, z, G[0])
+                    if k == 0:
+                        E_start = E0
+                    first = False
+                j = int(j)                  # steps before the one crossing the guard (K: none)
+                if not e <= 1.0:
+                    h *= MIN_FACTOR if not e < np.inf else max(MIN_FACTOR, SAFETY * e ** -0.125)
+                    self._h[k] = min(self._h.get(k, h), h)
+                    if h < 1e-14 * ts:
+                        raise SimulationError(f"step size underflow in phase {k + 1} of "
+                                              f"{self.pattern.name} (error {e:.3g})")
+                    continue
+                if lmin <= 0:
+                    raise SimulationError(f"leg fully compressed (length <= 0) in phase {k + 1}"
+                                          f" of {self.pattern.name}")
+                if calibrating and e > 1e-3:
+                    # the h^8 error model holds near the tolerance (far below it the estimate
+                    # sits on round-off): the step this chunk would accept
+                    bound = min(bound, h * SAFETY * e ** -0.125)
+                if j:
+                    blocks.append(Z[:j, :self.nx].copy())
+                    times.append(t + t_phase + h * np.arange(1, j + 1))
+                    modes.extend([k] * j)
+                if j < K:
+                    za = z if j == 0 else Z[j - 1].copy()
+                    d, ze, Eb, Ea, zr = self._locate(fl, za, float(G[j]), float(Gd[j]),
+                                                     float(G[j + 1]), float(Gd[j + 1]), h)
+                    t_phase += j * h + d
+                    taken += j
                     break
-                for jj in range(self.K):
-                    times.append(t + t_phase + (jj + 1) * chunk / self.K)
-                    states.append(Xg[:self.nx, jj])
-                    modes.append(k)
-                x, ed = Xg[:self.nx, -1].copy(), float(Xg[self.nx, -1])
-                g0 = float(gs[-1])
-                t_phase += chunk
-                chunk = min(2 * chunk, 4 * ts)
-            # the first stride sets each phase's horizon for good: later strides (finite
-            # differences) then integrate on the same grids, keeping the stride map smooth
-            self._last_duration.setdefault(k, t_phase)
+                z = Z[-1].copy()
+                t_phase += K * h
+                taken += K
+                if calibrating:
+                    h = min(h * MAX_FACTOR, bound, self.max_step or np.inf)
+            if calibrating:
+                self._h[k] = min(h, bound)
+            self._steps[k] = taken
             t += t_phase
-            x_ev, ed = xe[:self.nx], float(xe[self.nx])
-            after = self._phase_after(k)
-            x_new = self.reset(phase.end, after, x_ev, p)
-            Eb, Ea = self.energy(x_ev, p, phase), self.energy(x_new, p, after if k + 1 < len(
-                self.pattern.phases) else self.pattern.phases[0])
+            x_ev = ze[:self.nx].copy()
             kind = phase.end.kind
             if kind == "touchdown":
                 ledger["touchdown_loss"] += Eb - Ea
@@ -240,35 +207,42 @@ class Simulator:
                 ledger["thrust_input"] += Ea - Eb
             elif kind == "liftoff":
                 ledger["liftoff_input"] += Ea - Eb
-            records.append(EventRecord(self.pattern.event_names[k], t, x_ev.copy(), x_new.copy(),
+            records.append(EventRecord(self._event_names[k], t, x_ev, zr[:self.nx].copy(),
                                        Eb, Ea))
-            times.append(t)
-            states.append(x_ev.copy())
+            times.append(np.array([t]))
+            blocks.append(x_ev[None, :])
             modes.append(k)
-            x = x_new
-            g0 = 0.0
-        E_end = self.energy(x, p, self.pattern.phases[0])
+            z = zr.copy()
+        ed = float(z[self.nx])
+        E_end = records[-1].energy_after
         ledger.update(start=E_start, end=E_end, dissipated=ed)
         ledger["balance_residual"] = (E_end - E_start) - (
             ledger["thrust_input"] + ledger["liftoff_input"] - ledger["touchdown_loss"] - ed)
-        return Stride(np.asarray(x0, float), records, np.array(times), np.array(states), modes,
+        return Stride(x.copy(), records, np.concatenate(times), np.concatenate(blocks), modes,
                       ledger)
 
-    def _locate(self, phase, xa, p, ga, gb, h):
-        """Find delta in (0, h] with g(x(delta)) = 0, g(0) = ga > 0 >= gb = g(h).
+    def _check_phase_start(self, k, phase, z, g0):
+        # right after an event a guard may start at zero (a massless leg touches down with
+        # its spring at rest, so lambda_y = 0): allow round-off there, nowhere else
+        if g0 <= 0 and not (k > 0 and g0 > -1e-9 * (1.0 + float(np.max(np.abs(z))))):
+            raise SimulationError(self._invalid_start(phase, z[:self.nx], g0))
 
-        Newton on delta with g' = grad g . f, kept inside the shrinking bracket (secant or
+    def _locate(self, fl: PhaseFlow, za, ga: float, gpa: float, gb: float, gpb: float,
+                h: float):
+        """The event inside one step: d in (0, h] with g(Phi_d(za)) = 0, ga = g(za) > 0 >= gb.
+
+        Compiled Newton from the root of the cubic Hermite interpolant of (g, g') at the step's
+        ends; if it has not converged, Newton kept inside the shrinking bracket (secant or
         bisection when a Newton step leaves it)."""
-        _, advance = self._fused(phase)
-        lo, hi = 0.0, h
-        glo, ghi = ga, gb
-        delta = h * ga / (ga - gb) if ga != gb else h
         gtol = 1e-13 * max(1.0, abs(ga), abs(gb))
-        xe = None
+        d0 = _hermite_root(ga, gpa, gb, gpb, h)
+        ze, zr, (d, g, gd, Eb, Ea) = fl.event(za, d0, h)
+        if abs(g) <= gtol and 0.0 < d <= h:
+            return d, ze.copy(), Eb, Ea, zr.copy()
+        lo, hi, glo, ghi = 0.0, h, ga, gb
+        delta = d0
         for _ in range(60):
-            out = advance(xa, p, delta)
-            xe = np.array(out[0]).ravel()
-            g, gd = float(out[1]), float(out[2])
+            ze, zr, (d, g, gd, Eb, Ea) = fl.event(za, delta, h, newton=False)
             if g > 0:
                 lo, glo = delta, g
             else:
@@ -283,7 +257,7 @@ class Simulator:
             if abs(step - delta) < 1e-16 * max(1.0, h):
                 break
             delta = step
-        return delta, xe
+        return delta, ze.copy(), Eb, Ea, zr.copy()
 
     def _invalid_start(self, phase: Phase, x, g0) -> str:
         ev = phase.end
@@ -299,32 +273,94 @@ class Simulator:
         return f"invalid phase: leg {ev.legs[0]} not compressing (rate {-g0:.3g})"
 
     # -- timing-based ---------------------------------------------------------------------------
+    def integrate(self, k: int, z, p, T: float):
+        """Phase k's flow for time T from the augmented state z = (x, E_d), in equal steps
+        meeting the tolerance: (z(T), g(z(T)))."""
+        fl = self.flows[k]
+        fl.ws.p[:] = p
+        if T == 0:
+            return np.array(z, float), float(fl.chunk(1, z, 0.0, self.tol)[1][0])
+        h0 = self._h.get(k) or T / 8
+        if self.max_step:
+            h0 = min(h0, self.max_step)
+        n = max(1, math.ceil(T / h0 - 1e-9))
+        for _ in range(40):
+            check()
+            zc, h, worst, g = np.array(z, float), T / n, 0.0, None
+            left = n
+            while left:
+                K = max(c for c in CHUNKS if c <= left)
+                Z, G, _, info = fl.chunk(K, zc, h, self.tol)
+                worst = max(worst, info[4])
+                zc, g = Z[-1].copy(), float(G[-1])
+                left -= K
+            if worst <= 1.0:
+                return zc, g
+            if not worst < np.inf:
+                worst = 1e8
+            n = math.ceil(n * max(1.5, (worst / SAFETY ** 8) ** 0.125))
+        raise SimulationError(f"phase {k + 1}: no step meets the tolerance over T = {T:.3g}")
+
+    def apply_reset(self, k: int, z, p):
+        """(x-, x+ = Delta(x-), E before, E after) at the end of phase k, z = (x, E_d)."""
+        fl = self.flows[k]
+        fl.ws.p[:] = p
+        ze, zr, (_, _, _, Eb, Ea) = fl.event(z, 0.0, 0.0, newton=False)
+        return ze.copy(), zr.copy(), Eb, Ea
+
     def timed(self, x0, p, durations) -> Stride:
         """Integrate each phase for the given duration; report guard residuals at those times."""
-        x = np.asarray(x0, float).copy()
-        p = np.asarray(p, float)
+        x, p = self._check_inputs(x0, p)
         if len(durations) != len(self.pattern.phases):
             raise SimulationError(f"{len(durations)} durations for "
                                   f"{len(self.pattern.phases)} phases")
-        t, ed, records, residuals = 0.0, 0.0, [], []
-        for k, (phase, T) in enumerate(zip(self.pattern.phases, durations)):
-            if T < 0:
+        z = np.append(x, 0.0)
+        t, records, residuals = 0.0, [], []
+        for k, T in enumerate(durations):
+            if not T >= 0:
                 raise SimulationError(f"negative duration {T} for phase {k + 1}")
-            F1 = self._integrator(phase, grid=False)
-            xe = np.array(F1(x0=np.append(x, ed), p=np.append(p, T))["xf"]).ravel()
-            x_ev, ed = xe[:self.nx], float(xe[self.nx])
-            G, _ = self._guard(phase)
-            residuals.append(float(np.asarray(G(x_ev, p)[0]).ravel()[0]))
+            ze, g = self.integrate(k, z, p, float(T))
+            residuals.append(g)
             t += T
-            after = self._phase_after(k)
-            x_new = self.reset(phase.end, after, x_ev, p)
-            records.append(EventRecord(self.pattern.event_names[k], t, x_ev, x_new,
-                                       self.energy(x_ev, p, phase),
-                                       self.energy(x_new, p, after)))
-            x = x_new
-        st = Stride(np.asarray(x0, float), records, np.array([0.0]), x[None, :], [0],
-                    {"dissipated": ed}, residuals)
-        return st
+            ze, zr, Eb, Ea = self.apply_reset(k, ze, p)
+            records.append(EventRecord(self._event_names[k], t, ze[:self.nx],
+                                       zr[:self.nx], Eb, Ea))
+            z = zr
+        return Stride(x.copy(), records, np.array([0.0]), z[None, :self.nx], [0],
+                      {"dissipated": float(z[self.nx])}, residuals)
+
+
+def _hermite_root(ga: float, gpa: float, gb: float, gpb: float, h: float) -> float:
+    """A root in (0, h) of the cubic Hermite interpolant of g(0) = ga > 0 >= g(h) = gb with
+    slopes gpa, gpb: Newton on s in [0, 1] from the secant root, kept in the bracket."""
+    a, b = ga, gpa * h
+    c = -3 * ga - 2 * gpa * h + 3 * gb - gpb * h      # p(s) = a + b s + c s^2 + e s^3
+    e = 2 * ga + gpa * h - 2 * gb + gpb * h
+    lo, hi = 0.0, 1.0
+    s = ga / (ga - gb) if ga != gb else 1.0
+    for _ in range(12):
+        ps = a + s * (b + s * (c + s * e))
+        if ps > 0:
+            lo = s
+        else:
+            hi = s
+        dp = b + s * (2 * c + 3 * s * e)
+        sn = s - ps / dp if dp != 0 else 0.5 * (lo + hi)
+        if not lo < sn < hi:
+            sn = 0.5 * (lo + hi)
+        if abs(sn - s) < 1e-15:
+            s = sn
+            break
+        s = sn
+    return s * h
+
+
+def _chunk_size(wanted: int) -> int:
+    """The smallest chunk holding `wanted` steps (the largest chunk if none does)."""
+    for c in CHUNKS:
+        if c >= wanted:
+            return c
+    return CHUNKS[-1]
 
 
 def mirrored(pattern: HybridPattern) -> HybridPattern:
@@ -342,11 +378,11 @@ def mirrored(pattern: HybridPattern) -> HybridPattern:
 
 
 def simulate_strides(cm: CompiledModel, pattern: HybridPattern, x0, p, strides: int = 1,
-                     tol: float = 1e-12) -> list[Stride]:
+                     tol: float = 1e-12, max_step: float | None = None) -> list[Stride]:
     """N full strides; a half-stride ('swap') pattern is followed by its mirror image."""
-    seq = [Simulator(cm, pattern, tol)]
+    seq = [Simulator(cm, pattern, tol, max_step)]
     if pattern.symmetry == "swap":
-        seq.append(Simulator(cm, mirrored(pattern), tol))
+        seq.append(Simulator(cm, mirrored(pattern), tol, max_step))
     out, x = [], np.asarray(x0, float)
     for _ in range(strides):
         for sim in seq:

@@ -1,0 +1,371 @@
+"""Compiled Dormand-Prince 8(5,3) flow of one hybrid phase, with its guard, event and reset.
+
+For each phase of a HybridPattern the augmented flow
+
+    z = (x, E_d),   z' = F(z) = (f_c(x, p, s), d(qd) . qd)      (E_d: dissipated energy, J)
+
+of its mode (contact set c, thrust flags s) is integrated by explicit DOP853 steps, the stages
+built in CasADi SX from the model's symbolic functions, emitted as C and compiled to one
+library per phase (cached by content hash). The library holds
+
+    chunk<K>(z, p, h, tol) -> Z (K nodes), g and g' at z and the nodes, and (j, e, l, E(z)):
+                              the first node past the guard's zero, the largest error norm
+                              and the shortest stance leg up to it
+    locate(z, p, d, hmax)  -> Newton on the step length: d <- d - g(Phi_d(z)) / (grad g . F),
+                              NEWTON_ITERATIONS times inside [0, hmax]; then the event state
+                              Phi_d(z), its reset Delta(Phi_d(z)) and (d, g, g', E before,
+                              E after the reset)
+    advance(z, p, d, hmax) -> the same outputs for the given step length d (no iterations)
+
+The error norm is scipy's DOP853 estimate (Hairer, Norsett & Wanner II.10; combined 5th- and
+3rd-order embedded errors, rtol = atol = tol). They are called through ctypes on preallocated
+buffers: a CasADi Function call from Python costs 10-20 us, more than these steps compute.
+"""
+from __future__ import annotations
+
+import ctypes
+import hashlib
+import os
+import shutil
+import subprocess
+import tempfile
+from concurrent.futures import ThreadPoolExecutor
+from functools import lru_cache
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+
+from .codegen import LEG_FIELDS, CompiledModel, cache_dir
+from .errors import CodegenError
+from .hybrid import Event, HybridPattern, Phase
+
+NF = len(LEG_FIELDS)
+CHUNKS = (1, 2, 4, 8, 16)        # steps per chunk function
+NEWTON_ITERATIONS = 3
+NO_STANCE = 1e300                # "shortest stance leg" of a phase without stance legs
+
+
+# -- guards and resets, shared with the shooting formulation ---------------------------------
+
+def guard_expression(funcs, legs: list[str], iy: int, n: int, event: Event, phase: Phase, x, p):
+    """Signed guard g(x): positive during the phase, crossing zero downwards at its event.
+
+    apex: dy; touchdown: foot height y_f; thrust: -dl (compression ends); liftoff: the vertical
+    contact force lambda_y. `funcs` is a CompiledModel or its SymbolicFunctions."""
+    if event.kind == "apex":
+        return x[n + iy]
+    i = legs.index(event.legs[0])
+    if event.kind == "touchdown":
+        return funcs.functions["legs"](x, p)[NF * i + 1]
+    if event.kind == "thrust":
+        return -funcs.functions["legs"](x, p)[NF * i + 5]
+    c, s = phase.flags(legs)
+    return funcs.mode("contact_force", c)(x, p, s)[2 * i + 1]
+
+
+def reset_expression(funcs, legs: list[str], event: Event, phase_after: Phase, x, p):
+    """x+ = Delta(x-): the impulse map (3.11) at touchdown, the liftoff map, else identity."""
+    if event.kind == "touchdown":
+        c, _ = phase_after.flags(legs)
+        return funcs.mode("impact", c)(x, p)
+    if event.kind == "liftoff":
+        mask = [1.0 if n in event.legs else 0.0 for n in legs]
+        return funcs.functions["liftoff"](x, p, mask)
+    return x
+
+
+def phase_after(pattern: HybridPattern, k: int) -> Phase:
+    phases = pattern.phases
+    return phases[k + 1] if k + 1 < len(phases) else phases[0]
+
+
+# -- the DOP853 step in SX --------------------------------------------------------------------
+
+@lru_cache(maxsize=None)
+def _dop853():
+    from scipy.integrate._ivp import dop853_coefficients as dc
+
+    s = dc.N_STAGES
+    A = [list(map(float, dc.A[i, :i])) for i in range(s)]
+    return A, list(map(float, dc.B)), list(map(float, dc.E3)), list(map(float, dc.E5))
+
+
+def dop853_step(F, z, fz, h, tol=None):
+    """One DOP853 step from z with F(z) = fz given: (z+, F(z+), error norm or None)."""
+    A, B, E3, E5 = _dop853()
+    ks = [fz]
+    for i in range(1, len(B)):
+        zi = z
+        for j, a in enumerate(A[i]):
+            if a != 0:
+                zi = zi + (h * a) * ks[j]
+        ks.append(F(zi))
+    zn = z
+    for b, k in zip(B, ks):
+        if b != 0:
+            zn = zn + (h * b) * k
+    fn = F(zn)
+    if tol is None:
+        return zn, fn, None
+    ks.append(fn)
+    scale = tol + tol * ca.fmax(ca.fabs(z), ca.fabs(zn))
+    e5 = _combination(E5, ks) / scale
+    e3 = _combination(E3, ks) / scale
+    n5, n3 = ca.sumsqr(e5), ca.sumsqr(e3)
+    err = ca.fabs(h) * n5 / ca.sqrt((n5 + 0.01 * n3) * z.shape[0] + 1e-300)
+    return zn, fn, err
+
+
+def _combination(coefficients, vectors):
+    out = None
+    for c, v in zip(coefficients, vectors):
+        if c != 0:
+            out = c * v if out is None else out + c * v
+    return out
+
+
+def _chunk_summary(K, G, err, lmin, E0):
+    """(j, e, l, E0, e_all): j the first node with g <= 0 (K if none), e the largest error norm
+    and l the shortest stance leg over steps 1..j+1, e_all the largest error norm of all K
+    steps (errors: inf if any is not finite)."""
+    found, bad, bad_all = 0, 0, 0
+    j, e, l, e_all = K, 0.0, NO_STANCE, 0.0
+    for i in range(K):
+        e_all = ca.fmax(e_all, err[i])
+        bad_all = ca.if_else(err[i] < 1e300, bad_all, 1)
+        e = ca.if_else(found, e, ca.fmax(e, err[i]))
+        bad = ca.if_else(found, bad, ca.if_else(err[i] < 1e300, bad, 1))
+        l = ca.if_else(found, l, ca.fmin(l, lmin[i]))
+        j = ca.if_else(ca.logic_and(G[i] <= 0, ca.logic_not(found)), i, j)
+        found = ca.if_else(G[i] <= 0, 1, found)
+    return ca.vertcat(j, ca.if_else(bad, np.inf, e), l, E0, ca.if_else(bad_all, np.inf, e_all))
+
+
+class PhaseSpec:
+    """What one phase's library computes: its mode, guard, reset and the energies about it."""
+
+    def __init__(self, cm: CompiledModel, pattern: HybridPattern, k: int):
+        m = cm.model
+        self.cm = cm
+        self.legs = m.leg_names
+        self.phase = pattern.phases[k]
+        self.after = phase_after(pattern, k)
+        self.n, self.nx, self.np = m.nq, m.nx, len(m.params)
+        self.iy = m.q.index(m.vertical)
+        c, s = self.phase.flags(self.legs)
+        ca_, sa = self.after.flags(self.legs)
+        self.description = (f"{m.name}|{cm.key}|c={c}|s={s}|end={self.phase.end}|after_c={ca_}"
+                            f"|after_s={sa}|chunks={CHUNKS}|newton={NEWTON_ITERATIONS}")
+
+    @property
+    def key(self) -> str:
+        h = hashlib.sha256(self.description.encode())
+        h.update(Path(__file__).read_bytes())
+        return h.hexdigest()[:20]
+
+    def functions(self) -> list[ca.Function]:
+        """The chunk, locate and advance functions. The SX pieces (F, g, ...) stay separate C
+        functions called from the MX steps, so the library holds one copy of each."""
+        sym = self.cm.symbolic
+        n, nx, npar, legs = self.n, self.nx, self.np, self.legs
+        nz = nx + 1
+        c, s = self.phase.flags(legs)
+        _, s_after = self.after.flags(legs)
+        z = ca.SX.sym("z", nz)
+        p = ca.SX.sym("p", npar)
+        x = z[:nx]
+        F = ca.Function("F", [z, p], [ca.vertcat(sym.mode("dynamics", c)(x, p, s),
+                                                 sym.functions["damping_power"](x, p))])
+        g = guard_expression(sym, legs, self.iy, n, self.phase.end, self.phase, x, p)
+        G = ca.Function("g", [z, p], [g, ca.jacobian(g, z)])
+        lg = sym.functions["legs"](x, p)
+        lmin = ca.SX(NO_STANCE)
+        for i, name in enumerate(legs):
+            if name in self.phase.contact:
+                lmin = ca.fmin(lmin, lg[NF * i + 4])
+        L = ca.Function("lmin", [z, p], [lmin])
+        xr = reset_expression(sym, legs, self.phase.end, self.after, x, p)
+        R = ca.Function("event", [z, p], [ca.vertcat(xr, z[nx]),
+                                          ca.sum1(sym.functions["energy"](x, p, s)),
+                                          ca.sum1(sym.functions["energy"](xr, p, s_after))])
+
+        # one SX step (inlined stages, one copy in the library) serves chunks and Newton:
+        # (z, F(z)) -> (z+, F(z+)), error norm, g(z+), g'(z+) = grad g . F, shortest stance leg
+        zf = ca.SX.sym("zf", 2 * nz)
+        h, tol = ca.SX.sym("h"), ca.SX.sym("tol")
+        Fs = lambda zz: F(zz, p)                                               # noqa: E731
+        zn, fn, err = dop853_step(Fs, zf[:nz], zf[nz:], h, tol)
+        gn, dgn = G(zn, p)
+        step = ca.Function("step", [zf, p, h, tol],
+                           [ca.vertcat(zn, fn), err, gn, ca.mtimes(dgn, fn), L(zn, p)])
+
+        zm, pm, hm, tm = ca.MX.sym("z", nz), ca.MX.sym("p", npar), ca.MX.sym("h"), \
+            ca.MX.sym("tol")
+        zf0 = ca.vertcat(zm, F(zm, pm))
+        g0, dg0 = G(zm, pm)
+        gd0 = ca.mtimes(dg0, zf0[nz:])
+        E0 = R(zm, pm)[1]
+        out = []
+        for K in CHUNKS:
+            ZF, errs, Gs, GDs, ls = step.mapaccum(f"steps{K}", K)(
+                zf0, ca.repmat(pm, 1, K), ca.repmat(hm, 1, K), ca.repmat(tm, 1, K))
+            out.append(ca.Function(f"chunk{K}", [zm, pm, hm, tm],
+                                   [ZF[:nz, :], ca.horzcat(g0, Gs), ca.horzcat(gd0, GDs),
+                                    _chunk_summary(K, Gs, errs, ls, E0)]))
+
+        # locate / advance: Newton on the step length, then the event and its reset
+        hmax = ca.MX.sym("hmax")
+        for name, iters in (("locate", NEWTON_ITERATIONS), ("advance", 0)):
+            dk = hm
+            for _ in range(iters):
+                _, _, gk, gdk, _ = step(zf0, pm, dk, 1.0)
+                dk = ca.fmin(ca.fmax(dk - gk / ca.if_else(gdk == 0, 1e-300, gdk), 0.0), hmax)
+            zfe, _, ge, gde, _ = step(zf0, pm, dk, 1.0)
+            zr, Eb, Ea = R(zfe[:nz], pm)
+            out.append(ca.Function(name, [zm, pm, hm, hmax],
+                                   [zfe[:nz], zr, ca.vertcat(dk, ge, gde, Eb, Ea)]))
+        return out
+
+
+# -- building and loading ---------------------------------------------------------------------
+
+def _library_path(spec: PhaseSpec) -> Path:
+    return cache_dir() / "flow" / f"{spec.cm.model.name}_phase_{spec.key}.so"
+
+
+def _compile(spec: PhaseSpec, cflags: list[str], compiler: str) -> Path:
+    target = _library_path(spec)
+    target.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=".flow.", dir=target.parent))
+    try:
+        src = tmp / "phase.c"
+        cg = ca.CodeGenerator(str(src.name), {"with_header": False})
+        for f in spec.functions():
+            cg.add(f)
+        old = os.getcwd()
+        os.chdir(tmp)
+        try:
+            cg.generate()
+        finally:
+            os.chdir(old)
+        so = tmp / "phase.so"
+        flags = [f for f in cflags if f != "-shared"]
+        try:
+            r = subprocess.run([compiler, *flags, "-shared", str(src), "-o", str(so), "-lm"],
+                               capture_output=True, text=True)
+        except FileNotFoundError:
+            raise CodegenError(f"C compiler {compiler!r} not found") from None
+        if r.returncode != 0:
+            first = (r.stderr.strip().splitlines() or ["unknown error"])[0]
+            raise CodegenError(f"compiling the phase flow of {spec.cm.model.name} failed: "
+                               f"{first}")
+        os.replace(so, target)                       # atomic: a present library is complete
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    return target
+
+
+def build_flows(cm: CompiledModel, pattern: HybridPattern,
+                ws: "Workspace | None" = None) -> list["PhaseFlow"]:
+    """The compiled flow of every phase of the pattern on one workspace, building missing
+    libraries in parallel."""
+    specs = [PhaseSpec(cm, pattern, k) for k in range(len(pattern.phases))]
+    missing = {}
+    for sp_ in specs:
+        if not _library_path(sp_).is_file():
+            missing.setdefault(sp_.key, sp_)
+    if missing:
+        cm.symbolic.functions                       # derive once, before the threads share it
+        opts = cm.options
+        with ThreadPoolExecutor(max_workers=os.cpu_count() or 2) as pool:
+            list(pool.map(lambda s: _compile(s, opts["cflags"], opts["compiler"]),
+                          missing.values()))
+    ws = ws or Workspace(cm.model.nx + 1, len(cm.model.params))
+    return [PhaseFlow(sp_, _load(str(_library_path(sp_))), ws) for sp_ in specs]
+
+
+@lru_cache(maxsize=None)
+def _load(path: str) -> ctypes.CDLL:
+    try:
+        return ctypes.CDLL(path)
+    except OSError as e:
+        raise CodegenError(f"cannot load {path}: {e}") from None
+
+
+class Workspace:
+    """Input buffers shared by all compiled functions of one simulator: the augmented state z,
+    the parameters p and two scalars (h, tol for chunks; d, hmax for events). Set p once per
+    stride; a simulator and its workspace are not shared between threads."""
+
+    def __init__(self, nz: int, npar: int):
+        self.z = np.zeros(nz)
+        self.p = np.zeros(npar)
+        self.s = np.zeros(2)
+
+    @property
+    def inputs(self) -> list[np.ndarray]:
+        return [self.z, self.p, self.s[0:1], self.s[1:2]]
+
+
+class CFunction:
+    """A CasADi-generated C function called on fixed dense buffers: f() reads its input
+    buffers and returns its output buffers (overwritten by the next call)."""
+
+    _INT = ctypes.c_longlong      # casadi_int
+
+    def __init__(self, lib: ctypes.CDLL, name: str, inputs: list[np.ndarray],
+                 out_sizes: list[int]):
+        sz = [self._INT() for _ in range(4)]
+        getattr(lib, name + "_work")(*[ctypes.byref(v) for v in sz])
+        n_arg, n_res, n_iw, n_w = (int(v.value) for v in sz)
+        self.inputs = inputs
+        self.outputs = [np.zeros(k) for k in out_sizes]
+        self._iw = np.zeros(max(n_iw, 1), dtype=np.int64)
+        self._w = np.zeros(max(n_w, 1))
+        arg = (ctypes.c_void_p * max(n_arg, 1))(*[a.ctypes.data for a in inputs])
+        res = (ctypes.c_void_p * max(n_res, 1))(*[a.ctypes.data for a in self.outputs])
+        self._args = (arg, res, ctypes.c_void_p(self._iw.ctypes.data),
+                      ctypes.c_void_p(self._w.ctypes.data), ctypes.c_int(0))
+        self._f = getattr(lib, name)
+        self._f.restype = ctypes.c_int
+        self.name = name
+
+    def __call__(self):
+        if self._f(*self._args):
+            raise CodegenError(f"compiled function {self.name} failed")
+        return self.outputs
+
+
+class PhaseFlow:
+    """The compiled functions of one phase (see the module docstring) on a shared workspace."""
+
+    def __init__(self, spec: PhaseSpec, lib: ctypes.CDLL, ws: Workspace):
+        self.spec = spec
+        self.phase = spec.phase
+        self.ws = ws
+        nz = spec.nx + 1
+        self.chunks = {K: CFunction(lib, f"chunk{K}", ws.inputs, [nz * K, K + 1, K + 1, 5])
+                       for K in CHUNKS}
+        self.locate = CFunction(lib, "locate", ws.inputs, [nz, nz, 5])
+        self.advance = CFunction(lib, "advance", ws.inputs, [nz, nz, 5])
+
+    def chunk(self, K: int, z, h: float, tol: float):
+        """K steps of h from z (parameters: the workspace's): (Z nodes (K, nz), g and g' at z
+        and the nodes (K+1 each), [j, e, l, E(z), e_all])."""
+        ws = self.ws
+        ws.z[:] = z
+        ws.s[0] = h
+        ws.s[1] = tol
+        Z, G, Gd, info = self.chunks[K]()
+        return Z.reshape(K, -1), G, Gd, info.tolist()
+
+    def event(self, z, d: float, hmax: float, newton: bool = True):
+        """(Phi_d(z), its reset, [d, g, g', E before, E after]); with newton, d is first
+        improved by Newton iterations on the guard inside [0, hmax]."""
+        ws = self.ws
+        ws.z[:] = z
+        ws.s[0] = d
+        ws.s[1] = hmax
+        ze, zr, info = (self.locate if newton else self.advance)()
+        return ze, zr, info.tolist()
