@@ -36,6 +36,7 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
+from . import rk
 from .codegen import LEG_FIELDS, CompiledModel, cache_dir
 from .errors import CodegenError
 from .hybrid import Event, HybridPattern, Phase
@@ -82,18 +83,13 @@ def phase_after(pattern: HybridPattern, k: int) -> Phase:
 
 # -- the DOP853 step in SX --------------------------------------------------------------------
 
-@lru_cache(maxsize=None)
-def _dop853():
-    from scipy.integrate._ivp import dop853_coefficients as dc
-
-    s = dc.N_STAGES
-    A = [list(map(float, dc.A[i, :i])) for i in range(s)]
-    return A, list(map(float, dc.B)), list(map(float, dc.E3)), list(map(float, dc.E5))
-
-
 def dop853_step(F, z, fz, h, tol=None):
-    """One DOP853 step from z with F(z) = fz given: (z+, F(z+), error norm or None)."""
-    A, B, E3, E5 = _dop853()
+    """One DOP853 step from z with F(z) = fz given: (z+, F(z+), error norm or None).
+
+    The norm is scipy's: with w = tol (1 + max(|z|, |z+|)), e5 = sum E5_i k_i / w and
+    e3 = sum E3_i k_i / w, err = |h| |e5|^2 / sqrt(n (|e5|^2 + 0.01 |e3|^2))."""
+    A, B = rk.tableau("dop853")
+    E3, E5 = rk.dop853_error_weights()
     ks = [fz]
     for i in range(1, len(B)):
         zi = z
@@ -234,36 +230,48 @@ def _library_path(spec: PhaseSpec) -> Path:
     return cache_dir() / "flow" / f"{spec.cm.model.name}_phase_{spec.key}.so"
 
 
-def _compile(spec: PhaseSpec, cflags: list[str], compiler: str) -> Path:
-    target = _library_path(spec)
-    target.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=".flow.", dir=target.parent))
+def _emit(functions: list[ca.Function], directory: Path) -> Path:
+    cg = ca.CodeGenerator("lib.c", {"with_header": False})
+    for f in functions:
+        cg.add(f)
+    cg.generate(str(directory) + os.sep)
+    return directory / "lib.c"
+
+
+def _compile(src: Path, target: Path, options: dict, what: str) -> None:
+    so = src.with_suffix(".so")
+    flags = [f for f in options["cflags"] if f != "-shared"]
+    compiler = options["compiler"]
     try:
-        src = tmp / "phase.c"
-        cg = ca.CodeGenerator(str(src.name), {"with_header": False})
-        for f in spec.functions():
-            cg.add(f)
-        old = os.getcwd()
-        os.chdir(tmp)
-        try:
-            cg.generate()
-        finally:
-            os.chdir(old)
-        so = tmp / "phase.so"
-        flags = [f for f in cflags if f != "-shared"]
-        try:
-            r = subprocess.run([compiler, *flags, "-shared", str(src), "-o", str(so), "-lm"],
-                               capture_output=True, text=True)
-        except FileNotFoundError:
-            raise CodegenError(f"C compiler {compiler!r} not found") from None
-        if r.returncode != 0:
-            first = (r.stderr.strip().splitlines() or ["unknown error"])[0]
-            raise CodegenError(f"compiling the phase flow of {spec.cm.model.name} failed: "
-                               f"{first}")
-        os.replace(so, target)                       # atomic: a present library is complete
+        r = subprocess.run([compiler, *flags, "-shared", str(src), "-o", str(so), "-lm"],
+                           capture_output=True, text=True)
+    except FileNotFoundError:
+        raise CodegenError(f"C compiler {compiler!r} not found") from None
+    if r.returncode != 0:
+        first = (r.stderr.strip().splitlines() or ["unknown error"])[0]
+        raise CodegenError(f"compiling {what} failed: {first}")
+    os.replace(so, target)                      # atomic: a present library is complete
+
+
+def build_libraries(cm: CompiledModel, jobs: dict[Path, "callable"], what: str) -> None:
+    """Build the missing libraries among jobs {path: () -> functions}: C emitted here (CasADi's
+    symbolic core is not shared between threads), compiled in parallel."""
+    missing = {path: make for path, make in jobs.items() if not path.is_file()}
+    if not missing:
+        return
+    tmps = []
+    try:
+        sources = []
+        for path, make in missing.items():
+            path.parent.mkdir(parents=True, exist_ok=True)
+            tmp = Path(tempfile.mkdtemp(prefix=".build.", dir=path.parent))
+            tmps.append(tmp)
+            sources.append((_emit(make(), tmp), path))
+        with ThreadPoolExecutor(max_workers=os.cpu_count() or 2) as pool:
+            list(pool.map(lambda job: _compile(job[0], job[1], cm.options, what), sources))
     finally:
-        shutil.rmtree(tmp, ignore_errors=True)
-    return target
+        for tmp in tmps:
+            shutil.rmtree(tmp, ignore_errors=True)
 
 
 def build_flows(cm: CompiledModel, pattern: HybridPattern,
@@ -271,16 +279,8 @@ def build_flows(cm: CompiledModel, pattern: HybridPattern,
     """The compiled flow of every phase of the pattern on one workspace, building missing
     libraries in parallel."""
     specs = [PhaseSpec(cm, pattern, k) for k in range(len(pattern.phases))]
-    missing = {}
-    for sp_ in specs:
-        if not _library_path(sp_).is_file():
-            missing.setdefault(sp_.key, sp_)
-    if missing:
-        cm.symbolic.functions                       # derive once, before the threads share it
-        opts = cm.options
-        with ThreadPoolExecutor(max_workers=os.cpu_count() or 2) as pool:
-            list(pool.map(lambda s: _compile(s, opts["cflags"], opts["compiler"]),
-                          missing.values()))
+    build_libraries(cm, {_library_path(sp_): sp_.functions for sp_ in specs},
+                    f"the phase flows of {cm.model.name}")
     ws = ws or Workspace(cm.model.nx + 1, len(cm.model.params))
     return [PhaseFlow(sp_, _load(str(_library_path(sp_))), ws) for sp_ in specs]
 

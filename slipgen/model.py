@@ -286,7 +286,9 @@ class Model:
 
     @property
     def state_names(self) -> list[str]:
-        return [str(s) for s in self.q + self.qd]
+        if getattr(self, "_state_names", None) is None:
+            self._state_names = [str(s) for s in self.q + self.qd]
+        return list(self._state_names)
 
     @property
     def param_names(self) -> list[str]:

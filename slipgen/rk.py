@@ -22,6 +22,15 @@ def tableau(method: str):
     raise ValueError(f"unknown integration method {method!r} (rk4 or dop853)")
 
 
+@lru_cache(maxsize=None)
+def dop853_error_weights():
+    """(E3, E5): the weights on the 12 stages and f(x+) of DOP853's embedded 3rd- and
+    5th-order error estimates (Hairer, Norsett & Wanner, Solving ODEs I, II.10)."""
+    from scipy.integrate._ivp import dop853_coefficients as dc
+
+    return list(map(float, dc.E3)), list(map(float, dc.E5))
+
+
 def step(f, x, h, method: str):
     """One step of x' = f(x) with step h; f maps a state expression to its derivative."""
     A, B = tableau(method)

@@ -18,9 +18,9 @@ Equations R(w) = 0:
     fixes         y - v, energy(x0) - v, u - v, ...             one per --fix
 
 Conservative models have energy as a first integral, so one periodicity row (y) is implied by
-the others and is dropped. Phi is a fixed-step explicit Runge-Kutta integration over normalised
-time inside the CasADi graph (folded steps calling the compiled dynamics), so R and its exact
-Jacobian are CasADi functions.
+the others and is dropped. Phi is a fixed-step explicit Runge-Kutta integration inside the
+CasADi graph (folded calls of compiled steps with exact Jacobians, steps.py), so R and its
+exact Jacobian are CasADi functions.
 """
 from __future__ import annotations
 
@@ -32,11 +32,11 @@ from functools import cached_property
 import casadi as ca
 import numpy as np
 
-from . import rk
 from .codegen import CompiledModel
 from .errors import ModelError
 from .hybrid import HybridPattern
 from .simulate import Simulator
+from .steps import compiled_steps
 
 FULLY_COMPRESSED = 0.01   # a stance leg shorter than this fraction of l_0 is fully compressed
 
@@ -176,25 +176,12 @@ class ShootingProblem:
         return p
 
     # -- integration ----------------------------------------------------------------------------
-    def _step(self, c, s):
-        """One explicit RK step of h, x -> x+, with inputs (x, [p; h]), on the compiled mode
-        dynamics. (Compiling whole 12-stage steps was measured: at -O1 it builds ~50 s per
-        model, at -O0 it runs slower than CasADi's virtual machine on these calls.)"""
-        x = ca.MX.sym("x", self.nx)
-        ph = ca.MX.sym("ph", self.np + 1)
-        p, h = ph[:self.np], ph[self.np]
-        f = self.cm.mode("dynamics", c)
-        xn = rk.step(lambda xi: f(xi, p, s), x, h, self.disc.method)
-        return ca.Function("rkstep", [x, ph], [xn])
-
     @cached_property
     def _segment_funcs(self):
-        funcs = []
-        for k, phase in enumerate(self.pattern.phases):
-            c, s = phase.flags(self.legs)
-            N = self.disc.steps[k]
-            funcs.append((self._step(c, s).mapaccum(N), N))
-        return funcs
+        """Per phase: N compiled RK steps (steps.py) folded into one map, and N."""
+        modes = [tuple(tuple(v) for v in ph.flags(self.legs)) for ph in self.pattern.phases]
+        steps = compiled_steps(self.cm, sorted(set(modes)), self.disc.method)
+        return [(steps[mode].mapaccum(N), N) for mode, N in zip(modes, self.disc.steps)]
 
     def _path_margins(self, phase, X, p, last_segment):
         """Physical margins along the RK states X (nx x N) of one segment; < 0 is a violation.
