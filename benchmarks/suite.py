@@ -11,7 +11,7 @@ import numpy as np
 from slipgen.codegen import CompiledModel, compile_model
 from slipgen.floquet import monodromy_exact, monodromy_fd
 from slipgen.model import available_models, load_model
-from slipgen.orbit import OrbitSolver, apex_state, gait_pattern, solve_gait
+from slipgen.orbit import OrbitSolver, apex_state, gait_pattern, orbit_solver, solve_gait
 from slipgen.reference import ReferenceModel, ReferenceSimulator, fsolve_orbit
 from slipgen.simulate import Simulator
 
@@ -125,17 +125,23 @@ def stride_section(quick: bool):
         x0 = apex_state(m, apex, p)
         for tol in ([1e-10] if quick else [1e-8, 1e-10, 1e-12]):
             sim = Simulator(cm, pat, tol=tol)
-            sim.stride(x0, p)
-            t_c = best(lambda: sim.stride(x0, p), 5)
+            sim.stride(x0, p)                   # builds the libraries, sets the phase steps
+            t_c = best(lambda: sim.stride(x0, p), 10)
             ref = ReferenceSimulator(ReferenceModel(m), pat, rtol=tol, atol=tol)
-            t_r = best(lambda: ref.stride(x0, p), 2)
+            t_r = best(lambda: ref.stride(x0, p), 3)
+            ode45 = ReferenceSimulator(ReferenceModel(m), pat, rtol=tol, atol=tol, method="RK45")
+            t_45 = best(lambda: ode45.stride(x0, p), 1 if quick else 2)
             err = np.abs(sim.stride(x0, p).end - ref.stride(x0, p)[0]).max()
             rows.append([name, f"{tol:.0e}", f"{t_c * 1e3:.2f}", f"{t_r * 1e3:.1f}",
-                         f"{t_r / t_c:.0f}x", f"{err:.1e}"])
-    return ("One stride, event-based (compiled CVODES vs scipy solve_ivp DOP853 on "
-            "lambdified sympy)", ["model", "tolerance", "slipgen ms", "scipy+lambdify ms",
-                                  "speed-up", "max state difference"], rows,
-            "Goal (nc_hopper): at least 50x at the same tolerance.")
+                         f"{t_r / t_c:.0f}x", f"{t_45 * 1e3:.0f}", f"{t_45 / t_c:.0f}x",
+                         f"{err:.1e}"])
+    return ("One stride, event-based (compiled DOP853 phase flows vs scipy solve_ivp on "
+            "lambdified sympy)", ["model", "tolerance", "slipgen ms", "scipy DOP853 ms",
+                                  "speed-up", "scipy RK45 ms", "speed-up vs RK45",
+                                  "max state difference"], rows,
+            "Same tolerance (rtol = atol) and the same event definitions; the state difference "
+            "is against scipy DOP853. RK45 is the ode45 scheme the thesis used. Goal "
+            "(nc_hopper): at least 50x against DOP853.")
 
 
 def solve_section(quick: bool):
@@ -145,10 +151,17 @@ def solve_section(quick: bool):
     seed = solve_gait(cm, "HP", {"y": 1.50})
     targets = [1.51] if quick else [1.51, 1.55, 2.0]
     rows = []
+    solver = orbit_solver(cm, "HP")
+    after_seed = dict(solver._jacobians)     # what a solve from the neighbour starts with
+
+    def from_neighbour(y):
+        solver._jacobians = dict(after_seed)  # no reuse of the previous timed run's Jacobian
+        return solve_gait(cm, "HP", {"y": y}, seed=seed)
+
     for y in targets:
-        solve_gait(cm, "HP", {"y": y}, seed=seed)            # warm the function cache
-        t_s = best(lambda: solve_gait(cm, "HP", {"y": y}, seed=seed), 5)
-        o = solve_gait(cm, "HP", {"y": y}, seed=seed)
+        from_neighbour(y)                                     # build the functions
+        t_s = best(lambda: from_neighbour(y), 5)
+        o = from_neighbour(y)
         ref = ReferenceSimulator(ReferenceModel(m), gait_pattern(m, "HP"), 1e-10, 1e-10)
         prob = OrbitSolver(cm, "HP").problem_of(seed)
         iy = m.state_names.index("y")
@@ -193,7 +206,7 @@ def monodromy_section(quick: bool, figures: Path):
         t_fd = t if t_fd is None else min(t_fd, t)
         errs.append(np.abs(M_fd - M_ref).max() / scale)
     rows = [["exact (implicit differentiation)", "-", f"{err_ex:.1e}", f"{t_ex * 1e3:.2f}"]]
-    rows += [["central FD (thesis 2.6), CVODES 1e-12", f"{h:.0e}", f"{e:.1e}",
+    rows += [["central FD (thesis 2.6), strides at tol 1e-12", f"{h:.0e}", f"{e:.1e}",
               f"{t_fd * 1e3:.1f}"] for h, e in zip(steps, errs)]
     import matplotlib
 

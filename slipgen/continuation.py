@@ -56,6 +56,7 @@ class ContinuationOptions:
     locate: bool = True
     locate_tol: float = 1e-6
     limits: bool = True          # stop at physical limits (off: the thesis's unchecked search)
+    limit_step: float = 1e-3     # a limit ends the branch once steps this short still cross it
     max_mu_jump: float = 0.3     # largest change of a non-trivial multiplier in one step
 
 
@@ -288,6 +289,9 @@ class Continuation:
             w_new = res.w
             bad = cur.prob.violations(w_new, self.p) if self.opt.limits else []
             if bad:
+                if ds > self.opt.limit_step:    # approach the limit with shorter steps
+                    ds /= 4
+                    continue
                 stop = "physical limit: " + "; ".join(f"{n} ({v:.3g})" for n, v in bad[:2])
                 break
             t_new = self.tangent(cur.prob, w_new, cur.t)

@@ -253,12 +253,17 @@ def _compile(src: Path, target: Path, options: dict, what: str) -> None:
     os.replace(so, target)                      # atomic: a present library is complete
 
 
-def build_libraries(cm: CompiledModel, jobs: dict[Path, "callable"], what: str) -> None:
+def build_libraries(cm: CompiledModel, jobs: dict[Path, "callable"], what: str,
+                    level: str | None = None) -> None:
     """Build the missing libraries among jobs {path: () -> functions}: C emitted here (CasADi's
-    symbolic core is not shared between threads), compiled in parallel."""
+    symbolic core is not shared between threads), compiled in parallel; `level` (e.g. "-O2")
+    replaces the model's optimisation flag."""
     missing = {path: make for path, make in jobs.items() if not path.is_file()}
     if not missing:
         return
+    options = dict(cm.options)
+    if level:
+        options["cflags"] = [level] + [f for f in options["cflags"] if not f.startswith("-O")]
     tmps = []
     try:
         sources = []
@@ -268,7 +273,7 @@ def build_libraries(cm: CompiledModel, jobs: dict[Path, "callable"], what: str) 
             tmps.append(tmp)
             sources.append((_emit(make(), tmp), path))
         with ThreadPoolExecutor(max_workers=os.cpu_count() or 2) as pool:
-            list(pool.map(lambda job: _compile(job[0], job[1], cm.options, what), sources))
+            list(pool.map(lambda job: _compile(job[0], job[1], options, what), sources))
     finally:
         for tmp in tmps:
             shutil.rmtree(tmp, ignore_errors=True)

@@ -101,10 +101,12 @@ class ReferenceModel:
 class ReferenceSimulator:
     """Event-based strides with solve_ivp (thesis 3.3.2) on the lambdified dynamics."""
 
-    def __init__(self, ref: ReferenceModel, pattern: HybridPattern, rtol=1e-12, atol=1e-12):
+    def __init__(self, ref: ReferenceModel, pattern: HybridPattern, rtol=1e-12, atol=1e-12,
+                 method: str = "DOP853"):
         self.ref = ref
         self.pattern = pattern
         self.rtol, self.atol = rtol, atol
+        self.method = method          # a solve_ivp method: DOP853, or RK45 (MATLAB's ode45)
         self.legs = ref.model.leg_names
 
     def _guard(self, event, c, s, p):
@@ -131,7 +133,7 @@ class ReferenceSimulator:
             def rhs(t, y, c=c, s=s):
                 return self.ref.dynamics(y, p, c, s)[0]
 
-            sol = si.solve_ivp(rhs, (t0, t0 + t_max), x, method="DOP853", events=g,
+            sol = si.solve_ivp(rhs, (t0, t0 + t_max), x, method=self.method, events=g,
                                rtol=self.rtol, atol=self.atol)
             if sol.status != 1:
                 raise SimulationError(f"reference: no {ph.end.name} event")

@@ -378,7 +378,7 @@ class NewtonResult:
     time: float
     message: str = ""
     jacobians: int = 0
-    jacobian: np.ndarray | None = None   # the last Jacobian evaluated (for reuse)
+    jacobian: np.ndarray | None = None   # the last (Broyden-updated) Jacobian, for reuse
 
 
 def newton(fun, w0: np.ndarray, tol: float = 1e-10, max_iter: int = 30,
@@ -387,9 +387,9 @@ def newton(fun, w0: np.ndarray, tol: float = 1e-10, max_iter: int = 30,
     """Damped Newton with exact Jacobian and Armijo backtracking on ||R||_2.
 
     fun(w) -> (R, J). With fun_r(w) -> R (a residual without its Jacobian, ~10x cheaper) the
-    iteration is a chord method: one Jacobian (J0, or fun at w0) is factorised and reused while
-    each step at least halves ||R||; otherwise the Jacobian is re-evaluated at the current point
-    (a full Newton step). Square systems use LU, non-square ones least squares (always full
+    iteration is a quasi-Newton method: one Jacobian (J0, or fun at w0), improved by a good
+    Broyden update after every step, is used while each step at least halves ||R||; otherwise
+    the Jacobian is re-evaluated at the current point (a full Newton step). Square systems use LU, non-square ones least squares (always full
     Newton). A step to a point that is not `feasible` (e.g. a negative phase duration) is
     shortened like a rejected one.
     """
@@ -466,11 +466,16 @@ def newton(fun, w0: np.ndarray, tol: float = 1e-10, max_iter: int = 30,
         if not accepted:
             msg = "line search failed (no descent within positive phase durations)"
             break
-        w, R = w_try, R_try
         if not chord:
             J, lu = J_try, None
         else:
+            # good Broyden: J <- J + (dR - J dw) dw^T / dw^T dw, so the chord steps converge
+            # superlinearly without new Jacobians
+            s_ = w_try - w
+            J = J + np.outer(R_try - R - J @ s_, s_) / float(s_ @ s_)
+            lu = None
             fresh = False
+        w, R = w_try, R_try
         hist.append(float(np.max(np.abs(R))))
     converged = hist[-1] <= tol
     if not converged and not msg:
@@ -478,4 +483,4 @@ def newton(fun, w0: np.ndarray, tol: float = 1e-10, max_iter: int = 30,
     if not converged and names is not None and np.all(np.isfinite(R)):
         msg += f"; largest residual in {names[int(np.argmax(np.abs(R)))]}"
     return NewtonResult(w, converged, it, hist[-1], hist, time.perf_counter() - t0, msg, n_jac,
-                        J if n_jac else None)
+                        J)

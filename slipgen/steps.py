@@ -31,8 +31,11 @@ from .codegen import CompiledModel, cache_dir, mode_bits
 from .flow import build_libraries
 
 
+OPTIMISATION = "-O2"     # measured: Jacobians 1.4x faster than -O1 for 1.7 s more compile
+
+
 def _key(cm: CompiledModel, c, s, method: str) -> str:
-    h = hashlib.sha256(f"{cm.key}|{mode_bits(c)}|{list(s)}|{method}".encode())
+    h = hashlib.sha256(f"{cm.key}|{mode_bits(c)}|{list(s)}|{method}|{OPTIMISATION}".encode())
     h.update(Path(__file__).read_bytes())
     return h.hexdigest()[:20]
 
@@ -98,7 +101,7 @@ def compiled_steps(cm: CompiledModel, modes: list[tuple], method: str) -> dict[t
     paths = {(tuple(c), tuple(s)): library_path(cm, c, s, method) for c, s in modes}
     build_libraries(cm, {path: (lambda c=c, s=s: step_functions(cm, list(c), list(s), method))
                          for (c, s), path in paths.items()},
-                    f"the {method} steps of {cm.model.name}")
+                    f"the {method} steps of {cm.model.name}", level=OPTIMISATION)
     out = {}
     for mode, path in paths.items():
         if path not in _LOADED:

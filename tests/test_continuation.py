@@ -10,7 +10,7 @@ from slipgen.orbit import orbit_solver, solve_gait
 @pytest.fixture(scope="module")
 def hp_branches(compiled):
     cm = compiled("nc_hopper")
-    return cm, continue_gait(cm, "HP", "y", 1.1, 8.78, switch=True, max_points=40, ds=0.05)
+    return cm, continue_gait(cm, "HP", "y", 1.1, 8.78, switch=True, max_points=60, ds=0.05)
 
 
 def test_hp_branch_spans_thesis_range_and_stops_at_full_compression(hp_branches):
