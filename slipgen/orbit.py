@@ -225,8 +225,7 @@ class OrbitSolver:
     def make_orbit(self, prob, w, p_fixed, fix_names, fix_values, stats) -> Orbit:
         m = self.model
         p = prob.full_params(w, p_fixed)
-        energy, _, periodic, x0 = (np.array(a, float).ravel()
-                                   for a in prob.info_function(w, p_fixed))
+        _, energy, _, periodic, x0 = prob.summary(w, p_fixed)
         times = np.cumsum(w[prob.i_T])
         pd = dict(zip(m.param_names, map(float, p)))
         controls = {n: pd.pop(n) for n in m.control_names}

@@ -36,7 +36,7 @@ from .codegen import CompiledModel
 from .errors import ModelError
 from .hybrid import HybridPattern
 from .simulate import Simulator
-from .steps import compiled_steps
+from .steps import compiled_steps, split_params
 
 FULLY_COMPRESSED = 0.01   # a stance leg shorter than this fraction of l_0 is fully compressed
 
@@ -85,6 +85,7 @@ class ShootingProblem:
         self.free = self.controls + [fp for fp in free_params if fp not in self.controls]
         self.free_idx = [m.param_names.index(f) for f in self.free]
         self.scales = self._scales()
+        self._last_summary = None
         self.periodic_rows = list(self.free_section)
         if m.conservative:
             self.periodic_rows.remove(iy)  # implied by energy conservation
@@ -180,7 +181,8 @@ class ShootingProblem:
     def _segment_funcs(self):
         """Per phase: N compiled RK steps (steps.py) folded into one map, and N."""
         modes = [tuple(tuple(v) for v in ph.flags(self.legs)) for ph in self.pattern.phases]
-        steps = compiled_steps(self.cm, sorted(set(modes)), self.disc.method)
+        steps = compiled_steps(self.cm, sorted(set(modes)), self.disc.method,
+                               tuple(self.free_idx))
         return [(steps[mode].mapaccum(N), N) for mode, N in zip(modes, self.disc.steps)]
 
     def _path_margins(self, phase, X, p, last_segment):
@@ -224,6 +226,7 @@ class ShootingProblem:
         T = w[self.i_T]
         nodes = ca.reshape(w[self.i_nodes], self.nx, self.S - 1) if self.S > 1 else None
         sim = self._events
+        r = pf[split_params(self.np, tuple(self.free_idx))]        # fixed parameters
         x = self.start_state(z, p)
         x0 = x
         cont, guards, ends, margins = [], [], [], []
@@ -231,9 +234,9 @@ class ShootingProblem:
         for k, phase in enumerate(self.pattern.phases):
             F, N = self._segment_funcs[k]
             mk = self.disc.segments[k]
-            h = T[k] / (mk * N)
+            u = ca.vertcat(T[k] / (mk * N), w[self.i_u])        # (h, free parameters)
             for j in range(mk):
-                Xs = F(x, ca.repmat(ca.vertcat(p, h), 1, N))
+                Xs = F(x, ca.repmat(u, 1, N), ca.repmat(r, 1, N))
                 xe = Xs[:, -1]
                 last_in_phase = j == mk - 1
                 for name, val in self._path_margins(phase, Xs, p, last_in_phase):
@@ -310,19 +313,28 @@ class ShootingProblem:
         return ca.Function("stride_map", [G["w"], G["pf"]], out + J)
 
     @cached_property
-    def margin_function(self) -> tuple[list[str], ca.Function]:
-        """Physical margins of a candidate orbit (negative: violated), with their names.
-
-        Phase durations are included: a phase of non-positive duration is no orbit."""
+    def summary_function(self) -> tuple[list[str], ca.Function]:
+        """(margin names, F(w, p) -> margins, energy, guards, periodicity rows, x0): one graph
+        evaluation for the physical check and the orbit's summary. Margins < 0 are violations;
+        phase durations are included (a phase of non-positive duration is no orbit)."""
         G = self._graph
         names = [n for n, _ in G["margins"]] + [f"duration of phase {k + 1}"
                                                  for k in range(self.P)]
         vals = ca.vertcat(*[v for _, v in G["margins"]], G["w"][self.i_T])
-        return names, ca.Function("margins", [G["w"], G["pf"]], [vals])
+        return names, ca.Function("summary", [G["w"], G["pf"]],
+                                  [vals, G["energy"], G["guards"], G["periodic"], G["x0"]])
+
+    def summary(self, w, p_fixed) -> list[np.ndarray]:
+        """summary_function at (w, p), the last evaluation reused (check, then orbit record)."""
+        key = (np.asarray(w, float).tobytes(), np.asarray(p_fixed, float).tobytes())
+        if self._last_summary is None or self._last_summary[0] != key:
+            _, F = self.summary_function
+            self._last_summary = (key, [np.array(a, float).ravel() for a in F(w, p_fixed)])
+        return self._last_summary[1]
 
     def violations(self, w, p_fixed, tol: float = 1e-9) -> list[tuple[str, float]]:
-        names, F = self.margin_function
-        vals = np.array(F(w, p_fixed), float).ravel()
+        names, _ = self.summary_function
+        vals = self.summary(w, p_fixed)[0]
         return [(n, float(v)) for n, v in zip(names, vals) if v < -tol]
 
     @cached_property
@@ -333,12 +345,6 @@ class ShootingProblem:
 
     def energy_gradient(self, w, p_fixed) -> np.ndarray:
         return np.array(self._energy_gradient(w, p_fixed), float).ravel()
-
-    @cached_property
-    def info_function(self) -> ca.Function:
-        G = self._graph
-        return ca.Function("info", [G["w"], G["pf"]],
-                           [G["energy"], G["guards"], G["periodic"], G["x0"]])
 
     # -- initial guesses -------------------------------------------------------------------------
     def guess_from_stride(self, stride, p_full: np.ndarray) -> np.ndarray:

@@ -11,7 +11,7 @@ from slipgen.flow import build_flows
 from slipgen.orbit import apex_state, gait_pattern
 from slipgen.reference import ReferenceModel
 from slipgen.simulate import Simulator
-from slipgen.steps import compiled_steps, step_functions
+from slipgen.steps import compiled_steps, split_params, step_functions
 
 
 @pytest.fixture(scope="module")
@@ -100,23 +100,26 @@ def test_repeated_strides_reuse_the_step_grid(hopper):
 
 
 @pytest.mark.parametrize("method", ["rk4", "dop853"])
-def test_step_jacobian_is_exact(method, hopper, compiled):
-    """jac_rkstep (variational recursion) equals CasADi's AD of the symbolic step."""
+def test_step_jacobian_is_exact(method, hopper):
+    """jac_rkstep (variational recursion) equals CasADi's AD of the symbolic step, with the
+    free parameters among the differentiated inputs and the fixed ones constant."""
     cm, pat, p, x0 = hopper
     x = _stance_state(cm, pat, p, x0)
     c, s = (tuple(v) for v in pat.phases[1].flags(cm.model.leg_names))
-    ext = compiled_steps(cm, [(c, s)], method)[(c, s)]
-    step_sx, _ = step_functions(cm, list(c), list(s), method)
-    ph = np.r_[p, 0.07]
-    assert np.abs(np.array(ext(x, ph)) - np.array(step_sx(x, ph))).max() < 1e-14
-    Jx, Jp = (np.array(a) for a in ext.jacobian()(x, ph, []))
-    Rx, Rp = (np.array(a) for a in step_sx.jacobian()(x, ph, []))
-    assert np.abs(Jx - Rx).max() < 1e-12 and np.abs(Jp - Rp).max() < 1e-12
+    free = (cm.model.param_names.index("l_thrust"), cm.model.param_names.index("k_l"))
+    fixed = split_params(len(p), free)
+    ext = compiled_steps(cm, [(c, s)], method, free)[(c, s)]
+    step_sx, _ = step_functions(cm, list(c), list(s), method, free)
+    u, r = np.r_[0.07, p[list(free)]], p[fixed]
+    assert np.abs(np.array(ext(x, u, r)) - np.array(step_sx(x, u, r))).max() < 1e-14
+    Jx, Ju, Jr = (np.array(a) for a in ext.jacobian()(x, u, r, []))
+    Rx, Ru, _ = (np.array(a) for a in step_sx.jacobian()(x, u, r, []))
+    assert np.abs(Jx - Rx).max() < 1e-12 and np.abs(Ju - Ru).max() < 1e-12
     assert np.abs(Jx - np.eye(x.size)).max() > 1e-2       # a real step, not the identity
-    # and against the tableau: rk4's x+ from the compiled dynamics
-    if method == "rk4":
-        f = cm.mode("dynamics", list(c))
-        X = ca.MX.sym("x", x.size)
-        xn = rk.step(lambda xi: f(xi, p, list(s)), X, 0.07, "rk4")
-        ref = np.array(ca.Function("r", [X], [xn])(x)).ravel()
-        assert np.abs(np.array(ext(x, ph)).ravel() - ref).max() < 1e-14
+    assert np.abs(Ju[:, 2]).max() > 1e-6                   # the stiffness moves the step
+    # the step itself against the tableau on the compiled dynamics
+    f = cm.mode("dynamics", list(c))
+    X = ca.MX.sym("x", x.size)
+    xn = rk.step(lambda xi: f(xi, p, list(s)), X, 0.07, method)
+    ref = np.array(ca.Function("r", [X], [xn])(x)).ravel()
+    assert np.abs(np.array(ext(x, u, r)).ravel() - ref).max() < 1e-14
