@@ -233,7 +233,7 @@ def monodromy_section(quick: bool, figures: Path):
 def continuation_section(quick: bool):
     from slipgen.continuation import continue_gait
 
-    cases = [("nc_hopper", "HP", 1.1, 3.0, 20 if quick else 100)]
+    cases = [("nc_hopper", "HP", 1.1, 8.78, 20 if quick else 100)]
     if not quick:
         cases.append(("nc_biped", "RP", 1.3, 3.0, 40))
     rows = []
@@ -249,7 +249,10 @@ def continuation_section(quick: bool):
                      len(br.special_points)])
     return ("Continuation (exact multipliers and test functions at every point)",
             ["branch", "range", "points", "time s", "points/s", "Newton its/point",
-             "special points"], rows, "Goal: a 100-point nc_hopper HP branch in about 1 s.")
+             "special points"], rows, "Each point: corrector (Broyden-updated chord Newton), "
+            "exact Jacobian, tangent, monodromy and Floquet multipliers, fold / branch-point / "
+            "multiplier test functions; special points located by bisection. Steps at most "
+            "ds = 0.1. Goal: a 100-point nc_hopper HP branch in about 1 s.")
 
 
 def scaling_section(quick: bool):

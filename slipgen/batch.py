@@ -332,7 +332,15 @@ def run_batch(jobs: list[Job], out: Path, workers: int | None = None,
             else:
                 todo.append((j, path, base))
 
-        def save():
+        last_save = [0.0]
+
+        def save(force: bool = True):
+            # the summary is progress for people and tools; results are the job files, so
+            # while jobs finish it is rewritten at most every 0.2 s
+            now = time.monotonic()
+            if not force and now - last_save[0] < 0.2:
+                return
+            last_save[0] = now
             rows = [records[k] for k in sorted(records)]
             pending = [{"index": j.index, "job": j.describe(), "key": j.key, "status": "pending"}
                        for j, _, _ in todo if j.index not in records]
@@ -351,7 +359,7 @@ def run_batch(jobs: list[Job], out: Path, workers: int | None = None,
 
         def done(j, base, rec):
             records[j.index] = {**base, **rec}
-            save()
+            save(force=False)
             if bar is not None:
                 bar.update(1)
                 bar.set_postfix(failed=sum(r["status"] != "done" for r in records.values()))
@@ -384,8 +392,9 @@ def _prewarm(todo) -> None:
     """Load each model and build each gait's shooting functions once, before forking: the
     workers inherit them (fork copies memory; nothing is pickled)."""
     from .codegen import compile_model
+    from .floquet import floquet
     from .model import load_model
-    from .orbit import solve_gait
+    from .orbit import orbit_solver, solve_gait
 
     seen = set()
     for j, _, _ in todo:
@@ -395,7 +404,11 @@ def _prewarm(todo) -> None:
             continue
         seen.add(key)
         try:
-            solve_gait(compile_model(load_model(s["model"])), s["gait"])
+            cm = compile_model(load_model(s["model"]))
+            orbit = solve_gait(cm, s["gait"])
+            solver = orbit_solver(cm, s["gait"])
+            floquet(solver, orbit, "exact")           # the stride-map Jacobian function
+            solver.resimulate(orbit)                  # the re-simulation's phase flows
         except SlipgenError:
             pass   # the job itself will report what is wrong
 
