@@ -327,10 +327,12 @@ class ShootingProblem:
     def summary(self, w, p_fixed) -> list[np.ndarray]:
         """summary_function at (w, p), the last evaluation reused (check, then orbit record)."""
         key = (np.asarray(w, float).tobytes(), np.asarray(p_fixed, float).tobytes())
-        if self._last_summary is None or self._last_summary[0] != key:
+        entry = self._last_summary                 # one read: safe if threads share problems
+        if entry is None or entry[0] != key:
             _, F = self.summary_function
-            self._last_summary = (key, [np.array(a, float).ravel() for a in F(w, p_fixed)])
-        return self._last_summary[1]
+            entry = (key, [np.array(a, float).ravel() for a in F(w, p_fixed)])
+            self._last_summary = entry
+        return entry[1]
 
     def violations(self, w, p_fixed, tol: float = 1e-9) -> list[tuple[str, float]]:
         names, _ = self.summary_function

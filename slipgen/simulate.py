@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from functools import cached_property
+import threading
 
 import numpy as np
 
@@ -90,10 +90,16 @@ class Simulator:
         self._steps: dict[int, int] = {}      # steps to the event on the last stride
         self._ts: float | None = None         # time scale sqrt(l / g), from the first stride
         self._event_names = pattern.event_names
+        self._local = threading.local()
 
-    @cached_property
+    @property
     def flows(self) -> list[PhaseFlow]:
-        return build_flows(self.cm, self.pattern)
+        """The compiled phase flows on this thread's workspace (buffers are per thread: Dask
+        workers may run several jobs of one process, sharing this simulator, at once)."""
+        flows = getattr(self._local, "flows", None)
+        if flows is None:
+            flows = self._local.flows = build_flows(self.cm, self.pattern)
+        return flows
 
     # -- expressions shared with the shooting formulation --------------------------------------
     def guard_expr(self, event: Event, phase: Phase, x, p):

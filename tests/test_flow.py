@@ -123,3 +123,18 @@ def test_step_jacobian_is_exact(method, hopper):
     xn = rk.step(lambda xi: f(xi, p, list(s)), X, 0.07, method)
     ref = np.array(ca.Function("r", [X], [xn])(x)).ravel()
     assert np.abs(np.array(ext(x, u, r)).ravel() - ref).max() < 1e-14
+
+
+def test_threads_sharing_a_simulator_get_their_own_buffers(hopper):
+    """Concurrent strides on one Simulator (Dask worker threads) equal serial ones."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    cm, pat, p, x0 = hopper
+    sim = Simulator(cm, pat)
+    sim.stride(x0, p)
+    starts = [x0 + np.eye(x0.size)[1] * 0.01 * k for k in range(8)]
+    serial = [sim.stride(x, p).end for x in starts]
+    with ThreadPoolExecutor(4) as pool:
+        for _ in range(3):
+            par = list(pool.map(lambda x: sim.stride(x, p).end, starts))
+            assert all(np.array_equal(a, b) for a, b in zip(serial, par))
