@@ -240,16 +240,18 @@ def continuation_section(quick: bool):
     for name, gait, a, b, n in cases:
         cm = compile_model(load_model(name))
         continue_gait(cm, gait, "y", a, a + 0.01, max_points=3)      # build the functions
-        t0 = time.perf_counter()
-        br = continue_gait(cm, gait, "y", a, b, max_points=n, ds_max=0.1)[0]
-        dt = time.perf_counter() - t0
+        dt = np.inf
+        for _ in range(1 if quick else 3):                          # best of 3: a noisy host
+            t0 = time.perf_counter()
+            br = continue_gait(cm, gait, "y", a, b, max_points=n, ds_max=0.1)[0]
+            dt = min(dt, time.perf_counter() - t0)
         k = len(br.points)
         rows.append([f"{name} {gait}", f"y {a} -> {br.values('y')[-1]:.3g}", k, f"{dt:.2f}",
                      f"{k / dt:.1f}", f"{br.stats['newton_iterations'] / k:.1f}",
                      len(br.special_points)])
     return ("Continuation (exact multipliers and test functions at every point)",
             ["branch", "range", "points", "time s", "points/s", "Newton its/point",
-             "special points"], rows, "Each point: corrector (Broyden-updated chord Newton), "
+             "special points"], rows, "Best of 3 runs. Each point: corrector (Broyden-updated chord Newton), "
             "exact Jacobian, tangent, monodromy and Floquet multipliers, fold / branch-point / "
             "multiplier test functions; special points located by bisection. Steps at most "
             "ds = 0.1. Goal: a 100-point nc_hopper HP branch in about 1 s.")
