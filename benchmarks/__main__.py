@@ -38,13 +38,22 @@ def machine() -> str:
 
 
 def best(fn, repeat=5, number=1):
-    """Best wall time of `number` calls, over `repeat` runs (seconds per call)."""
+    """Best wall time of `number` calls, over `repeat` runs (seconds per call), with the cyclic
+    garbage collector paused as timeit does (its passes over a large heap are noise)."""
+    import gc
+
     ts = []
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        for _ in range(number):
-            fn()
-        ts.append((time.perf_counter() - t0) / number)
+    enabled = gc.isenabled()
+    gc.disable()
+    try:
+        for _ in range(repeat):
+            t0 = time.perf_counter()
+            for _ in range(number):
+                fn()
+            ts.append((time.perf_counter() - t0) / number)
+    finally:
+        if enabled:
+            gc.enable()
     return min(ts)
 
 

@@ -169,12 +169,14 @@ def solve_section(quick: bool):
         p = seed.param_vector(m)
         free = [i for i in prob.section if i != iy]
         guess = np.r_[x_t[free], seed.controls["l_thrust"]]
-        t_f = np.inf
-        for _ in range(1 if quick else 2):
-            t0 = time.perf_counter()
-            sol, nstrides, ok = fsolve_orbit(ref, prob.section, {iy: y}, x_t, p,
-                                             m.param_names.index("l_thrust"), guess)
-            t_f = min(t_f, time.perf_counter() - t0)
+        out = {}
+
+        def baseline():
+            out["r"] = fsolve_orbit(ref, prob.section, {iy: y}, x_t, p,
+                                    m.param_names.index("l_thrust"), guess)
+
+        t_f = best(baseline, 1 if quick else 2)
+        sol, nstrides, ok = out["r"]
         dl = abs(sol[-1] - o.controls["l_thrust"])
         rows.append([f"y 1.50 -> {y}", f"{t_s * 1e3:.1f}", o.stats["iterations"],
                      f"{t_f * 1e3:.0f}", nstrides, f"{t_f / t_s:.0f}x", f"{dl:.1e}",
