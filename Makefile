@@ -38,4 +38,4 @@ bench-quick: $(VENV)/.installed
 	$(BIN)/python -m benchmarks --quick
 
 clean:
-	rm -rf $(OUT) generated/*.so generated/*.c generated/*.json
+	rm -rf $(OUT) generated/*.so generated/*.c generated/*.json generated/flow generated/steps
