@@ -138,3 +138,15 @@ def test_threads_sharing_a_simulator_get_their_own_buffers(hopper):
         for _ in range(3):
             par = list(pool.map(lambda x: sim.stride(x, p).end, starts))
             assert all(np.array_equal(a, b) for a, b in zip(serial, par))
+
+
+def test_max_step_gives_dense_samples_of_the_same_stride(hopper):
+    """Plots ask for steps <= max_step: samples that dense, and the same stride to tolerance."""
+    cm, pat, p, x0 = hopper
+    coarse = Simulator(cm, pat).stride(x0, p)
+    h = coarse.period / 300
+    dense = Simulator(cm, pat, max_step=h).stride(x0, p)
+    assert np.diff(dense.times).max() <= h * (1 + 1e-12)
+    assert len(dense.times) > 300 > len(coarse.times)
+    assert np.abs(dense.end - coarse.end).max() < 1e-9
+    assert [e.name for e in dense.events] == [e.name for e in coarse.events]
