@@ -268,15 +268,16 @@ class Simulator:
     def _invalid_start(self, phase: Phase, x, g0) -> str:
         ev = phase.end
         names = self.model.state_names
+        which = f"leg {ev.legs[0]}" if len(self.legs) > 1 and ev.legs else "the leg"
         if ev.kind == "touchdown":
-            return f"invalid start: foot of leg {ev.legs[0]} is not above the ground " \
+            return f"invalid start: the foot of {which} is not above the ground " \
                    f"(height {g0:.3g})"
         if ev.kind == "apex":
             return f"invalid phase start: body not rising before apex ({names[self.n + self.iy]}" \
                    f" = {x[self.n + self.iy]:.3g})"
         if ev.kind == "liftoff":
-            return f"invalid phase: no positive contact force on leg {ev.legs[0]} ({g0:.3g})"
-        return f"invalid phase: leg {ev.legs[0]} not compressing (rate {-g0:.3g})"
+            return f"invalid phase: no positive contact force on {which} ({g0:.3g})"
+        return f"invalid phase: {which} is not compressing (rate {-g0:.3g})"
 
     # -- timing-based ---------------------------------------------------------------------------
     def integrate(self, k: int, z, p, T: float):
