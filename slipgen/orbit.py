@@ -203,8 +203,8 @@ class OrbitSolver:
         stats = {"iterations": res.iterations, "jacobian_evaluations": res.jacobians,
                  "residual_history": res.history, "time_s": res.time,
                  "converged": res.converged, "unknowns": prob.nw,
-                 "method": "chord Newton (exact Jacobian, refreshed when convergence slows; "
-                           "Armijo backtracking)"}
+                 "method": "quasi-Newton (exact Jacobian with good Broyden updates, "
+                           "refreshed when convergence slows; Armijo backtracking)"}
         if not res.converged:
             raise SolveError(f"solve did not converge: residual {res.residual:.3g} after "
                              f"{res.iterations} iterations ({res.message})", stats)
