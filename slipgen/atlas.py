@@ -46,8 +46,7 @@ def classify_branch(cm, solver, br: Branch) -> dict:
     p = o.param_vector(m)
     from .simulate import Simulator
 
-    period = Simulator(cm, solver.pattern).stride(x0, p).period
-    st = Simulator(cm, solver.pattern, max_step=period / 400).stride(x0, p)  # dense samples
+    st = Simulator(cm, solver.pattern, max_step=o.period / 400).stride(x0, p)  # dense samples
     names = m.state_names
     leg = m.legs[0]
     ia = names.index("d" + str(leg.angle)) if str(leg.angle) in names else None

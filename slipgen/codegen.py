@@ -31,7 +31,7 @@ import shutil
 import subprocess
 import tempfile
 import time
-from functools import cached_property
+from functools import cached_property, lru_cache
 from pathlib import Path
 
 import casadi as ca
@@ -430,13 +430,7 @@ class CompiledModel:
             shutil.rmtree(tmp, ignore_errors=True)
 
     def _run(self, cmd: list[str]) -> None:
-        try:
-            r = subprocess.run(cmd, capture_output=True, text=True)
-        except FileNotFoundError:
-            raise CodegenError(f"C compiler {cmd[0]!r} not found") from None
-        if r.returncode != 0:
-            first = (r.stderr.strip().splitlines() or ["unknown error"])[0]
-            raise CodegenError(f"compiling {self.model.name} failed: {first}")
+        run_compiler(cmd, self.model.name)
 
     def _compile_parallel(self, sources: list[Path]) -> list[Path]:
         from concurrent.futures import ThreadPoolExecutor
@@ -461,6 +455,72 @@ class CompiledModel:
     def mode(self, name: str, c) -> ca.Function:
         """The compiled `name` function of the contact set c (flags per leg)."""
         return self.functions[f"{name}_{mode_bits(c)}"]
+
+
+def run_compiler(cmd: list[str], what: str) -> None:
+    """Run a compiler command; a failure is a CodegenError with its first line."""
+    try:
+        r = subprocess.run(cmd, capture_output=True, text=True)
+    except FileNotFoundError:
+        raise CodegenError(f"C compiler {cmd[0]!r} not found") from None
+    if r.returncode != 0:
+        first = (r.stderr.strip().splitlines() or ["unknown error"])[0]
+        raise CodegenError(f"compiling {what} failed: {first}")
+
+
+@lru_cache(maxsize=None)
+def source_hash(path: str) -> str:
+    """sha256 of a builder's source file (part of its libraries' cache keys), read once."""
+    return _sha_file(Path(path))
+
+
+def build_libraries(cm: CompiledModel, jobs: dict, what: str, level: str | None = None) -> None:
+    """Build the missing small libraries among jobs {path: () -> [ca.Function]} (the phase
+    flows and RK steps beside a model's library): C emitted here, one file per library
+    (CasADi's symbolic core is not shared between threads), compiled in parallel and published
+    by atomic rename; `level` (e.g. "-O2") replaces the model's optimisation flag."""
+    missing = {path: make for path, make in jobs.items() if not path.is_file()}
+    if not missing:
+        return
+    flags = [f for f in cm.options["cflags"] if f != "-shared"]
+    if level:
+        flags = [level] + [f for f in flags if not f.startswith("-O")]
+    tmps, sources = [], []
+    try:
+        for path, make in missing.items():
+            path.parent.mkdir(parents=True, exist_ok=True)
+            tmp = Path(tempfile.mkdtemp(prefix=".build.", dir=path.parent))
+            tmps.append(tmp)
+            cg = ca.CodeGenerator("lib.c", {"with_header": False})
+            for f in make():
+                cg.add(f)
+            cg.generate(str(tmp) + os.sep)
+            sources.append((tmp / "lib.c", path))
+
+        def compile_one(job):
+            src, target = job
+            run_compiler([cm.options["compiler"], *flags, "-shared", str(src), "-o",
+                          str(src.with_suffix(".so")), "-lm"], what)
+            os.replace(src.with_suffix(".so"), target)
+
+        from concurrent.futures import ThreadPoolExecutor
+
+        with ThreadPoolExecutor(max_workers=os.cpu_count() or 2) as pool:
+            list(pool.map(compile_one, sources))
+    finally:
+        for tmp in tmps:
+            shutil.rmtree(tmp, ignore_errors=True)
+
+
+@lru_cache(maxsize=None)
+def load_library(path: Path):
+    """The shared library at path, loaded once per process with ctypes."""
+    import ctypes
+
+    try:
+        return ctypes.CDLL(str(path))
+    except OSError as e:
+        raise CodegenError(f"cannot load {path}: {e}") from None
 
 
 _COMPILED: dict[tuple[str, str], CompiledModel] = {}

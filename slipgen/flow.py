@@ -25,19 +25,14 @@ from __future__ import annotations
 
 import ctypes
 import hashlib
-import os
-import shutil
-import subprocess
-import tempfile
-from concurrent.futures import ThreadPoolExecutor
-from functools import lru_cache
 from pathlib import Path
 
 import casadi as ca
 import numpy as np
 
 from . import rk
-from .codegen import LEG_FIELDS, CompiledModel, cache_dir
+from .codegen import LEG_FIELDS, CompiledModel, build_libraries, cache_dir, load_library, \
+    source_hash
 from .errors import CodegenError
 from .hybrid import Event, HybridPattern, Phase
 
@@ -88,23 +83,12 @@ def dop853_step(F, z, fz, h, tol=None):
 
     The norm is scipy's: with w = tol (1 + max(|z|, |z+|)), e5 = sum E5_i k_i / w and
     e3 = sum E3_i k_i / w, err = |h| |e5|^2 / sqrt(n (|e5|^2 + 0.01 |e3|^2))."""
-    A, B = rk.tableau("dop853")
-    E3, E5 = rk.dop853_error_weights()
-    ks = [fz]
-    for i in range(1, len(B)):
-        zi = z
-        for j, a in enumerate(A[i]):
-            if a != 0:
-                zi = zi + (h * a) * ks[j]
-        ks.append(F(zi))
-    zn = z
-    for b, k in zip(B, ks):
-        if b != 0:
-            zn = zn + (h * b) * k
+    zn, ks = rk.stages(F, z, h, "dop853", f0=fz)
     fn = F(zn)
     if tol is None:
         return zn, fn, None
-    ks.append(fn)
+    E3, E5 = rk.dop853_error_weights()
+    ks = ks + [fn]
     scale = tol + tol * ca.fmax(ca.fabs(z), ca.fabs(zn))
     e5 = _combination(E5, ks) / scale
     e3 = _combination(E3, ks) / scale
@@ -157,7 +141,7 @@ class PhaseSpec:
     @property
     def key(self) -> str:
         h = hashlib.sha256(self.description.encode())
-        h.update(Path(__file__).read_bytes())
+        h.update(source_hash(__file__).encode())
         return h.hexdigest()[:20]
 
     def functions(self) -> list[ca.Function]:
@@ -230,55 +214,6 @@ def _library_path(spec: PhaseSpec) -> Path:
     return cache_dir() / "flow" / f"{spec.cm.model.name}_phase_{spec.key}.so"
 
 
-def _emit(functions: list[ca.Function], directory: Path) -> Path:
-    cg = ca.CodeGenerator("lib.c", {"with_header": False})
-    for f in functions:
-        cg.add(f)
-    cg.generate(str(directory) + os.sep)
-    return directory / "lib.c"
-
-
-def _compile(src: Path, target: Path, options: dict, what: str) -> None:
-    so = src.with_suffix(".so")
-    flags = [f for f in options["cflags"] if f != "-shared"]
-    compiler = options["compiler"]
-    try:
-        r = subprocess.run([compiler, *flags, "-shared", str(src), "-o", str(so), "-lm"],
-                           capture_output=True, text=True)
-    except FileNotFoundError:
-        raise CodegenError(f"C compiler {compiler!r} not found") from None
-    if r.returncode != 0:
-        first = (r.stderr.strip().splitlines() or ["unknown error"])[0]
-        raise CodegenError(f"compiling {what} failed: {first}")
-    os.replace(so, target)                      # atomic: a present library is complete
-
-
-def build_libraries(cm: CompiledModel, jobs: dict[Path, "callable"], what: str,
-                    level: str | None = None) -> None:
-    """Build the missing libraries among jobs {path: () -> functions}: C emitted here (CasADi's
-    symbolic core is not shared between threads), compiled in parallel; `level` (e.g. "-O2")
-    replaces the model's optimisation flag."""
-    missing = {path: make for path, make in jobs.items() if not path.is_file()}
-    if not missing:
-        return
-    options = dict(cm.options)
-    if level:
-        options["cflags"] = [level] + [f for f in options["cflags"] if not f.startswith("-O")]
-    tmps = []
-    try:
-        sources = []
-        for path, make in missing.items():
-            path.parent.mkdir(parents=True, exist_ok=True)
-            tmp = Path(tempfile.mkdtemp(prefix=".build.", dir=path.parent))
-            tmps.append(tmp)
-            sources.append((_emit(make(), tmp), path))
-        with ThreadPoolExecutor(max_workers=os.cpu_count() or 2) as pool:
-            list(pool.map(lambda job: _compile(job[0], job[1], options, what), sources))
-    finally:
-        for tmp in tmps:
-            shutil.rmtree(tmp, ignore_errors=True)
-
-
 def build_flows(cm: CompiledModel, pattern: HybridPattern,
                 ws: "Workspace | None" = None) -> list["PhaseFlow"]:
     """The compiled flow of every phase of the pattern on one workspace, building missing
@@ -287,21 +222,13 @@ def build_flows(cm: CompiledModel, pattern: HybridPattern,
     build_libraries(cm, {_library_path(sp_): sp_.functions for sp_ in specs},
                     f"the phase flows of {cm.model.name}")
     ws = ws or Workspace(cm.model.nx + 1, len(cm.model.params))
-    return [PhaseFlow(sp_, _load(str(_library_path(sp_))), ws) for sp_ in specs]
-
-
-@lru_cache(maxsize=None)
-def _load(path: str) -> ctypes.CDLL:
-    try:
-        return ctypes.CDLL(path)
-    except OSError as e:
-        raise CodegenError(f"cannot load {path}: {e}") from None
+    return [PhaseFlow(sp_, load_library(_library_path(sp_)), ws) for sp_ in specs]
 
 
 class Workspace:
-    """Input buffers shared by all compiled functions of one simulator: the augmented state z,
-    the parameters p and two scalars (h, tol for chunks; d, hmax for events). Set p once per
-    stride; a simulator and its workspace are not shared between threads."""
+    """Input buffers shared by all compiled functions of one pattern's flows: the augmented
+    state z, the parameters p and two scalars (h, tol for chunks; d, hmax for events). Set p
+    once per stride; one workspace per thread (the simulator keeps one for each)."""
 
     def __init__(self, nz: int, npar: int):
         self.z = np.zeros(nz)

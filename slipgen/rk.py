@@ -31,18 +31,23 @@ def dop853_error_weights():
     return list(map(float, dc.E3)), list(map(float, dc.E5))
 
 
-def step(f, x, h, method: str):
-    """One step of x' = f(x) with step h; f maps a state expression to its derivative."""
+def stages(f, x, h, method: str, f0=None):
+    """(x+, [k_1..k_s]) of one step of x' = f(x); f0 = f(x) when already known (FSAL)."""
     A, B = tableau(method)
-    ks = []
-    for i in range(len(B)):
+    ks = [f(x) if f0 is None else f0]
+    for i in range(1, len(B)):
         xi = x
         for j, a in enumerate(A[i]):
             if a != 0:
-                xi = xi + h * a * ks[j]
+                xi = xi + (h * a) * ks[j]
         ks.append(f(xi))
     out = x
     for b, k in zip(B, ks):
         if b != 0:
-            out = out + h * b * k
-    return out
+            out = out + (h * b) * k
+    return out, ks
+
+
+def step(f, x, h, method: str):
+    """One step of x' = f(x) with step h; f maps a state expression to its derivative."""
+    return stages(f, x, h, method)[0]

@@ -29,8 +29,7 @@ from pathlib import Path
 import casadi as ca
 
 from . import rk
-from .codegen import CompiledModel, cache_dir, mode_bits
-from .flow import build_libraries
+from .codegen import CompiledModel, build_libraries, cache_dir, mode_bits, source_hash
 
 OPTIMISATION = "-O2"     # measured: Jacobians 1.4x faster than -O1 for 1.7 s more compile
 
@@ -38,7 +37,7 @@ OPTIMISATION = "-O2"     # measured: Jacobians 1.4x faster than -O1 for 1.7 s mo
 def _key(cm: CompiledModel, c, s, method: str, free: tuple[int, ...]) -> str:
     h = hashlib.sha256(f"{cm.key}|{mode_bits(c)}|{list(s)}|{method}|{list(free)}|"
                        f"{OPTIMISATION}".encode())
-    h.update(Path(__file__).read_bytes())
+    h.update(source_hash(__file__).encode())
     return h.hexdigest()[:20]
 
 
