@@ -36,6 +36,7 @@ import casadi as ca
 import numpy as np
 
 from . import __version__
+from .calls import NumericFunction
 from .errors import SolveError
 from .floquet import classify, implicit_monodromy, monodromy_exact
 from .orbit import Orbit, OrbitSolver
@@ -157,7 +158,8 @@ class Continuation:
             if self.parameter == "energy":
                 expr = expr * prob.scales["energy"]
             G = prob._graph
-            lam = ca.Function("lam", [G["w"], G["pf"]], [expr, ca.gradient(expr, G["w"])])
+            lam = NumericFunction(ca.Function("lam", [G["w"], G["pf"]],
+                                              [expr, ca.gradient(expr, G["w"])]))
             self._funcs[key] = (F, lam)
         return self._funcs[key]
 

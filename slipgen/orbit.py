@@ -12,6 +12,7 @@ from typing import Any
 import numpy as np
 
 from . import __version__
+from .calls import NumericFunction
 from .codegen import CompiledModel
 from .errors import ModelError, SimulationError, SolveError
 from .hybrid import HybridPattern, pattern_for
@@ -26,8 +27,6 @@ DEFAULT_SEGMENTS = 0.5    # shooting segments per unit time scale (at least one 
 STABLE_RATE = 0.6         # largest rho * h for the explicit scheme (DOP853 is stable to ~4)
 
 
-def F_r_call(Fr, w, p, v) -> np.ndarray:
-    return np.array(Fr(w, p, v), float).ravel()
 
 
 def gait_pattern(model: Model, gait: str) -> HybridPattern:
@@ -129,6 +128,12 @@ class OrbitSolver:
             self._functions[key] = prob.residual_only_function(fixes)
         return self._functions[key]
 
+    def residual_summary(self, prob: ShootingProblem, fixes: list[str]):
+        key = ("RS", prob.disc.key(), tuple(fixes))
+        if key not in self._functions:
+            self._functions[key] = prob.residual_summary_function(fixes)
+        return self._functions[key]
+
     def discretisation_for(self, durations, p) -> Discretisation:
         """Steps per phase: h = step * sqrt(l/g), and no more than STABLE_RATE / rho where rho
         is the phase's fastest local rate (spectral radius of df/dx, from the last stride), so
@@ -163,8 +168,9 @@ class OrbitSolver:
                 P = ca.MX.sym("p", len(self.model.params))
                 S = ca.MX.sym("s", len(self.model.legs))
                 f = self.cm.mode("dynamics", c)(X, P, S)
-                self._jac[key] = ca.Function("dfdx", [X, P, S], [ca.jacobian(f, X)])
-            r = max(float(np.max(np.abs(np.linalg.eigvals(np.array(self._jac[key](x, p, s))))))
+                self._jac[key] = NumericFunction(ca.Function("dfdx", [X, P, S],
+                                                             [ca.jacobian(f, X)]))
+            r = max(float(np.max(np.abs(np.linalg.eigvals(self._jac[key](x, p, s)))))
                     for x in (a, b))
             rates.append(r)
         return np.array(rates)
@@ -192,12 +198,20 @@ class OrbitSolver:
                              f"choose from {', '.join(prob.z_names + prob.free + ['energy'])}")
         F = self.residual(prob, names)
         Fr = self.residual_only(prob, names)
+        RS = self.residual_summary(prob, names)
         v = [fixes[n] for n in names]
         jkey = (prob.disc.key(), tuple(names))
+
+        def residual_and_summary(w):
+            R, *summary = RS(w, p, v)
+            prob.remember_summary(w, p, summary)
+            return R
+
         res = newton(lambda w: F(w, p, v), w0, tol=tol, max_iter=max_iter,
                      names=prob.equation_names(names),
                      feasible=lambda w: bool(np.all(w[prob.i_T] > 0)),
-                     fun_r=lambda w: F_r_call(Fr, w, p, v), J0=self._jacobians.get(jkey))
+                     fun_r=lambda w: Fr(w, p, v), J0=self._jacobians.get(jkey),
+                     fun_last=residual_and_summary)
         if res.jacobian is not None:
             self._jacobians[jkey] = res.jacobian   # a later neighbouring solve starts from it
         stats = {"iterations": res.iterations, "jacobian_evaluations": res.jacobians,
@@ -236,7 +250,8 @@ class OrbitSolver:
             events=[{"name": n, "time": float(t)} for n, t in zip(self.pattern.event_names, times)],
             period=float(times[-1]), residual=float(np.max(np.abs(periodic))) if periodic.size
             else 0.0, energy=float(energy[0]), stats=stats, unknowns=[float(a) for a in w],
-            discretisation=dataclasses.asdict(prob.disc),
+            discretisation={"segments": list(prob.disc.segments),
+                            "steps": list(prob.disc.steps), "method": prob.disc.method},
             fixes=dict(zip(fix_names, map(float, fix_values))))
 
     def problem_of(self, orbit: Orbit) -> ShootingProblem:

@@ -32,6 +32,7 @@ from functools import cached_property
 import casadi as ca
 import numpy as np
 
+from .calls import NumericFunction
 from .codegen import CompiledModel
 from .errors import ModelError
 from .hybrid import HybridPattern
@@ -291,38 +292,59 @@ class ShootingProblem:
             rows.append(ca.vertcat(*[self.fix_expr(f) for f in fixes]) - ca.vertcat(*vs))
         return v, ca.vertcat(*rows)
 
-    def residual_only_function(self, fixes: list[str]) -> ca.Function:
-        """R(w, p, v) alone: about 10x cheaper than R with its Jacobian (chord iterations)."""
+    def residual_only_function(self, fixes: list[str]) -> NumericFunction:
+        """R(w, p, v) alone: about 7x cheaper than R with its Jacobian (chord iterations)."""
         G = self._graph
         v, R = self._residual(fixes)
-        return ca.Function("shooting_r", [G["w"], G["pf"], v], [R], ["w", "p", "v"], ["R"])
+        return NumericFunction(ca.Function("shooting_r", [G["w"], G["pf"], v], [R],
+                                           ["w", "p", "v"], ["R"]))
 
-    def residual_function(self, fixes: list[str]) -> ca.Function:
+    def residual_function(self, fixes: list[str]) -> NumericFunction:
         """R(w, p, v) and its Jacobian dR/dw; v holds the fix values in order."""
         G = self._graph
         v, R = self._residual(fixes)
-        return ca.Function("shooting", [G["w"], G["pf"], v], [R, ca.jacobian(R, G["w"])],
-                           ["w", "p", "v"], ["R", "J"])
+        return NumericFunction(ca.Function("shooting", [G["w"], G["pf"], v],
+                                           [R, ca.jacobian(R, G["w"])],
+                                           ["w", "p", "v"], ["R", "J"]))
 
     @cached_property
-    def stride_map_function(self) -> ca.Function:
+    def stride_map_function(self) -> NumericFunction:
         """(internal residual, section end state, their Jacobians) for implicit monodromy."""
         G = self._graph
         out = [G["internal"], G["section_end"]]
         J = [ca.jacobian(o, G["w"]) for o in out]
-        return ca.Function("stride_map", [G["w"], G["pf"]], out + J)
+        return NumericFunction(ca.Function("stride_map", [G["w"], G["pf"]], out + J))
 
     @cached_property
-    def summary_function(self) -> tuple[list[str], ca.Function]:
-        """(margin names, F(w, p) -> margins, energy, guards, periodicity rows, x0): one graph
-        evaluation for the physical check and the orbit's summary. Margins < 0 are violations;
-        phase durations are included (a phase of non-positive duration is no orbit)."""
+    def _summary_outputs(self) -> tuple[list[str], list]:
+        """Margin names and the summary expressions: margins (< 0 is a violation; phase
+        durations are included, a phase of non-positive duration is no orbit), energy, guards,
+        periodicity rows and the apex state x0."""
         G = self._graph
         names = [n for n, _ in G["margins"]] + [f"duration of phase {k + 1}"
                                                  for k in range(self.P)]
         vals = ca.vertcat(*[v for _, v in G["margins"]], G["w"][self.i_T])
-        return names, ca.Function("summary", [G["w"], G["pf"]],
-                                  [vals, G["energy"], G["guards"], G["periodic"], G["x0"]])
+        return names, [vals, G["energy"], G["guards"], G["periodic"], G["x0"]]
+
+    @cached_property
+    def summary_function(self) -> tuple[list[str], NumericFunction]:
+        """(margin names, F(w, p) -> summary): one graph evaluation for the physical check and
+        the orbit's record."""
+        G = self._graph
+        names, outs = self._summary_outputs
+        return names, NumericFunction(ca.Function("summary", [G["w"], G["pf"]], outs))
+
+    def residual_summary_function(self, fixes: list[str]) -> NumericFunction:
+        """(R, summary...)(w, p, v): the residual and the summary in one evaluation, for the
+        final Newton step (the summary's path margins cost ~15% of a residual)."""
+        G = self._graph
+        v, R = self._residual(fixes)
+        return NumericFunction(ca.Function("shooting_rs", [G["w"], G["pf"], v],
+                                           [R] + self._summary_outputs[1]))
+
+    def remember_summary(self, w, p_fixed, outputs) -> None:
+        key = (np.asarray(w, float).tobytes(), np.asarray(p_fixed, float).tobytes())
+        self._last_summary = (key, [np.atleast_1d(a) for a in outputs])
 
     def summary(self, w, p_fixed) -> list[np.ndarray]:
         """summary_function at (w, p), the last evaluation reused (check, then orbit record)."""
@@ -330,7 +352,7 @@ class ShootingProblem:
         entry = self._last_summary                 # one read: safe if threads share problems
         if entry is None or entry[0] != key:
             _, F = self.summary_function
-            entry = (key, [np.array(a, float).ravel() for a in F(w, p_fixed)])
+            entry = (key, [np.atleast_1d(a) for a in F(w, p_fixed)])
             self._last_summary = entry
         return entry[1]
 
@@ -340,13 +362,14 @@ class ShootingProblem:
         return [(n, float(v)) for n, v in zip(names, vals) if v < -tol]
 
     @cached_property
-    def _energy_gradient(self) -> ca.Function:
+    def _energy_gradient(self) -> NumericFunction:
         G = self._graph
-        return ca.Function("dE", [G["w"], G["pf"]],
-                           [ca.gradient(G["energy"], G["w"])[self.i_z.start:self.i_z.stop]])
+        return NumericFunction(ca.Function(
+            "dE", [G["w"], G["pf"]],
+            [ca.gradient(G["energy"], G["w"])[self.i_z.start:self.i_z.stop]]))
 
     def energy_gradient(self, w, p_fixed) -> np.ndarray:
-        return np.array(self._energy_gradient(w, p_fixed), float).ravel()
+        return self._energy_gradient(w, p_fixed)
 
     # -- initial guesses -------------------------------------------------------------------------
     def guess_from_stride(self, stride, p_full: np.ndarray) -> np.ndarray:
@@ -391,17 +414,19 @@ class NewtonResult:
 
 def newton(fun, w0: np.ndarray, tol: float = 1e-10, max_iter: int = 30,
            names: list[str] | None = None, feasible=None, fun_r=None,
-           J0: np.ndarray | None = None) -> NewtonResult:
+           J0: np.ndarray | None = None, fun_last=None) -> NewtonResult:
     """Damped Newton with exact Jacobian and Armijo backtracking on ||R||_2.
 
     fun(w) -> (R, J). With fun_r(w) -> R (a residual without its Jacobian, ~10x cheaper) the
     iteration is a quasi-Newton method: one Jacobian (J0, or fun at w0), improved by a good
     Broyden update after every step, is used while each step at least halves ||R||; otherwise
-    the Jacobian is re-evaluated at the current point (a full Newton step). Square systems use LU, non-square ones least squares (always full
-    Newton). A step to a point that is not `feasible` (e.g. a negative phase duration) is
-    shortened like a rejected one.
+    the Jacobian is re-evaluated at the current point (a full Newton step). fun_last(w) -> R is
+    the same residual computing what the caller needs at the solution as well; it replaces
+    fun_r for a step that the last contraction rate predicts to converge. Square systems use
+    LU, non-square ones least squares (always full Newton). A step to a point that is not
+    `feasible` (e.g. a negative phase duration) is shortened like a rejected one.
     """
-    import scipy.linalg as sl
+    from scipy.linalg import lapack
 
     from .deadline import check
 
@@ -409,42 +434,52 @@ def newton(fun, w0: np.ndarray, tol: float = 1e-10, max_iter: int = 30,
     w = np.array(w0, float)
     n_jac = 0
     if fun_r is not None and J0 is not None:
-        R, J = np.asarray(fun_r(w), float).ravel(), np.asarray(J0, float)
+        R, J = np.asarray(fun_r(w), float).ravel(), np.array(J0, float)
     else:
         R, J = (np.array(a, float) for a in fun(w))
         R = R.ravel()
         n_jac += 1
-    chord = fun_r is not None and J.shape[0] == J.shape[1]
+    square = J.shape[0] == J.shape[1]
+    chord = fun_r is not None and square
     lu = None
     hist = [float(np.max(np.abs(R)))]
     it = 0
     msg = ""
     fresh = not (fun_r is not None and J0 is not None)   # J belongs to the current w
+    checked = False                                      # J is known to be finite
+    rate = None                                          # last contraction of max |R|
     while hist[-1] > tol and it < max_iter:
         check()
         it += 1
-        if not np.all(np.isfinite(J)) or not np.all(np.isfinite(R)):
+        if not checked:
+            if not np.all(np.isfinite(J)):
+                msg = "non-finite residual or Jacobian"
+                break
+            checked = True
+        if not np.all(np.isfinite(R)):
             msg = "non-finite residual or Jacobian"
             break
-        try:
-            if J.shape[0] == J.shape[1]:
-                if lu is None:
-                    lu = sl.lu_factor(J, check_finite=False)
-                    if not np.all(np.isfinite(lu[0])) or np.min(np.abs(np.diag(lu[0]))) == 0:
-                        raise np.linalg.LinAlgError
-                dw = -sl.lu_solve(lu, R, check_finite=False)
-            else:
+        if square:
+            if lu is None:
+                lu, piv, info = lapack.dgetrf(J)
+                if info != 0 or not np.all(np.isfinite(lu)):
+                    msg = "singular Jacobian"
+                    break
+            dw = -lapack.dgetrs(lu, piv, R)[0]
+        else:
+            try:
                 dw = np.linalg.lstsq(J, -R, rcond=None)[0]
-        except (np.linalg.LinAlgError, ValueError):
-            msg = "singular Jacobian"
-            break
+            except (np.linalg.LinAlgError, ValueError):
+                msg = "singular Jacobian"
+                break
         n0 = float(np.linalg.norm(R))
         alpha = 1.0
         J_try = None
+        last = fun_last is not None and rate is not None and hist[-1] * rate <= tol
         while True:
             w_try = w + alpha * dw
             if chord:
-                R_try = np.asarray(fun_r(w_try), float).ravel()
+                R_try = np.asarray((fun_last if last else fun_r)(w_try), float).ravel()
             else:
                 R_try, J_try = (np.array(a, float) for a in fun(w_try))
                 R_try = R_try.ravel()
@@ -468,23 +503,24 @@ def newton(fun, w0: np.ndarray, tol: float = 1e-10, max_iter: int = 30,
             R, J = (np.array(a, float) for a in fun(w))      # refresh the Jacobian here
             R = R.ravel()
             n_jac += 1
-            lu = None
+            lu, checked, rate = None, False, None
             fresh = True
             continue
         if not accepted:
             msg = "line search failed (no descent within positive phase durations)"
             break
         if not chord:
-            J, lu = J_try, None
+            J, lu, checked = J_try, None, False
         else:
             # good Broyden: J <- J + (dR - J dw) dw^T / dw^T dw, so the chord steps converge
             # superlinearly without new Jacobians
             s_ = w_try - w
-            J = J + np.outer(R_try - R - J @ s_, s_) / float(s_ @ s_)
+            J += np.outer(R_try - R - J @ s_, s_ / float(s_ @ s_))
             lu = None
             fresh = False
         w, R = w_try, R_try
         hist.append(float(np.max(np.abs(R))))
+        rate = hist[-1] / hist[-2] if hist[-2] > 0 else None
     converged = hist[-1] <= tol
     if not converged and not msg:
         msg = f"no convergence in {max_iter} iterations"
