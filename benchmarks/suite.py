@@ -287,7 +287,7 @@ def scaling_section(quick: bool):
     cm = compile_model(load_model("nc_hopper"))
     o = solve_gait(cm, "HP")
     node_rows, ts, ns = [], [], []
-    for segs in ([0.5, 2.0] if quick else [0.5, 1.0, 2.0, 4.0, 8.0]):
+    for segs in ([0.5, 2.0] if quick else [0.5, 2.0, 4.0, 8.0, 16.0]):   # distinct counts
         o2 = solve_gait(cm, "HP", segments=segs)
         s2 = orbit_solver(cm, "HP", segments=segs)
         prob = s2.problem_of(o2)
@@ -316,14 +316,19 @@ def batch_section(quick: bool):
     ys = np.linspace(1.2, 3.0, n)
     jobs = [Job(i + 1, {"command": "solve", "model": "nc_hopper", "gait": "HP",
                         "fix": {"y": float(y)}}) for i, y in enumerate(ys)]
+    runs: dict[int, list] = {1: [], 2: []}
+    reps = 1 if quick else 3
+    for _ in range(reps):                 # interleaved, best of each: a noisy shared host
+        for w in (1, 2):
+            with tempfile.TemporaryDirectory() as d:
+                t0 = time.perf_counter()
+                s = run_batch(jobs, Path(d), workers=w, progress=False)
+                dt = time.perf_counter() - t0
+            runs[w].append((s["timing"]["jobs_s"], dt, s))
     rows, rates = [], {}
     for w in (1, 2):
-        with tempfile.TemporaryDirectory() as d:
-            t0 = time.perf_counter()
-            s = run_batch(jobs, Path(d), workers=w, progress=False)
-            dt = time.perf_counter() - t0
-        tj = s["timing"]["jobs_s"]
-        rates[w] = (n / dt, n / tj)
+        tj, dt, s = min(runs[w], key=lambda r: r[0])
+        rates[w] = (n / min(r[1] for r in runs[w]), n / tj)
         rows.append([w, n, s["counts"]["done"], f"{dt:.2f}", f"{s['timing']['warmup_s']:.2f}",
                      f"{tj:.2f}", f"{n / tj:.1f}"])
     return ("Batch throughput (nc_hopper HP solves from the seed, each with exact Floquet "
@@ -331,8 +336,8 @@ def batch_section(quick: bool):
                                    "job phase s", "jobs/s (job phase)"], rows,
             f"2 workers / 1 worker: {rates[2][1] / rates[1][1]:.2f}x in the job phase, "
             f"{rates[2][0] / rates[1][0]:.2f}x in wall time with the one-off warm-up "
-            "(building the shooting functions once in the parent before forking). Goal: "
-            ">= 1.8x on 2 cores.")
+            f"(building the shooting functions once in the parent before forking); best of "
+            f"{reps} interleaved runs each. Goal: >= 1.8x on 2 cores.")
 
 
 def run_all(quick: bool, figures: Path):

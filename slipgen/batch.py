@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import dataclasses
 import fcntl
+import gc
 import hashlib
 import itertools
 import json
@@ -424,16 +425,23 @@ def _run_local(todo, workers: int, done, timing: dict) -> None:
     t1 = time.perf_counter()
     timing["warmup_s"] = t1 - t0
     ctx = mp.get_context("fork")
-    with ProcessPoolExecutor(max_workers=min(workers, len(todo)), mp_context=ctx) as pool:
-        futs = {pool.submit(run_job, j.spec, str(path)): (j, base) for j, path, base in todo}
-        for f in as_completed(futs):
-            j, base = futs[f]
-            try:
-                rec = f.result()
-            except Exception as e:   # a worker that died (killed, out of memory)
-                rec = {"status": "failed", "error": f"worker died: {e}", "time_s": None,
-                       "result": None}
-            done(j, base, rec)
+    # the prewarmed objects leave the collector's view: its passes in the workers would touch
+    # (and so copy) every page they share with this process
+    gc.freeze()
+    try:
+        with ProcessPoolExecutor(max_workers=min(workers, len(todo)), mp_context=ctx) as pool:
+            futs = {pool.submit(run_job, j.spec, str(path)): (j, base)
+                    for j, path, base in todo}
+            for f in as_completed(futs):
+                j, base = futs[f]
+                try:
+                    rec = f.result()
+                except Exception as e:   # a worker that died (killed, out of memory)
+                    rec = {"status": "failed", "error": f"worker died: {e}", "time_s": None,
+                           "result": None}
+                done(j, base, rec)
+    finally:
+        gc.unfreeze()
     timing["jobs_s"] = time.perf_counter() - t1
 
 

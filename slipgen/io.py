@@ -17,29 +17,27 @@ import numpy as np
 from .errors import ModelError
 
 
-def _default(o):
+def _plain(o):
+    """A JSON-ready copy: numpy values as Python ones, NaN/inf (not JSON) as null."""
+    if isinstance(o, dict):
+        return {k: _plain(v) for k, v in o.items()}
+    if isinstance(o, (list, tuple)):
+        return [_plain(v) for v in o]
     if isinstance(o, np.ndarray):
-        return o.tolist()
-    if isinstance(o, (np.floating, np.integer)):
-        return o.item()
-    if isinstance(o, np.bool_):
+        return _plain(o.tolist())
+    if isinstance(o, (bool, np.bool_)):
         return bool(o)
+    if isinstance(o, (float, np.floating)):
+        return float(o) if math.isfinite(o) else None
+    if isinstance(o, (int, np.integer)):
+        return int(o)
+    if o is None or isinstance(o, str):
+        return o
     raise TypeError(f"not JSON serialisable: {type(o).__name__}")
 
 
-def _clean(o):
-    """NaN/inf are not JSON: write them as null."""
-    if isinstance(o, float) and not math.isfinite(o):
-        return None
-    if isinstance(o, dict):
-        return {k: _clean(v) for k, v in o.items()}
-    if isinstance(o, (list, tuple)):
-        return [_clean(v) for v in o]
-    return o
-
-
 def dumps(data) -> str:
-    return json.dumps(_clean(json.loads(json.dumps(data, default=_default))), indent=1)
+    return json.dumps(_plain(data), indent=1)
 
 
 def write_json(path: str | Path, data, durable: bool = True) -> Path:

@@ -7,6 +7,7 @@ energy). The solve is damped Newton on the square system with the exact Jacobian
 from __future__ import annotations
 
 import dataclasses
+import functools
 from typing import Any
 
 import numpy as np
@@ -61,7 +62,8 @@ class Orbit:
     resimulation_residual: float | None = None
 
     def to_dict(self) -> dict:
-        d = dataclasses.asdict(self)
+        """The orbit file's fields (a shallow view: nested values are the orbit's own)."""
+        d = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
         d["schema"] = SCHEMA
         d["slipgen_version"] = __version__
         return d
@@ -103,6 +105,7 @@ class OrbitSolver:
         self._jac = None
         self._jacobians: dict = {}
         self.sim = Simulator(cm, self.pattern)
+        self._checkers: dict[float, Simulator] = {}    # re-simulation at tight tolerances
 
     def timescale(self, p: np.ndarray) -> float:
         names = self.model.param_names
@@ -262,8 +265,9 @@ class OrbitSolver:
         prob = self.problem_of(orbit)
         x0 = orbit.apex_vector(self.model)
         p = orbit.param_vector(self.model)
-        sim = Simulator(self.cm, self.pattern, tol=tol)
-        st = sim.stride(x0, p)
+        if tol not in self._checkers:
+            self._checkers[tol] = Simulator(self.cm, self.pattern, tol=tol)
+        st = self._checkers[tol].stride(x0, p)
         xe = st.end[prob.swap]
         return float(np.max(np.abs(xe[prob.section] - x0[prob.section])))
 
@@ -321,7 +325,7 @@ def apex_state(model: Model, given: dict[str, float], p: np.ndarray) -> np.ndarr
         if k not in names:
             raise ModelError(f"unknown state {k!r} for model {model.name}; "
                              f"states: {', '.join(names)}")
-    rest = _rest_values(model, tuple(float(v) for v in p))
+    rest = dict(_rest_values(model, tuple(float(v) for v in p)))
     x = np.zeros(model.nx)
     for i, n in enumerate(names):
         if n in given:
@@ -331,6 +335,7 @@ def apex_state(model: Model, given: dict[str, float], p: np.ndarray) -> np.ndarr
     return x
 
 
+@functools.lru_cache(maxsize=256)
 def _rest_values(model: Model, p: tuple) -> dict[int, float]:
     import sympy as sp
 

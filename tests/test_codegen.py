@@ -66,6 +66,53 @@ def test_compiled_jacobian_matches_finite_differences(name, compiled):
 
 
 @pytest.mark.parametrize("name", MODEL_NAMES)
+@pytest.mark.filterwarnings("ignore:invalid value encountered in arccos")
+def test_accelerations_satisfy_the_equations_of_motion(name, compiled):
+    """Compiled qdd and lambda of every contact set against the sympy terms, lambdified:
+    M qdd - sum_c J_c^T lambda_c = -(b + dU_e/dq + d) and J_c qdd = -Jdot_c qd (whichever
+    factorisation the generator uses; massless legs' rows in flight hold a flight law).
+    (The pantograph's lambdified Piecewise evaluates its unused arccos branch too.)"""
+    import itertools
+
+    import sympy as sp
+
+    from slipgen.mechanics import Mechanics
+
+    cm = compiled(name)
+    m = cm.model
+    me = Mechanics(m)
+    n, L = m.nq, len(m.legs)
+    args = [list(me.q), list(me.qd), me.p, me.thrust]
+    M = sp.lambdify(args, me.M, "numpy")
+    f = sp.lambdify(args, -(me.b + me.dUe + me.damping), "numpy")
+    Js = [sp.lambdify(args, t.J, "numpy") for t in me.legs]
+    Jd = [sp.lambdify(args, t.Jdqd, "numpy") for t in me.legs]
+    rng = np.random.default_rng(3)
+    p = cm.params()
+    for c in itertools.product((0.0, 1.0), repeat=L):
+        flight_rows = [i for k, t in enumerate(me.legs) if t.flight_coords and not c[k]
+                       for i in t.flight_coords]
+        rows = [i for i in range(n) if i not in flight_rows]
+        for _ in range(4):
+            x = random_state(m, rng, p)
+            s = rng.integers(0, 2, L).astype(float)
+            a = (x[:n], x[n:], p, s)
+            qdd = np.array(cm.mode("dynamics", c)(x, p, s), float).ravel()[n:]
+            lam = np.array(cm.mode("contact_force", c)(x, p, s), float).ravel()
+            force = sum(np.asarray(Js[i](*a), float).T @ lam[2 * i:2 * i + 2] for i in range(L))
+            lhs = np.asarray(M(*a), float) @ qdd - force
+            rhs = np.asarray(f(*a), float).ravel()
+            scale = 1 + np.abs(rhs).max() + np.abs(force).max()
+            assert np.abs(lhs - rhs)[rows].max() < 1e-10 * scale, (name, c)
+            for i in range(L):
+                if c[i]:
+                    acc = np.asarray(Js[i](*a), float) @ qdd + np.asarray(Jd[i](*a), float).ravel()
+                    assert np.abs(acc).max() < 1e-10 * (1 + np.abs(qdd).max()), (name, c)
+                else:
+                    assert np.all(lam[2 * i:2 * i + 2] == 0.0), (name, c)
+
+
+@pytest.mark.parametrize("name", MODEL_NAMES)
 def test_pinned_feet_do_not_accelerate(name, compiled):
     cm = compiled(name)
     m = cm.model

@@ -119,6 +119,15 @@ def test_solve_from_neighbour_is_fast_and_consistent(orbits, compiled):
     assert o2.stats["jacobian_evaluations"] <= 1 and o2.stats["iterations"] <= 12
     assert o2.apex["y"] == pytest.approx(1.52, abs=1e-12)
     assert o2.controls["l_thrust"] > orbit.controls["l_thrust"]   # higher hop needs more thrust
+    # the record comes from the summary the last Newton step evaluated along with R: it must
+    # equal a fresh evaluation at the returned unknowns
+    from slipgen.orbit import orbit_solver
+    prob = orbit_solver(cm, "HP").problem_of(o2)
+    w, p = np.array(o2.unknowns), o2.param_vector(cm.model)
+    _, summary = prob.summary_function
+    margins, energy, guards, periodic, x0 = summary(w, p)
+    assert o2.energy == energy and o2.residual == np.max(np.abs(periodic))
+    assert [o2.apex[n] for n in cm.model.state_names] == list(x0)
 
 
 def test_two_stage_transfer_from_passive_gait(compiled):
