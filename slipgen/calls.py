@@ -18,7 +18,8 @@ class NumericFunction:
 
     Arguments are anything numpy can flatten to the input's size (column-major for matrices);
     results are new dense arrays: numpy scalars for 1 x 1, 1-D for column vectors, 2-D
-    otherwise; a tuple for several outputs, like a casadi call. One buffer per thread, so threads may share an instance.
+    otherwise; a tuple for several outputs, like a casadi call. One buffer per thread, so
+    threads may share an instance.
     `function` is the wrapped casadi.Function (for symbolic use).
     """
 

@@ -14,13 +14,16 @@ needs only M's solve).
     energy(x, p, s)           -> (kinetic, gravitational, elastic)
     damping_power(x, p)       -> d(qd) . qd  (dissipated power, >= 0)
 
-qdd and lambda come from one KKT system solved inside the graph (CasADi's unrolled QR):
+qdd and lambda solve the KKT system (C = diag of the contact flags, two per leg)
 
     [ M        -J^T C ] [qdd   ]   [ -b - dUe/dq^T - d ]
     [ C J       I - C ] [lambda] = [ -C Jd qd          ]
 
-with the inertia rows of a massless leg in flight replaced by its flight law (mechanics.py).
-The impulse map solves the same matrix with right-hand side (M qd-, 0) for the velocity jump.
+inside the graph. When every coordinate carries inertia (M symmetric positive definite) it is
+eliminated through a symbolic LDL^T of M and the contact Schur complement J_c M^-1 J_c^T; with
+massless legs, whose inertia rows are replaced by their flight law in flight (mechanics.py), the
+whole matrix goes through CasADi's unrolled QR. The impulse map solves the KKT matrix with
+right-hand side (M qd-, 0) for the velocity jump.
 """
 from __future__ import annotations
 

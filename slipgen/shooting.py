@@ -293,7 +293,7 @@ class ShootingProblem:
         return v, ca.vertcat(*rows)
 
     def residual_only_function(self, fixes: list[str]) -> NumericFunction:
-        """R(w, p, v) alone: about 7x cheaper than R with its Jacobian (chord iterations)."""
+        """R(w, p, v) alone: over 10x cheaper than R with its Jacobian (chord iterations)."""
         G = self._graph
         v, R = self._residual(fixes)
         return NumericFunction(ca.Function("shooting_r", [G["w"], G["pf"], v], [R],
