@@ -334,7 +334,8 @@ def batch_section(quick: bool):
     return ("Batch throughput (nc_hopper HP solves from the seed, each with exact Floquet "
             "and re-simulation)", ["workers", "jobs", "done", "wall s", "warm-up s",
                                    "job phase s", "jobs/s (job phase)"], rows,
-            f"2 workers / 1 worker: {rates[2][1] / rates[1][1]:.2f}x in the job phase, "
+            f"2 workers / 1 worker: {rates[2][1] / rates[1][1]:.2f}x in the job phase (first "
+            f"submission to last result), "
             f"{rates[2][0] / rates[1][0]:.2f}x in wall time with the one-off warm-up "
             f"(building the shooting functions once in the parent before forking); best of "
             f"{reps} interleaved runs each. Goal: >= 1.8x on 2 cores.")
