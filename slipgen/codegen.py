@@ -42,6 +42,7 @@ import numpy as np
 import sympy as sp
 
 from . import __version__
+from .calls import NumericFunction
 from .errors import CodegenError
 from .mechanics import Mechanics
 from .model import Model
@@ -389,6 +390,7 @@ class CompiledModel:
         self.built = False
         self.verbose = verbose
         self._symbolic: SymbolicFunctions | None = None
+        self._numeric: dict[str, NumericFunction] = {}
         self.functions = self._load_or_build()
 
     @property
@@ -490,8 +492,10 @@ class CompiledModel:
         return np.array(self.model.param_vector(overrides), dtype=float)
 
     def call(self, name: str, *args) -> np.ndarray:
-        out = self.functions[name](*args)
-        return np.array(out, dtype=float).ravel()
+        """functions[name](*args) as a flat array, through a buffered call (calls.py)."""
+        if name not in self._numeric:
+            self._numeric[name] = NumericFunction(self.functions[name])
+        return np.ravel(self._numeric[name](*args))
 
     def mode(self, name: str, c) -> ca.Function:
         """The compiled `name` function of the contact set c (flags per leg)."""
