@@ -23,9 +23,8 @@ orbit file for solve, a branch file for continue, a summary for atlas/design, wh
 go to a directory beside it), written atomically; a solve's result is an orbit file (plus the
 job and its status), a continue's a branch file. DIR/summary.json lists every job with its
 status, time and error, rewritten atomically as jobs finish (at most once a second) and at the
-end. Running the same command
-again skips the jobs whose result file exists, so a crashed or killed batch resumes; a lock
-file keeps two batches out of one directory. Workers load compiled models from the cache by
+end. Running the same command again skips the jobs whose result file exists, so a crashed or
+killed batch resumes; a lock file keeps two batches out of one directory. Workers load compiled models from the cache by
 hash: nothing compiled crosses a process boundary, only the job's plain data.
 """
 from __future__ import annotations
