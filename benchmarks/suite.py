@@ -329,16 +329,21 @@ def batch_section(quick: bool):
     for w in (1, 2):
         tj, dt, s = min(runs[w], key=lambda r: r[0])
         rates[w] = (n / min(r[1] for r in runs[w]), n / tj)
+        per_job = np.mean([r["time_s"] for r in s["jobs"]])
         rows.append([w, n, s["counts"]["done"], f"{dt:.2f}", f"{s['timing']['warmup_s']:.2f}",
-                     f"{tj:.2f}", f"{n / tj:.1f}"])
+                     f"{tj:.2f}", f"{n / tj:.1f}", f"{per_job * 1e3:.1f}"])
+    slow = float(rows[1][-1]) / float(rows[0][-1])
     return ("Batch throughput (nc_hopper HP solves from the seed, each with exact Floquet "
             "and re-simulation)", ["workers", "jobs", "done", "wall s", "warm-up s",
-                                   "job phase s", "jobs/s (job phase)"], rows,
+                                   "job phase s", "jobs/s (job phase)", "ms per job"], rows,
             f"2 workers / 1 worker: {rates[2][1] / rates[1][1]:.2f}x in the job phase (first "
             f"submission to last result), "
             f"{rates[2][0] / rates[1][0]:.2f}x in wall time with the one-off warm-up "
             f"(building the shooting functions once in the parent before forking); best of "
-            f"{reps} interleaved runs each. Goal: >= 1.8x on 2 cores.")
+            f"{reps} interleaved runs each. A job takes {slow:.2f}x as long while both cores "
+            f"work (contention, the parent's dispatching included; the speed-up is bounded "
+            f"by 2 / that). "
+            f"Goal: >= 1.8x on 2 cores.")
 
 
 def run_all(quick: bool, figures: Path):
