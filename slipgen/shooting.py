@@ -426,8 +426,6 @@ def newton(fun, w0: np.ndarray, tol: float = 1e-10, max_iter: int = 30,
     LU, non-square ones least squares (always full Newton). A step to a point that is not
     `feasible` (e.g. a negative phase duration) is shortened like a rejected one.
     """
-    from scipy.linalg import lapack
-
     from .deadline import check
 
     t0 = time.perf_counter()
@@ -441,7 +439,6 @@ def newton(fun, w0: np.ndarray, tol: float = 1e-10, max_iter: int = 30,
         n_jac += 1
     square = J.shape[0] == J.shape[1]
     chord = fun_r is not None and square
-    lu = None
     hist = [float(np.max(np.abs(R)))]
     it = 0
     msg = ""
@@ -459,19 +456,14 @@ def newton(fun, w0: np.ndarray, tol: float = 1e-10, max_iter: int = 30,
         if not np.all(np.isfinite(R)):
             msg = "non-finite residual or Jacobian"
             break
-        if square:
-            if lu is None:
-                lu, piv, info = lapack.dgetrf(J)
-                if info != 0 or not np.all(np.isfinite(lu)):
-                    msg = "singular Jacobian"
-                    break
-            dw = -lapack.dgetrs(lu, piv, R)[0]
-        else:
-            try:
-                dw = np.linalg.lstsq(J, -R, rcond=None)[0]
-            except (np.linalg.LinAlgError, ValueError):
-                msg = "singular Jacobian"
-                break
+        try:
+            dw = np.linalg.solve(J, -R) if square else np.linalg.lstsq(J, -R, rcond=None)[0]
+        except (np.linalg.LinAlgError, ValueError):
+            msg = "singular Jacobian"
+            break
+        if not np.all(np.isfinite(dw)):
+            msg = "singular Jacobian"
+            break
         n0 = float(np.linalg.norm(R))
         alpha = 1.0
         J_try = None
@@ -503,20 +495,19 @@ def newton(fun, w0: np.ndarray, tol: float = 1e-10, max_iter: int = 30,
             R, J = (np.array(a, float) for a in fun(w))      # refresh the Jacobian here
             R = R.ravel()
             n_jac += 1
-            lu, checked, rate = None, False, None
+            checked, rate = False, None
             fresh = True
             continue
         if not accepted:
             msg = "line search failed (no descent within positive phase durations)"
             break
         if not chord:
-            J, lu, checked = J_try, None, False
+            J, checked = J_try, False
         else:
             # good Broyden: J <- J + (dR - J dw) dw^T / dw^T dw, so the chord steps converge
             # superlinearly without new Jacobians
             s_ = w_try - w
             J += np.outer(R_try - R - J @ s_, s_ / float(s_ @ s_))
-            lu = None
             fresh = False
         w, R = w_try, R_try
         hist.append(float(np.max(np.abs(R))))
