@@ -160,7 +160,7 @@ def solve_section(quick: bool):
 
     for y in targets:
         from_neighbour(y)                                     # build the functions
-        t_s = best(lambda: from_neighbour(y), 15)            # best of 15: a noisy host
+        t_s = best(lambda: from_neighbour(y), 50)            # ~1 ms each: a noisy host
         o = from_neighbour(y)
         ref = ReferenceSimulator(ReferenceModel(m), gait_pattern(m, "HP"), 1e-10, 1e-10)
         prob = OrbitSolver(cm, "HP").problem_of(seed)
@@ -175,7 +175,7 @@ def solve_section(quick: bool):
             out["r"] = fsolve_orbit(ref, prob.section, {iy: y}, x_t, p,
                                     m.param_names.index("l_thrust"), guess)
 
-        t_f = best(baseline, 1 if quick else 2)
+        t_f = best(baseline, 1 if quick else 3)
         sol, nstrides, ok = out["r"]
         dl = abs(sol[-1] - o.controls["l_thrust"])
         rows.append([f"y 1.50 -> {y}", f"{t_s * 1e3:.1f}", o.stats["iterations"],
@@ -185,8 +185,8 @@ def solve_section(quick: bool):
             ["step", "slipgen ms", "Newton its", "fsolve + solve_ivp ms", "strides simulated",
              "speed-up", "|l_thrust difference|", "fsolve converged"], rows,
             "Baseline: the thesis's method done well in Python (event-based solve_ivp at 1e-10, "
-            "scipy.optimize.fsolve, warm-started from the same neighbour); best of 15 slipgen "
-            "solves, best of 2 fsolve runs. Goal: >= 300x.")
+            "scipy.optimize.fsolve, warm-started from the same neighbour); best of 50 slipgen "
+            "solves, best of 3 fsolve runs. Goal: >= 300x.")
 
 
 def monodromy_section(quick: bool, figures: Path):
