@@ -9,10 +9,11 @@ import casadi as ca
 import numpy as np
 
 from slipgen.codegen import CompiledModel, compile_model
-from slipgen.floquet import monodromy_exact, monodromy_fd
+from slipgen.floquet import floquet, monodromy_exact, monodromy_fd
 from slipgen.model import available_models, load_model
 from slipgen.orbit import OrbitSolver, apex_state, gait_pattern, orbit_solver, solve_gait
-from slipgen.reference import ReferenceModel, ReferenceSimulator, fsolve_orbit
+from slipgen.reference import (ReferenceModel, ReferenceSimulator, fsolve_orbit,
+                               monodromy_central)
 from slipgen.simulate import Simulator
 
 from .__main__ import best
@@ -181,12 +182,44 @@ def solve_section(quick: bool):
         rows.append([f"y 1.50 -> {y}", f"{t_s * 1e3:.1f}", o.stats["iterations"],
                      f"{t_f * 1e3:.0f}", nstrides, f"{t_f / t_s:.0f}x", f"{dl:.1e}",
                      "yes" if ok else "no"])
+        if y != targets[0]:
+            continue
+        # the whole thesis pipeline: the orbit and its stability (exact Floquet against
+        # central differences of the event-based stride map, thesis eq. 2.6)
+        x_sol = x_t.copy()
+        x_sol[iy] = y
+        x_sol[free] = sol[:-1]
+        p_sol = p.copy()
+        p_sol[m.param_names.index("l_thrust")] = sol[-1]
+        fl = {}
+
+        def with_floquet():
+            fl["o"] = from_neighbour(y)
+            fl["f"] = floquet(solver, fl["o"], "exact")
+
+        def baseline_floquet():
+            baseline()
+            fl["M"] = monodromy_central(ref, prob.free_section, x_sol, p_sol, 1e-5,
+                                        prob.swap)
+
+        t_sf = best(with_floquet, 50)
+        t_ff = best(baseline_floquet, 1 if quick else 3)
+        mu_fd = np.sort(np.abs(np.linalg.eigvals(fl["M"])))[::-1]
+        mu_ex = np.sort(np.abs(fl["f"].multipliers))[::-1]
+        mu_diff = float(np.max(np.abs(mu_fd - mu_ex)))
+        rows.append([f"y 1.50 -> {y}, with Floquet multipliers", f"{t_sf * 1e3:.1f}",
+                     o.stats["iterations"], f"{t_ff * 1e3:.0f}",
+                     nstrides + 2 * len(prob.free_section), f"{t_ff / t_sf:.0f}x", f"{dl:.1e}",
+                     "yes" if ok else "no"])
     return ("Periodic orbit, nc_hopper HP from a neighbouring orbit",
             ["step", "slipgen ms", "Newton its", "fsolve + solve_ivp ms", "strides simulated",
              "speed-up", "|l_thrust difference|", "fsolve converged"], rows,
             "Baseline: the thesis's method done well in Python (event-based solve_ivp at 1e-10, "
             "scipy.optimize.fsolve, warm-started from the same neighbour); best of 50 slipgen "
-            "solves, best of 3 fsolve runs. Goal: >= 300x.")
+            "solves, best of 3 fsolve runs. The row with Floquet multipliers adds slipgen's "
+            "exact monodromy against central differences of the scipy stride map (thesis eq. "
+            f"2.6, step 1e-5, 2n strides); largest difference of the multipliers' moduli "
+            f"{mu_diff:.1e}. Goal: >= 300x.")
 
 
 def monodromy_section(quick: bool, figures: Path):

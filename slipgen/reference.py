@@ -182,3 +182,20 @@ def fsolve_orbit(sim: ReferenceSimulator, section: list[int], fixed: dict[int, f
 
     sol, info, ier, msg = so.fsolve(res, guess, full_output=True, xtol=xtol)
     return sol, count[0], ier == 1
+
+
+def monodromy_central(sim: ReferenceSimulator, section: list[int], x0: np.ndarray,
+                      p: np.ndarray, step: float = 1e-5, swap: list[int] | None = None
+                      ) -> np.ndarray:
+    """Thesis eq. (2.6): central differences of the stride map on the section states,
+    column i = (P(x0 + h e_i) - P(x0 - h e_i)) / 2h (2n event-based strides)."""
+    cols = []
+    for i in section:
+        ends = []
+        for sgn in (1.0, -1.0):
+            x = np.asarray(x0, float).copy()
+            x[i] += sgn * step
+            xe, _ = sim.stride(x, p)
+            ends.append(xe[swap] if swap is not None else xe)
+        cols.append((ends[0][section] - ends[1][section]) / (2 * step))
+    return np.column_stack(cols)

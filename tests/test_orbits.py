@@ -63,6 +63,22 @@ def test_exact_monodromy_equals_tight_fd_of_the_shooting_solution(orbits):
     assert np.abs(ex - ref).max() < 1e-7 * (1 + np.abs(ref).max())
 
 
+def test_exact_monodromy_equals_central_differences_of_the_scipy_stride_map(orbits):
+    """Independent check: thesis eq. (2.6) on the reference simulator (solve_ivp on the
+    lambdified sympy equations) against the exact monodromy from the compiled shooting graph."""
+    from slipgen.orbit import gait_pattern
+    from slipgen.reference import ReferenceModel, ReferenceSimulator, monodromy_central
+
+    cm, solver, orbit = orbits("nc_hopper", "HP")
+    m = cm.model
+    prob = solver.problem_of(orbit)
+    ref = ReferenceSimulator(ReferenceModel(m), gait_pattern(m, "HP"), 1e-12, 1e-12)
+    M_fd = monodromy_central(ref, prob.free_section, orbit.apex_vector(m),
+                             orbit.param_vector(m), 1e-5, prob.swap)
+    M_ex = monodromy_exact(solver, orbit)
+    assert np.abs(M_fd - M_ex).max() < 1e-7 * (1 + np.abs(M_ex).max())   # FD error ~2e-9
+
+
 def test_conservative_gait_has_trivial_unit_multiplier(orbits):
     _, solver, orbit = orbits("extended_slip_hopper", "HP")
     fl = floquet(solver, orbit, "exact")
