@@ -358,14 +358,14 @@ def batch_section(quick: bool):
                 s = run_batch(jobs, Path(d), workers=w, progress=False)
                 dt = time.perf_counter() - t0
             runs[w].append((s["timing"]["jobs_s"], dt, s))
-    rows, rates = [], {}
+    rows, rates, per_job = [], {}, {}
     for w in (1, 2):
         tj, dt, s = min(runs[w], key=lambda r: r[0])
         rates[w] = (n / min(r[1] for r in runs[w]), n / tj)
-        per_job = np.mean([r["time_s"] for r in s["jobs"]])
+        per_job[w] = np.mean([r["time_s"] for r in s["jobs"]])
         rows.append([w, n, s["counts"]["done"], f"{dt:.2f}", f"{s['timing']['warmup_s']:.2f}",
-                     f"{tj:.2f}", f"{n / tj:.1f}", f"{per_job * 1e3:.1f}"])
-    slow = float(rows[1][-1]) / float(rows[0][-1])
+                     f"{tj:.2f}", f"{n / tj:.1f}", f"{per_job[w] * 1e3:.1f}"])
+    slow = per_job[2] / per_job[1]
     return ("Batch throughput (nc_hopper HP solves from the seed, each with exact Floquet "
             "and re-simulation)", ["workers", "jobs", "done", "wall s", "warm-up s",
                                    "job phase s", "jobs/s (job phase)", "ms per job"], rows,

@@ -24,8 +24,9 @@ go to a directory beside it), written atomically; a solve's result is an orbit f
 job and its status), a continue's a branch file. DIR/summary.json lists every job with its
 status, time and error, rewritten atomically as jobs finish (at most once a second) and at the
 end. Running the same command again skips the jobs whose result file exists, so a crashed or
-killed batch resumes; a lock file keeps two batches out of one directory. Workers load compiled models from the cache by
-hash: nothing compiled crosses a process boundary, only the job's plain data.
+killed batch resumes; a lock file keeps two batches out of one directory. Workers load
+compiled models from the cache by hash: nothing compiled crosses a process boundary, only the
+job's plain data.
 """
 from __future__ import annotations
 
@@ -334,16 +335,17 @@ def run_batch(jobs: list[Job], out: Path, workers: int | None = None,
             else:
                 todo.append((j, path, base))
 
-        last_save = [0.0]
+        last_save = 0.0
 
         def save(force: bool = True):
             # the summary is progress for people and tools; results are the job files, so
             # while jobs finish it is rewritten at most once a second (on 2 cores the
             # rewrites took CPU from the workers)
+            nonlocal last_save
             now = time.monotonic()
-            if not force and now - last_save[0] < 1.0:
+            if not force and now - last_save < 1.0:
                 return
-            last_save[0] = now
+            last_save = now
             rows = [records[k] for k in sorted(records)]
             pending = [{"index": j.index, "job": j.describe(), "key": j.key, "status": "pending"}
                        for j, _, _ in todo if j.index not in records]

@@ -66,23 +66,27 @@ def energy_gradient(solver: OrbitSolver, orbit: Orbit) -> np.ndarray | None:
     return prob.energy_gradient(np.array(orbit.unknowns, float), orbit.param_vector(solver.model))
 
 
-def monodromy_fd(solver: OrbitSolver, orbit: Orbit, step: float = 1e-5,
-                 tol: float = 1e-12) -> np.ndarray:
-    prob = solver.problem_of(orbit)
-    p = orbit.param_vector(solver.model)
-    sim = Simulator(solver.cm, solver.pattern, tol=tol)
-    z0 = np.array(orbit.unknowns, float)[prob.i_z]
-
-    def P(z):
-        st = sim.stride(prob.start_state(z, p), p)
-        return st.end[prob.swap][prob.free_section]
-
+def central_differences(P, z0: np.ndarray, step: float) -> np.ndarray:
+    """Thesis eq. (2.6): column i = (P(z0 + h e_i) - P(z0 - h e_i)) / 2h (2n evaluations)."""
     cols = []
     for i in range(z0.size):
         e = np.zeros_like(z0)
         e[i] = step
         cols.append((P(z0 + e) - P(z0 - e)) / (2 * step))
     return np.column_stack(cols)
+
+
+def monodromy_fd(solver: OrbitSolver, orbit: Orbit, step: float = 1e-5,
+                 tol: float = 1e-12) -> np.ndarray:
+    prob = solver.problem_of(orbit)
+    p = orbit.param_vector(solver.model)
+    sim = Simulator(solver.cm, solver.pattern, tol=tol)
+
+    def P(z):
+        st = sim.stride(prob.start_state(z, p), p)
+        return st.end[prob.swap][prob.free_section]
+
+    return central_differences(P, np.array(orbit.unknowns, float)[prob.i_z], step)
 
 
 def classify(model, prob, Mono: np.ndarray, energy_gradient: np.ndarray | None = None

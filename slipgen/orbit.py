@@ -28,8 +28,6 @@ DEFAULT_SEGMENTS = 0.5    # shooting segments per unit time scale (at least one 
 STABLE_RATE = 0.6         # largest rho * h for the explicit scheme (DOP853 is stable to ~4)
 
 
-
-
 def gait_pattern(model: Model, gait: str) -> HybridPattern:
     if gait not in model.gaits:
         raise ModelError(f"unknown gait {gait!r} for model {model.name}; known: "
@@ -119,23 +117,24 @@ class OrbitSolver:
             self._problems[key] = ShootingProblem(self.cm, self.pattern, disc, self.free_params)
         return self._problems[key]
 
-    def residual(self, prob: ShootingProblem, fixes: list[str]):
-        key = (prob.disc.key(), tuple(fixes))
+    def _function(self, build, prob: ShootingProblem, fixes: list[str]):
+        """build(prob, fixes), once per discretisation and set of fixes."""
+        key = (build.__name__, prob.disc.key(), tuple(fixes))
         if key not in self._functions:
-            self._functions[key] = prob.residual_function(fixes)
+            self._functions[key] = build(prob, list(fixes))
         return self._functions[key]
+
+    def residual(self, prob: ShootingProblem, fixes: list[str]):
+        """(R, J)(w, p, v)."""
+        return self._function(ShootingProblem.residual_function, prob, fixes)
 
     def residual_only(self, prob: ShootingProblem, fixes: list[str]):
-        key = ("R", prob.disc.key(), tuple(fixes))
-        if key not in self._functions:
-            self._functions[key] = prob.residual_only_function(fixes)
-        return self._functions[key]
+        """R(w, p, v)."""
+        return self._function(ShootingProblem.residual_only_function, prob, fixes)
 
     def residual_summary(self, prob: ShootingProblem, fixes: list[str]):
-        key = ("RS", prob.disc.key(), tuple(fixes))
-        if key not in self._functions:
-            self._functions[key] = prob.residual_summary_function(fixes)
-        return self._functions[key]
+        """(R, summary...)(w, p, v)."""
+        return self._function(ShootingProblem.residual_summary_function, prob, fixes)
 
     def discretisation_for(self, durations, p) -> Discretisation:
         """Steps per phase: h = step * sqrt(l/g), and no more than STABLE_RATE / rho where rho
@@ -253,8 +252,7 @@ class OrbitSolver:
             events=[{"name": n, "time": float(t)} for n, t in zip(self.pattern.event_names, times)],
             period=float(times[-1]), residual=float(np.max(np.abs(periodic))) if periodic.size
             else 0.0, energy=float(energy[0]), stats=stats, unknowns=[float(a) for a in w],
-            discretisation={"segments": list(prob.disc.segments),
-                            "steps": list(prob.disc.steps), "method": prob.disc.method},
+            discretisation=prob.disc.to_dict(),
             fixes=dict(zip(fix_names, map(float, fix_values))))
 
     def problem_of(self, orbit: Orbit) -> ShootingProblem:

@@ -187,15 +187,15 @@ def fsolve_orbit(sim: ReferenceSimulator, section: list[int], fixed: dict[int, f
 def monodromy_central(sim: ReferenceSimulator, section: list[int], x0: np.ndarray,
                       p: np.ndarray, step: float = 1e-5, swap: list[int] | None = None
                       ) -> np.ndarray:
-    """Thesis eq. (2.6): central differences of the stride map on the section states,
-    column i = (P(x0 + h e_i) - P(x0 - h e_i)) / 2h (2n event-based strides)."""
-    cols = []
-    for i in section:
-        ends = []
-        for sgn in (1.0, -1.0):
-            x = np.asarray(x0, float).copy()
-            x[i] += sgn * step
-            xe, _ = sim.stride(x, p)
-            ends.append(xe[swap] if swap is not None else xe)
-        cols.append((ends[0][section] - ends[1][section]) / (2 * step))
-    return np.column_stack(cols)
+    """Thesis eq. (2.6) on this simulator's stride map, over the section states (2n strides)."""
+    from .floquet import central_differences
+
+    x_full = np.asarray(x0, float)
+
+    def P(z):
+        x = x_full.copy()
+        x[section] = z
+        xe, _ = sim.stride(x, p)
+        return (xe[swap] if swap is not None else xe)[section]
+
+    return central_differences(P, x_full[section], step)

@@ -52,6 +52,10 @@ class Discretisation:
     def key(self) -> tuple:
         return (tuple(self.segments), tuple(self.steps), self.method)
 
+    def to_dict(self) -> dict:
+        return {"segments": list(self.segments), "steps": list(self.steps),
+                "method": self.method}
+
 
 class ShootingProblem:
     """The shooting system of one model and pattern, with its unknown layout."""
@@ -342,13 +346,17 @@ class ShootingProblem:
         return NumericFunction(ca.Function("shooting_rs", [G["w"], G["pf"], v],
                                            [R] + self._summary_outputs[1]))
 
+    @staticmethod
+    def _summary_key(w, p_fixed) -> tuple:
+        return np.asarray(w, float).tobytes(), np.asarray(p_fixed, float).tobytes()
+
     def remember_summary(self, w, p_fixed, outputs) -> None:
-        key = (np.asarray(w, float).tobytes(), np.asarray(p_fixed, float).tobytes())
-        self._last_summary = (key, [np.atleast_1d(a) for a in outputs])
+        """Keep a summary evaluated elsewhere (with the residual) for summary(w, p)."""
+        self._last_summary = (self._summary_key(w, p_fixed), [np.atleast_1d(a) for a in outputs])
 
     def summary(self, w, p_fixed) -> list[np.ndarray]:
         """summary_function at (w, p), the last evaluation reused (check, then orbit record)."""
-        key = (np.asarray(w, float).tobytes(), np.asarray(p_fixed, float).tobytes())
+        key = self._summary_key(w, p_fixed)
         entry = self._last_summary                 # one read: safe if threads share problems
         if entry is None or entry[0] != key:
             _, F = self.summary_function
