@@ -324,6 +324,10 @@ def run_batch(jobs: list[Job], out: Path, workers: int | None = None,
     out.mkdir(parents=True, exist_ok=True)
     (out / "jobs").mkdir(exist_ok=True)
     with BatchLock(out):
+        # a batch killed while writing leaves write_json's temporary files (".NAME.json.XXX");
+        # the lock guarantees no one else is writing here
+        for stale in (out / "jobs").glob(".*.json.*"):
+            stale.unlink(missing_ok=True)
         records: dict[int, dict] = {}
         todo = []
         for j in jobs:
