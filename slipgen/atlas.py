@@ -25,6 +25,7 @@ import numpy as np
 from .continuation import Branch, Continuation, ContinuationOptions, continue_gait
 from .errors import SolveError
 from .io import write_json
+from .jobs import ATLAS
 from .shooting import Discretisation
 
 
@@ -50,8 +51,8 @@ def classify_branch(cm, solver, br: Branch) -> dict:
     names = m.state_names
     leg = m.legs[0]
     ia = names.index("d" + str(leg.angle)) if str(leg.angle) in names else None
-    dx = o.apex.get("dx", 0.0)
-    out = {"pattern": solver.pattern.name, "dx_mid": dx, "y_mid": o.apex["y"]}
+    dx = o.apex.get(m.role("forward_rate"), 0.0)
+    out = {"pattern": solver.pattern.name, "dx_mid": dx, "y_mid": o.apex[m.role("vertical")]}
     if ia is None:
         return out
     rates = st.states[:, ia]
@@ -75,20 +76,22 @@ def gait_name(model, pattern_name: str, cls: dict) -> str:
 
 
 def build_atlas(cm, gait: str | None = None, y_range: tuple[float, float] | None = None,
-                depth: int = 1, max_points: int = 150, branch_points: int = 120,
-                ds_max: float = 0.05, progress: bool = False, limits: bool = True
+                depth: int = ATLAS.depth, max_points: int = ATLAS.max_points,
+                branch_points: int = ATLAS.branch_points, ds_max: float = ATLAS.ds_max,
+                progress: bool = False, limits: bool = True
                 ) -> list[AtlasEntry]:
     m = cm.model
     if gait is None:
         gait = next((g for g in ("HP", "RP") if g in m.gaits), next(iter(m.gaits)))
-    seed_y = m.gaits[gait]["seed"].get("fix", {}).get("y", 1.2)
-    lo, hi = y_range or (1.0 + 1e-3, 60.0)
+    vert = m.role("vertical")
+    seed_y = m.gaits[gait]["seed"].get("fix", {}).get(vert, 1.2)
+    lo, hi = y_range or (ATLAS.y_min, ATLAS.y_max)
     entries: list[AtlasEntry] = []
     start = min(max(seed_y, lo), hi)        # follow the family both ways from inside the range
-    up = continue_gait(cm, gait, "y", start, hi, max_points=max_points, ds_max=ds_max,
+    up = continue_gait(cm, gait, vert, start, hi, max_points=max_points, ds_max=ds_max,
                        limits=limits)[0]
     if start > lo:
-        down = continue_gait(cm, gait, "y", start, lo, max_points=max_points, ds_max=ds_max,
+        down = continue_gait(cm, gait, vert, start, lo, max_points=max_points, ds_max=ds_max,
                              limits=limits)[0]
         main = _join(down, up)
     else:
@@ -142,11 +145,12 @@ def _switch(cm, solver, parent: Branch, sp: dict, max_points: int, ds_max: float
     opt = ContinuationOptions(max_points=max_points, ds=0.02, ds_max=max(ds_max, 0.2),
                               limits=limits)
     base = Continuation(solver, parent.parameter, fixes, p, opt)
-    other = "dx" if parent.parameter != "dx" else "y"
+    fwd = cm.model.role("forward_rate")
+    other = fwd if parent.parameter != fwd else cm.model.role("vertical")
     c2 = Continuation(solver, other, fixes, p, opt)
     prob = solver.problem(Discretisation(**sp["discretisation"]))
     starts = base.switch_directions(sp)
-    ix = prob.z_names.index("dx") if "dx" in prob.z_names else None
+    ix = prob.z_names.index(fwd) if fwd in prob.z_names else None
     # the forward-moving direction (its mirror image is the backward branch)
     if ix is not None:
         starts.sort(key=lambda wt: -wt[1][prob.i_z.start + ix])
@@ -160,7 +164,10 @@ def _switch(cm, solver, parent: Branch, sp: dict, max_points: int, ds_max: float
     return None
 
 
-def write_atlas(entries: list[AtlasEntry], out: Path, model_name: str) -> dict:
+def write_atlas(entries: list[AtlasEntry], out: Path, model_name: str,
+                forward: str = "dx", vertical: str = "y") -> dict:
+    """Branch files, summary.json/.md and the figure; `forward`/`vertical` name the model's
+    forward rate and vertical coordinate (the summary's dx and y columns)."""
     from .plot import plot_branches
 
     out.mkdir(parents=True, exist_ok=True)
@@ -173,7 +180,8 @@ def write_atlas(entries: list[AtlasEntry], out: Path, model_name: str) -> dict:
         d["classification"] = e.classification
         write_json(out / f"{e.name}.json", d)
         b = e.branch
-        dx, y = b.values("dx") if "dx" in b.points[0].apex else [0], b.values("y")
+        dx = b.values(forward) if forward in b.points[0].apex else [0]
+        y = b.values(vertical)
         ctrl = next(iter(b.points[0].controls), None)
         c = b.values(ctrl) if ctrl else np.array([o.energy for o in b.points])
         rows.append({
@@ -196,5 +204,6 @@ def write_atlas(entries: list[AtlasEntry], out: Path, model_name: str) -> dict:
     (out / "summary.md").write_text("\n".join(md) + "\n")
     write_json(out / "summary.json", {"schema": "slipgen.atlas/1", "model": model_name,
                                       "branches": rows})
-    plot_branches([e.branch for e in entries], out / "atlas.png", f"{model_name}: gait atlas")
+    plot_branches([e.branch for e in entries], out / "atlas.png", f"{model_name}: gait atlas",
+                  forward, vertical)
     return {"branches": rows, "directory": str(out)}

@@ -44,6 +44,7 @@ from pathlib import Path
 from typing import Any
 
 from .errors import ModelError, SlipgenError
+from .jobs import ATLAS
 
 COMMANDS = ("solve", "continue", "atlas", "design")
 COMMON = {"command", "model", "gait", "fix", "set", "control", "sweep", "timeout", "name"}
@@ -251,7 +252,7 @@ def _execute(spec: dict, result_path: Path) -> dict:
         orbit.resimulation_residual = solver.resimulate(orbit)
         return orbit.to_dict()          # the result file is an orbit file (slipgen floquet F)
     if cmd == "continue":
-        from .continuation import continue_gait
+        from .continuation import branches_document, continue_gait
 
         (q, a), = spec["from"].items()
         opts = {k: spec[k] for k in ("max_points", "ds", "ds_max") if k in spec}
@@ -259,8 +260,7 @@ def _execute(spec: dict, result_path: Path) -> dict:
                             params, switch=spec.get("switch", False), **opts)
         if len(brs) == 1:
             return brs[0].to_dict()     # a branch file, as `slipgen continue --out`
-        return {"schema": "slipgen.branches/1", "model": m.name, "gait": spec["gait"],
-                "parameter": q, "branches": [b.to_dict() for b in brs]}
+        return branches_document(m.name, spec["gait"], q, brs)
     out_dir = result_path.with_suffix("")
     tmp = out_dir.with_name(out_dir.name + ".partial")
     import shutil
@@ -269,11 +269,13 @@ def _execute(spec: dict, result_path: Path) -> dict:
     if cmd == "atlas":
         from .atlas import build_atlas, write_atlas
 
-        entries = build_atlas(cm, spec.get("gait"), (spec.get("y_min", 1.001),
-                                                     spec.get("y_max", 60.0)),
-                              spec.get("depth", 1), spec.get("max_points", 400),
-                              spec.get("branch_points", 120), spec.get("ds_max", 0.05))
-        info = write_atlas(entries, tmp, m.name)
+        entries = build_atlas(cm, spec.get("gait"), (spec.get("y_min", ATLAS.y_min),
+                                                     spec.get("y_max", ATLAS.y_max)),
+                              spec.get("depth", ATLAS.depth),
+                              spec.get("max_points", ATLAS.max_points),
+                              spec.get("branch_points", ATLAS.branch_points),
+                              spec.get("ds_max", ATLAS.ds_max))
+        info = write_atlas(entries, tmp, m.name, m.role("forward_rate"), m.role("vertical"))
     else:
         from .design.optimize import design
         from .design.pantograph import slip_targets

@@ -13,6 +13,7 @@ import click
 import numpy as np
 
 from .errors import ModelError, SlipgenError, SolveError
+from .jobs import ATLAS
 
 
 def parse_pairs(values: tuple[str, ...], what: str) -> dict[str, float]:
@@ -367,7 +368,7 @@ def floquet_cmd(orbit_file, method, step, as_json, models_dir):
 def continue_cmd(name, gait, from_, to, fix, set_, seed_file, max_points, ds, ds_max, switch,
                  out, plot, quiet, ignore_limits, as_json, models_dir):
     """Follow a gait family by pseudo-arclength continuation; locate its special points."""
-    from .continuation import continue_gait
+    from .continuation import branches_document, continue_gait
     from .io import read_json, write_json
     from .orbit import Orbit
 
@@ -384,8 +385,7 @@ def continue_cmd(name, gait, from_, to, fix, set_, seed_file, max_points, ds, ds
                              ds=ds, ds_max=ds_max, switch=switch,
                              progress=not (quiet or as_json), limits=not ignore_limits)
     command = "slipgen continue " + " ".join(sys.argv[2:]) if len(sys.argv) > 2 else ""
-    data = {"schema": "slipgen.branches/1", "model": m.name, "gait": gait, "parameter": param,
-            "branches": [br.to_dict() for br in branches]}
+    data = branches_document(m.name, gait, param, branches)
     for br in data["branches"]:
         br["provenance"]["command"] = command
     main_branch = data["branches"][0]
@@ -396,7 +396,8 @@ def continue_cmd(name, gait, from_, to, fix, set_, seed_file, max_points, ds, ds
     if plot:
         from .plot import plot_branches
 
-        plot_branches(branches, plot, f"{m.name} {gait}: continuation in {param}")
+        plot_branches(branches, plot, f"{m.name} {gait}: continuation in {param}",
+                      m.role("forward_rate"), m.role("vertical"))
     lines = []
     for br in branches:
         q = br.parameter
@@ -416,15 +417,15 @@ def continue_cmd(name, gait, from_, to, fix, set_, seed_file, max_points, ds, ds
 @click.argument("name")
 @click.option("--gait", default=None, help="the in-place gait to start from (default HP or RP)")
 @click.option("--out", "out_dir", default="atlas", show_default=True, type=click.Path())
-@click.option("--depth", default=1, show_default=True, type=click.IntRange(0, 5),
+@click.option("--depth", default=ATLAS.depth, show_default=True, type=click.IntRange(0, 5),
               help="levels of branch switching")
-@click.option("--y-min", default=1.001, show_default=True, type=float)
-@click.option("--y-max", default=60.0, show_default=True, type=float)
-@click.option("--max-points", default=400, show_default=True, type=click.IntRange(2, 100000),
-              help="points of the in-place family (each direction)")
-@click.option("--branch-points", default=120, show_default=True, type=click.IntRange(2, 100000),
-              help="points of each bifurcating branch")
-@click.option("--ds-max", default=0.05, show_default=True, type=float)
+@click.option("--y-min", default=ATLAS.y_min, show_default=True, type=float)
+@click.option("--y-max", default=ATLAS.y_max, show_default=True, type=float)
+@click.option("--max-points", default=ATLAS.max_points, show_default=True,
+              type=click.IntRange(2, 100000), help="points of the in-place family (each direction)")
+@click.option("--branch-points", default=ATLAS.branch_points, show_default=True,
+              type=click.IntRange(2, 100000), help="points of each bifurcating branch")
+@click.option("--ds-max", default=ATLAS.ds_max, show_default=True, type=float)
 @click.option("--ignore-limits", is_flag=True,
               help="do not stop at physical limits (negative contact force, ...)")
 @json_opt
@@ -441,7 +442,7 @@ def atlas(name, gait, out_dir, depth, y_min, y_max, max_points, branch_points, d
     cm = _compiled(m)
     entries = build_atlas(cm, gait, (y_min, y_max), depth, max_points, branch_points, ds_max,
                           progress=not as_json, limits=not ignore_limits)
-    info = write_atlas(entries, Path(out_dir), m.name)
+    info = write_atlas(entries, Path(out_dir), m.name, m.role("forward_rate"), m.role("vertical"))
     text = (Path(out_dir) / "summary.md").read_text() + f"\nwrote {out_dir}/"
     emit(info, as_json, text)
 

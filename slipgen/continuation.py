@@ -40,9 +40,11 @@ from .calls import NumericFunction
 from .errors import SolveError
 from .floquet import classify, implicit_monodromy, monodromy_exact
 from .orbit import Orbit, OrbitSolver
-from .shooting import ShootingProblem, newton
+from .newton import newton
+from .shooting import ShootingProblem
 
 SCHEMA = "slipgen.branch/1"
+BRANCHES_SCHEMA = "slipgen.branches/1"      # several branches of one run (continue --switch)
 
 
 @dataclasses.dataclass
@@ -96,6 +98,12 @@ class Branch:
         return np.array([_quantity(o, name) for o in self.points])
 
 
+def branches_document(model: str, gait: str, parameter: str, branches: list[Branch]) -> dict:
+    """The result file of a run that produced several branches."""
+    return {"schema": BRANCHES_SCHEMA, "model": model, "gait": gait, "parameter": parameter,
+            "branches": [b.to_dict() for b in branches]}
+
+
 def _multiplier_jump(a: Point, b: Point) -> float:
     """Largest change between non-trivial multipliers of two points that are near +1 or -1
     (sorted by modulus, capped at modulus 2)."""
@@ -145,7 +153,6 @@ class Continuation:
         self.opt = options or ContinuationOptions()
         self._funcs: dict = {}
         self.n_newton = 0
-        self.n_points = 0
         self.on_point = None
         self._last = None
 
@@ -243,7 +250,7 @@ class Continuation:
                 tests["singular"] = 1.0
                 return Point(w.copy(), t.copy(), lam, orbit, tests, prob, point_J)
             eg = prob.energy_gradient(w, self.p) if self.model.conservative else None
-            mu, labels, stable = classify(self.model, prob, M, eg)
+            mu, labels, stable = classify(self.model, M, eg)
             orbit.multipliers = [[float(m.real), float(m.imag)] for m in mu]
             orbit.multiplier_labels = labels
             orbit.stable = stable
@@ -322,7 +329,6 @@ class Continuation:
                 self.on_point(len(pts))
             if res.jacobians == 0 and res.iterations <= 10:   # easy: the chord sufficed
                 ds = min(ds * 1.5, self.opt.ds_max)
-        self.n_points = len(pts)
         m = self.model
         return Branch(m.name, self.solver.gait, self.parameter, [p.orbit for p in pts], specials,
                       stop, {"slipgen_version": __version__, "model_hash": m.hash,
@@ -486,7 +492,8 @@ def continue_gait(cm, gait: str, parameter: str, start: float, end: float,
             from .shooting import Discretisation
 
             prob = solver.problem(Discretisation(**sp["discretisation"]))
-            other = "dx" if parameter != "dx" and "dx" in model.state_names else parameter
+            fwd = model.role("forward_rate")
+            other = fwd if parameter != fwd and fwd is not None else parameter
             c2 = Continuation(solver, other, fixes, p, opt)
             for d, (w, t) in enumerate(cont.switch_directions(sp)):
                 try:

@@ -89,7 +89,7 @@ def monodromy_fd(solver: OrbitSolver, orbit: Orbit, step: float = 1e-5,
     return central_differences(P, np.array(orbit.unknowns, float)[prob.i_z], step)
 
 
-def classify(model, prob, Mono: np.ndarray, energy_gradient: np.ndarray | None = None
+def classify(model, Mono: np.ndarray, energy_gradient: np.ndarray | None = None
              ) -> tuple[np.ndarray, list[str], bool]:
     """Multipliers sorted by modulus, their labels, and stability.
 
@@ -134,7 +134,7 @@ def floquet(solver: OrbitSolver, orbit: Orbit, method: str = "exact",
         raise ValueError(f"unknown method {method!r} (exact or fd)")
     dt = time.perf_counter() - t0
     prob = solver.problem_of(orbit)
-    mu, labels, stable = classify(solver.model, prob, Mono, energy_gradient(solver, orbit))
+    mu, labels, stable = classify(solver.model, Mono, energy_gradient(solver, orbit))
     return FloquetResult(method, Mono, mu, labels, stable, prob.z_names, dt)
 
 

@@ -24,7 +24,6 @@ import re
 from .errors import ModelError
 from .model import Model
 
-KINDS = ("touchdown", "thrust", "liftoff", "apex")
 _SHORT = {"TD": "touchdown", "Thrust": "thrust", "LO": "liftoff", "Apex": "apex"}
 _LONG = {v: k for k, v in _SHORT.items()}
 

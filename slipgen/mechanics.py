@@ -148,8 +148,7 @@ class Mechanics:
             dL_dad = sp.diff(L, ad)
             # d/dt (dL/dad) = sum_j d(dL/dad)/dq_j qd_j + d(dL/dad)/dqd_j qdd_j
             coeff = sp.Matrix([[sp.diff(dL_dad, v) for v in self.qd]])
-            rest = self._velocity(dL_dad) - sp.diff(L, a) + \
-                sp.diff(leg.swing.omega_sq * leg.length ** 2, a) * 0
+            rest = self._velocity(dL_dad) - sp.diff(L, a)
             # the polar spring acts on the angle only; its l-dependence is not a force on l
             rows = sp.Matrix.vstack(coeff / leg.length, length_row)
             rhs = sp.Matrix([-rest / leg.length, 0])
@@ -178,6 +177,3 @@ class Mechanics:
         Minv = self.M.inv()
         A = J * Minv * J.T
         return -A.inv() * (Jdqd - J * Minv * (self.b + self.dUe + self.damping))
-
-    def energy_total(self) -> sp.Expr:
-        return self.kinetic + self.gravitational + self.elastic

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
+import math
 import importlib.util
 import re
 import sys
@@ -27,6 +28,8 @@ from typing import Sequence
 import sympy as sp
 
 from .errors import ModelError
+
+LENGTH_SCALE = "l_0"   # the parameter that sets a model's length unit (1 when it has none)
 
 NAME_RE = re.compile(r"^[A-Za-z][A-Za-z0-9_]*$")
 
@@ -140,7 +143,6 @@ class Template:
         self.vertical: sp.Symbol | None = None
         self.forward: sp.Symbol | None = None
         self.gaits: dict[str, dict] = {}
-        self.section_state_names: list[str] | None = None
 
     # -- declarations -------------------------------------------------------------------------
     def coordinates(self, names: str) -> tuple[sp.Symbol, ...]:
@@ -157,9 +159,6 @@ class Template:
         if self.vertical is None and len(out) > 1:
             self.vertical = out[1]
         return tuple(out)
-
-    def velocity(self, coordinate: sp.Symbol) -> sp.Symbol:
-        return self._qd[self._q.index(coordinate)]
 
     def parameter(self, name: str, default: float, unit: str, doc: str,
                   lower: float | None = 0.0, upper: float | None = None) -> sp.Symbol:
@@ -290,6 +289,18 @@ class Model:
             self._state_names = [str(s) for s in self.q + self.qd]
         return list(self._state_names)
 
+    def role(self, role: str) -> str | None:
+        """The state named by its role: 'forward' / 'vertical' (the body's horizontal and
+        vertical coordinates), 'forward_rate' / 'vertical_rate' (their velocities); None when
+        the model has no such coordinate."""
+        base, _, rate = role.partition("_")
+        if base not in ("forward", "vertical") or rate not in ("", "rate"):
+            raise ValueError(f"unknown role {role!r}")
+        c = self.forward if base == "forward" else self.vertical
+        if c is None:
+            return None
+        return self.state_names[self.q.index(c) + (self.nq if rate else 0)]
+
     @property
     def param_names(self) -> list[str]:
         return [p.name for p in self.params]
@@ -316,6 +327,32 @@ class Model:
 
     def default_params(self) -> dict[str, float]:
         return {p.name: p.default for p in self.params}
+
+    def scales(self, params: Sequence[float] | None = None,
+               length: float | None = None) -> dict[str, float]:
+        """Units at parameters p (declaration order; the defaults if None): length L (l_0, or
+        `length`), gravity g, total mass M, time sqrt(L/g), velocity sqrt(g L), force M g and
+        energy M g L."""
+        p = [p.default for p in self.params] if params is None else [float(v) for v in params]
+        key = (tuple(p), length)
+        cache = self.__dict__.setdefault("_scales_cache", {})
+        if key not in cache:
+            if len(cache) > 256:
+                cache.clear()
+            names = self.param_names
+            vals = {sp.Symbol(n, real=True): v for n, v in zip(names, p)}
+            mass = sum((pm.mass for pm in self.point_masses), sp.Integer(0)) + \
+                sum((b.mass for b in self.rigid_bodies), sp.Integer(0))
+            M = float(sp.sympify(mass).subs(vals))
+            g = float(sp.sympify(self.gravity).subs(vals))
+            if length is not None:
+                L = float(length)
+            else:
+                L = p[names.index(LENGTH_SCALE)] if LENGTH_SCALE in names else 1.0
+            cache[key] = {"length": L, "gravity": g, "mass": M,
+                          "time": math.sqrt(L / max(g, 1e-12)), "velocity": math.sqrt(g * L),
+                          "force": M * g, "energy": M * g * L}
+        return dict(cache[key])
 
     def param_vector(self, overrides: dict[str, float] | None = None) -> list[float]:
         """Parameter values in declaration order, with named overrides checked and bounded."""

@@ -18,7 +18,8 @@ from .codegen import CompiledModel
 from .errors import ModelError, SimulationError, SolveError
 from .hybrid import HybridPattern, pattern_for
 from .model import Model
-from .shooting import Discretisation, ShootingProblem, newton
+from .newton import newton
+from .shooting import Discretisation, ShootingProblem
 from .simulate import Simulator
 
 SCHEMA = "slipgen.orbit/1"
@@ -106,10 +107,7 @@ class OrbitSolver:
         self._checkers: dict[float, Simulator] = {}    # re-simulation at tight tolerances
 
     def timescale(self, p: np.ndarray) -> float:
-        names = self.model.param_names
-        g = p[names.index(str(self.model.gravity))] if str(self.model.gravity) in names else 1.0
-        L = p[names.index("l_0")] if "l_0" in names else 1.0
-        return float(np.sqrt(L / g))
+        return self.model.scales(p)["time"]
 
     def problem(self, disc: Discretisation) -> ShootingProblem:
         key = disc.key()
@@ -366,7 +364,8 @@ def transfer_from_passive(cm: CompiledModel, gait: str, passive: Orbit,
     shared = {k: v for k, v in passive.apex.items() if k in model.state_names}
     lengths = {str(leg.length) for leg in model.legs}
     lengths |= {"d" + n for n in lengths}
-    hold = hold or tuple(k for k in shared if k not in lengths and k not in ("x", "dy"))
+    hold = hold or tuple(k for k in shared if k not in lengths
+                         and k not in (model.role("forward"), model.role("vertical_rate")))
     x0 = apex_state(model, {k: shared[k] for k in hold}, p)
     prob, w0 = solver.from_state(x0, p)
     held = [h for h in hold if h in prob.z_names]
@@ -374,6 +373,7 @@ def transfer_from_passive(cm: CompiledModel, gait: str, passive: Orbit,
     r1 = newton(lambda w: F1(w, p, [shared[h] for h in held]), w0, tol=1e-12, max_iter=15,
                 feasible=lambda w: bool(np.all(w[prob.i_T] > 0)))
     stage1 = {"held": held, "residual": r1.residual, "iterations": r1.iterations}
-    fixes = dict(fixes) if fixes else {"y": shared.get("y", x0[1])}
+    vert = model.role("vertical")
+    fixes = dict(fixes) if fixes else {vert: shared.get(vert, x0[model.state_names.index(vert)])}
     orbit = solver.solve(r1.w, prob, p, fixes)
     return orbit, stage1

@@ -69,7 +69,7 @@ def animate_strides(cm: CompiledModel, strides, p, path: str | Path, fps: int = 
     from matplotlib.animation import FuncAnimation, PillowWriter
 
     T, X, _ = _stride_series(cm, strides, p)
-    tt = np.linspace(T[0], T[-1], max(2, int((T[-1] - T[0]) * fps / _timescale(cm, p) / 2)))
+    tt = np.linspace(T[0], T[-1], max(2, int((T[-1] - T[0]) * fps / cm.model.scales(p)["time"] / 2)))
     tt = tt[:400]
     Xi = np.column_stack([np.interp(tt, T, X[:, j]) for j in range(X.shape[1])])
     L = len(cm.model.legs)
@@ -105,14 +105,8 @@ def animate_strides(cm: CompiledModel, strides, p, path: str | Path, fps: int = 
     return path
 
 
-def _timescale(cm, p) -> float:
-    names = cm.model.param_names
-    g = p[names.index(str(cm.model.gravity))] if str(cm.model.gravity) in names else 1.0
-    L = p[names.index("l_0")] if "l_0" in names else 1.0
-    return float(np.sqrt(L / g))
-
-
-def plot_branches(branches, path: str | Path, title: str = "") -> Path:
+def plot_branches(branches, path: str | Path, title: str = "", forward: str = "dx",
+                  vertical: str = "y") -> Path:
     """Branches projected on (dx, y, dalpha) as thesis Figs. 3.8-3.11 (solid: stable, dashed:
     unstable), thrust or energy along each, and the largest non-trivial |multiplier|."""
     from mpl_toolkits.mplot3d import Axes3D  # noqa: F401
@@ -126,10 +120,10 @@ def plot_branches(branches, path: str | Path, title: str = "") -> Path:
         col = colors[k % len(colors)]
         pts = br.points
         apex = pts[0].apex
-        dxn = "dx"
+        dxn = forward
         dan = next((n for n in ("dalpha", "dalpha_R", "dq1") if n in apex), None)
         X = np.array([o.apex[dxn] for o in pts])
-        Y = np.array([o.apex["y"] for o in pts])
+        Y = np.array([o.apex[vertical] for o in pts])
         A = np.array([o.apex[dan] for o in pts]) if dan else np.zeros(len(pts))
         ctrl = next(iter(pts[0].controls), None)
         C = np.array([o.controls[ctrl] if ctrl else o.energy for o in pts])
@@ -145,17 +139,17 @@ def plot_branches(branches, path: str | Path, title: str = "") -> Path:
         ax2.plot([], [], "-", color=col, label=label)
         axm.semilogy(Y, mu, ".-", ms=3, color=col)
         for sp in br.special_points:
-            ax3.scatter([sp["apex"][dxn]], [sp["apex"]["y"]], [sp["apex"][dan] if dan else 0],
+            ax3.scatter([sp["apex"][dxn]], [sp["apex"][vertical]], [sp["apex"][dan] if dan else 0],
                         color="k", marker="o" if sp["type"] == "branch_point" else "x", s=20)
-    ax3.set_xlabel("dx")
-    ax3.set_ylabel("y")
+    ax3.set_xlabel(forward)
+    ax3.set_ylabel(vertical)
     ax3.set_zlabel(dan or "")
-    ax2.set_xlabel("apex height y")
+    ax2.set_xlabel(f"apex height {vertical}")
     ax2.set_ylabel(ctrl if branches and next(iter(branches[0].points[0].controls), None)
                    else "energy")
     ax2.legend(fontsize=7)
     axm.axhline(1, color="k", lw=0.8)
-    axm.set_xlabel("apex height y")
+    axm.set_xlabel(f"apex height {vertical}")
     axm.set_ylabel("max |non-trivial multiplier|")
     fig.suptitle((title + "\n" if title else "") + "solid: stable, dashed: unstable; "
                  "o branch point, x other special point", fontsize=9)

@@ -115,9 +115,7 @@ class Simulator:
     def _timescale(self, x, p) -> float:
         legs = self.cm.call("legs", x, p)
         L = max(abs(legs[NF * k + 4]) for k in range(len(self.legs))) or 1.0
-        g = float(np.asarray(p)[self.model.param_names.index(str(self.model.gravity))]) \
-            if str(self.model.gravity) in self.model.param_names else 1.0
-        return float(np.sqrt(L / max(g, 1e-12)))
+        return self.model.scales(p, length=L)["time"]
 
     def _check_inputs(self, x0, p):
         x = np.asarray(x0, dtype=float)
