@@ -45,7 +45,7 @@ from . import __version__
 from .calls import NumericFunction
 from .errors import CodegenError
 from .mechanics import Mechanics
-from .model import Model
+from .model import LEG_FIELDS, Model
 
 MODE_FUNCTIONS = ("dynamics", "contact_force", "impact")
 COMMON_FUNCTIONS = ("liftoff", "legs", "energy", "damping_power")
@@ -61,7 +61,6 @@ def function_names(n_legs: int) -> list[str]:
 
     modes = ["".join(b) for b in itertools.product("01", repeat=n_legs)]
     return [f"{f}_{m}" for f in MODE_FUNCTIONS for m in modes] + list(COMMON_FUNCTIONS)
-LEG_FIELDS = ("foot_x", "foot_y", "foot_dx", "foot_dy", "length", "length_rate", "angle")
 
 DEFAULT_OPTIONS = {"cflags": ["-O1", "-fPIC", "-shared"], "compiler": "gcc"}
 
@@ -322,8 +321,10 @@ class SymbolicFunctions:
         for i in range(L):
             foot = P["foot"][i]
             footd = ca.mtimes(P["J"][i], qd)
-            legs += [foot[0], foot[1], footd[0], footd[1], P["length"][i], P["rate"][i],
-                     P["angle"][i]]
+            fields = {"foot_x": foot[0], "foot_y": foot[1], "foot_dx": footd[0],
+                      "foot_dy": footd[1], "length": P["length"][i],
+                      "length_rate": P["rate"][i], "angle": P["angle"][i]}
+            legs += [fields[f] for f in LEG_FIELDS]
         F["legs"] = ca.Function("legs", [x, p], [ca.vertcat(*legs)], ["x", "p"], ["legs"])
         me = self.mech
         F["energy"] = ca.Function("energy", [x, p, s],

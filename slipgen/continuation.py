@@ -355,7 +355,7 @@ class Continuation:
         self.solver._rates = self.solver._phase_rates(stride, p_full)
         target = self.solver.discretisation_for(T, p_full)
         new_prob = self.solver.problem(target)
-        w0 = new_prob.guess_from_stride(stride, p_full)
+        w0 = self.solver.guess(new_prob, stride, p_full)
         res = self.solve_at(new_prob, w0, pt.lam)
         if not res.converged:
             return pt

@@ -31,49 +31,15 @@ import casadi as ca
 import numpy as np
 
 from . import rk
-from .codegen import LEG_FIELDS, CompiledModel, build_libraries, cache_dir, load_library, \
-    source_hash
+from . import hybrid
+from .codegen import CompiledModel, build_libraries, cache_dir, load_library, source_hash
 from .errors import CodegenError
-from .hybrid import Event, HybridPattern, Phase
+from .hybrid import HybridPattern
+from .model import leg_index
 
-NF = len(LEG_FIELDS)
 CHUNKS = (1, 2, 4, 8, 16)        # steps per chunk function
 NEWTON_ITERATIONS = 3
 NO_STANCE = 1e300                # "shortest stance leg" of a phase without stance legs
-
-
-# -- guards and resets, shared with the shooting formulation ---------------------------------
-
-def guard_expression(funcs, legs: list[str], iy: int, n: int, event: Event, phase: Phase, x, p):
-    """Signed guard g(x): positive during the phase, crossing zero downwards at its event.
-
-    apex: dy; touchdown: foot height y_f; thrust: -dl (compression ends); liftoff: the vertical
-    contact force lambda_y. `funcs` is a CompiledModel or its SymbolicFunctions."""
-    if event.kind == "apex":
-        return x[n + iy]
-    i = legs.index(event.legs[0])
-    if event.kind == "touchdown":
-        return funcs.functions["legs"](x, p)[NF * i + 1]
-    if event.kind == "thrust":
-        return -funcs.functions["legs"](x, p)[NF * i + 5]
-    c, s = phase.flags(legs)
-    return funcs.mode("contact_force", c)(x, p, s)[2 * i + 1]
-
-
-def reset_expression(funcs, legs: list[str], event: Event, phase_after: Phase, x, p):
-    """x+ = Delta(x-): the impulse map (3.11) at touchdown, the liftoff map, else identity."""
-    if event.kind == "touchdown":
-        c, _ = phase_after.flags(legs)
-        return funcs.mode("impact", c)(x, p)
-    if event.kind == "liftoff":
-        mask = [1.0 if n in event.legs else 0.0 for n in legs]
-        return funcs.functions["liftoff"](x, p, mask)
-    return x
-
-
-def phase_after(pattern: HybridPattern, k: int) -> Phase:
-    phases = pattern.phases
-    return phases[k + 1] if k + 1 < len(phases) else phases[0]
 
 
 # -- the DOP853 step in SX --------------------------------------------------------------------
@@ -130,9 +96,9 @@ class PhaseSpec:
         self.cm = cm
         self.legs = m.leg_names
         self.phase = pattern.phases[k]
-        self.after = phase_after(pattern, k)
+        self.pattern, self.k = pattern, k
+        self.after = pattern.phase_after(k)
         self.n, self.nx, self.np = m.nq, m.nx, len(m.params)
-        self.iy = m.q.index(m.vertical)
         c, s = self.phase.flags(self.legs)
         ca_, sa = self.after.flags(self.legs)
         self.description = (f"{m.name}|{cm.key}|c={c}|s={s}|end={self.phase.end}|after_c={ca_}"
@@ -142,13 +108,14 @@ class PhaseSpec:
     def key(self) -> str:
         h = hashlib.sha256(self.description.encode())
         h.update(source_hash(__file__).encode())
+        h.update(source_hash(hybrid.__file__).encode())     # the guards and resets compiled in
         return h.hexdigest()[:20]
 
     def functions(self) -> list[ca.Function]:
         """The chunk, locate and advance functions. The SX pieces (F, g, ...) stay separate C
         functions called from the MX steps, so the library holds one copy of each."""
         sym = self.cm.symbolic
-        n, nx, npar, legs = self.n, self.nx, self.np, self.legs
+        nx, npar, legs = self.nx, self.np, self.legs
         nz = nx + 1
         c, s = self.phase.flags(legs)
         _, s_after = self.after.flags(legs)
@@ -157,15 +124,15 @@ class PhaseSpec:
         x = z[:nx]
         F = ca.Function("F", [z, p], [ca.vertcat(sym.mode("dynamics", c)(x, p, s),
                                                  sym.functions["damping_power"](x, p))])
-        g = guard_expression(sym, legs, self.iy, n, self.phase.end, self.phase, x, p)
+        g = self.pattern.guard(sym, self.k, x, p)
         G = ca.Function("g", [z, p], [g, ca.jacobian(g, z)])
         lg = sym.functions["legs"](x, p)
         lmin = ca.SX(NO_STANCE)
         for i, name in enumerate(legs):
             if name in self.phase.contact:
-                lmin = ca.fmin(lmin, lg[NF * i + 4])
+                lmin = ca.fmin(lmin, lg[leg_index(i, "length")])
         L = ca.Function("lmin", [z, p], [lmin])
-        xr = reset_expression(sym, legs, self.phase.end, self.after, x, p)
+        xr = self.pattern.reset(sym, self.k, x, p)
         R = ca.Function("event", [z, p], [ca.vertcat(xr, z[nx]),
                                           ca.sum1(sym.functions["energy"](x, p, s)),
                                           ca.sum1(sym.functions["energy"](xr, p, s_after))])

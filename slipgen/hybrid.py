@@ -22,7 +22,7 @@ import dataclasses
 import re
 
 from .errors import ModelError
-from .model import Model
+from .model import Model, leg_index
 
 _SHORT = {"TD": "touchdown", "Thrust": "thrust", "LO": "liftoff", "Apex": "apex"}
 _LONG = {v: k for k, v in _SHORT.items()}
@@ -63,6 +63,42 @@ class HybridPattern:
     @property
     def events(self) -> list[Event]:
         return [ph.end for ph in self.phases]
+
+    def phase_after(self, k: int) -> Phase:
+        """The phase that follows the event ending phase k (the first after the last)."""
+        return self.phases[(k + 1) % len(self.phases)]
+
+    def guard(self, funcs, k: int, x, p):
+        """Signed guard g(x) of phase k: positive during the phase, crossing zero downwards at
+        its event. apex: dy; touchdown: foot height y_f; thrust: -dl (compression ends);
+        liftoff: the vertical contact force lambda_y. `funcs` is a CompiledModel or its
+        SymbolicFunctions; x and p numeric or symbolic."""
+        m = self.model
+        phase = self.phases[k]
+        event = phase.end
+        if event.kind == "apex":
+            return x[m.nq + m.q.index(m.vertical)]
+        legs = m.leg_names
+        i = legs.index(event.legs[0])
+        if event.kind == "touchdown":
+            return funcs.functions["legs"](x, p)[leg_index(i, "foot_y")]
+        if event.kind == "thrust":
+            return -funcs.functions["legs"](x, p)[leg_index(i, "length_rate")]
+        c, s = phase.flags(legs)
+        return funcs.mode("contact_force", c)(x, p, s)[2 * i + 1]
+
+    def reset(self, funcs, k: int, x, p):
+        """x+ = Delta(x-) at the event ending phase k: the impulse map (3.11) at touchdown,
+        the liftoff map, else the identity."""
+        event = self.phases[k].end
+        legs = self.model.leg_names
+        if event.kind == "touchdown":
+            c, _ = self.phase_after(k).flags(legs)
+            return funcs.mode("impact", c)(x, p)
+        if event.kind == "liftoff":
+            mask = [1.0 if n in event.legs else 0.0 for n in legs]
+            return funcs.functions["liftoff"](x, p, mask)
+        return x
 
     @property
     def event_names(self) -> list[str]:

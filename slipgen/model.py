@@ -103,6 +103,15 @@ class SwingFixed:
     angle: sp.Expr
 
 
+# What the generated `legs(x, p)` function returns for each leg, in this order, leg after leg.
+LEG_FIELDS = ("foot_x", "foot_y", "foot_dx", "foot_dy", "length", "length_rate", "angle")
+
+
+def leg_index(i: int, field: str) -> int:
+    """Row of `field` of leg i in the output of the generated `legs` function."""
+    return len(LEG_FIELDS) * i + LEG_FIELDS.index(field)
+
+
 @dataclasses.dataclass(frozen=True)
 class Leg:
     """A leg: a contact point (foot) with task-space length and angle (for guards and plots).

@@ -105,6 +105,7 @@ class OrbitSolver:
         self._jacobians: dict = {}
         self.sim = Simulator(cm, self.pattern)
         self._checkers: dict[float, Simulator] = {}    # re-simulation at tight tolerances
+        self._guessers: dict = {}                       # per problem: nodes of initial guesses
 
     def timescale(self, p: np.ndarray) -> float:
         return self.model.scales(p)["time"]
@@ -175,6 +176,14 @@ class OrbitSolver:
             rates.append(r)
         return np.array(rates)
 
+    def guess(self, prob: ShootingProblem, stride, p: np.ndarray) -> np.ndarray:
+        """The unknowns of `prob` from an event-based stride; its nodes come from timing-based
+        integration by a simulator kept per problem (its step sizes calibrate over calls)."""
+        key = prob.disc.key()
+        if key not in self._guessers:
+            self._guessers[key] = Simulator(self.cm, self.pattern)
+        return prob.guess_from_stride(stride, p, self._guessers[key])
+
     def from_state(self, x0: np.ndarray, p: np.ndarray):
         """Problem and unknowns from an apex state by one event-based stride."""
         try:
@@ -185,7 +194,7 @@ class OrbitSolver:
         T = np.diff([0.0] + [e.time for e in stride.events])
         self._rates = self._phase_rates(stride, p)
         prob = self.problem(self.discretisation_for(T, p))
-        return prob, prob.guess_from_stride(stride, p)
+        return prob, self.guess(prob, stride, p)
 
     def solve(self, w0: np.ndarray, prob: ShootingProblem, p: np.ndarray,
               fixes: dict[str, float], tol: float = 1e-10, max_iter: int = 30) -> Orbit:

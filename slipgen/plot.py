@@ -9,9 +9,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from .codegen import LEG_FIELDS, CompiledModel  # noqa: E402
-
-NF = len(LEG_FIELDS)
+from .codegen import CompiledModel  # noqa: E402
+from .model import leg_index  # noqa: E402
 
 
 def _stride_series(cm: CompiledModel, strides, p):
@@ -75,8 +74,9 @@ def animate_strides(cm: CompiledModel, strides, p, path: str | Path, fps: int = 
     L = len(cm.model.legs)
     legs = np.array([cm.call("legs", x, p) for x in Xi])
     ix, iy = cm.model.q.index(cm.model.forward), cm.model.q.index(cm.model.vertical)
-    xmin = min(Xi[:, ix].min(), legs[:, 0::NF].min()) - 0.5
-    xmax = max(Xi[:, ix].max(), legs[:, 0::NF].max()) + 0.5
+    foot_x = legs[:, [leg_index(j, "foot_x") for j in range(L)]]
+    xmin = min(Xi[:, ix].min(), foot_x.min()) - 0.5
+    xmax = max(Xi[:, ix].max(), foot_x.max()) + 0.5
     ymax = Xi[:, iy].max() + 0.3
     fig, ax = plt.subplots(figsize=(6, 4))
     ax.set_xlim(xmin, xmax)
@@ -92,7 +92,7 @@ def animate_strides(cm: CompiledModel, strides, p, path: str | Path, fps: int = 
         x = Xi[k]
         body.set_data([x[ix]], [x[iy]])
         for j in range(L):
-            fx, fy = legs[k, NF * j], legs[k, NF * j + 1]
+            fx, fy = legs[k, leg_index(j, "foot_x")], legs[k, leg_index(j, "foot_y")]
             lines[j].set_data([x[ix], fx], [x[iy], fy])
             feet[j].set_data([fx], [fy])
         title.set_text(f"{cm.model.name}  t = {tt[k]:.2f}")

@@ -34,7 +34,7 @@ from .calls import NumericFunction
 from .codegen import CompiledModel
 from .errors import ModelError
 from .hybrid import HybridPattern
-from .simulate import Simulator
+from .model import leg_index
 from .steps import compiled_steps, split_params
 
 FULLY_COMPRESSED = 0.01   # a stance leg shorter than this fraction of l_0 is fully compressed
@@ -174,14 +174,13 @@ class ShootingProblem:
         coordinates are singular at l = 0), vertical contact force >= 0 (liftoff end excluded);
         legs in flight of a one-leg pattern: foot height >= 0 (the touchdown end excluded).
         """
-        NF = 7
         c, s = phase.flags(self.legs)
         legs = self.cm.functions["legs"].map(X.shape[1])(X, p)
         out = []
         inner = X[:, :-1] if last_segment and X.shape[1] > 1 else X
         for i, leg in enumerate(self.legs):
             if leg in phase.contact:
-                out.append(("leg length " + leg, ca.mmin(legs[NF * i + 4, :]) /
+                out.append(("leg length " + leg, ca.mmin(legs[leg_index(i, "length"), :]) /
                             self.scales["length"] - FULLY_COMPRESSED))
                 if inner.shape[1]:
                     lam = self.cm.mode("contact_force", c).map(inner.shape[1])(inner, p, s)
@@ -189,14 +188,9 @@ class ShootingProblem:
                                 ca.mmin(lam[2 * i + 1, :]) / self.scales["force"]))
             elif len(self.legs) == 1 and inner.shape[1]:
                 lg = self.cm.functions["legs"].map(inner.shape[1])(inner, p)
-                out.append(("foot height " + leg, ca.mmin(lg[NF * i + 1, :]) /
+                out.append(("foot height " + leg, ca.mmin(lg[leg_index(i, "foot_y"), :]) /
                             self.scales["length"]))
         return out
-
-    @cached_property
-    def _events(self) -> Simulator:
-        """The pattern's guard expressions and phase order (shared with the simulator)."""
-        return Simulator(self.cm, self.pattern)
 
     # -- the system -----------------------------------------------------------------------------
     @cached_property
@@ -207,7 +201,6 @@ class ShootingProblem:
         z = w[self.i_z]
         T = w[self.i_T]
         nodes = ca.reshape(w[self.i_nodes], self.nx, self.S - 1) if self.S > 1 else None
-        sim = self._events
         r = pf[split_params(self.np, tuple(self.free_idx))]        # fixed parameters
         x = self.start_state(z, p)
         x0 = x
@@ -224,11 +217,10 @@ class ShootingProblem:
                 for name, val in self._path_margins(phase, Xs, p, last_in_phase):
                     margins.append((f"{name} in phase {k + 1}", val))
                 if last_in_phase:
-                    guards.append(sim.guard_expr(phase.end, phase, xe, p)
+                    guards.append(self.pattern.guard(self.cm, k, xe, p)
                                   / self.guard_scale(phase.end))
                     ends.append(xe)
-                    after = sim._phase_after(k)
-                    xe = sim.reset_expr(phase.end, after, xe, p)
+                    xe = self.pattern.reset(self.cm, k, xe, p)
                 seg += 1
                 if seg < self.S:
                     nxt = nodes[:, seg - 1]
@@ -357,8 +349,9 @@ class ShootingProblem:
         return self._energy_gradient(w, p_fixed)
 
     # -- initial guesses -------------------------------------------------------------------------
-    def guess_from_stride(self, stride, p_full: np.ndarray) -> np.ndarray:
-        """Unknowns from an event-based stride (nodes by timing-based re-simulation)."""
+    def guess_from_stride(self, stride, p_full: np.ndarray, sim) -> np.ndarray:
+        """Unknowns from an event-based stride (nodes by timing-based re-simulation with
+        `sim`, a Simulator of this pattern)."""
         w = np.zeros(self.nw)
         x0 = stride.start
         w[self.i_z] = x0[self.free_section]
@@ -366,7 +359,6 @@ class ShootingProblem:
         T = np.diff(times)
         w[self.i_T] = T
         w[self.i_u] = p_full[self.free_idx]
-        sim = self._events
         nodes = []
         z = np.append(x0, 0.0)
         for k in range(len(self.pattern.phases)):

@@ -25,14 +25,13 @@ import threading
 
 import numpy as np
 
-from .codegen import LEG_FIELDS, CompiledModel
+from .codegen import CompiledModel
 from .deadline import check
 from .errors import SimulationError
-from .flow import CHUNKS, PhaseFlow, build_flows, guard_expression, phase_after, \
-    reset_expression
-from .hybrid import Event, HybridPattern, Phase
+from .flow import CHUNKS, PhaseFlow, build_flows
+from .hybrid import HybridPattern, Phase
+from .model import leg_index
 
-NF = len(LEG_FIELDS)
 SAFETY, MIN_FACTOR, MAX_FACTOR = 0.9, 0.2, 10.0       # step-size controller (Hairer & Wanner)
 
 
@@ -101,20 +100,9 @@ class Simulator:
             flows = self._local.flows = build_flows(self.cm, self.pattern)
         return flows
 
-    # -- expressions shared with the shooting formulation --------------------------------------
-    def guard_expr(self, event: Event, phase: Phase, x, p):
-        """Signed guard: positive during the phase, crossing zero downwards at the event."""
-        return guard_expression(self.cm, self.legs, self.iy, self.n, event, phase, x, p)
-
-    def reset_expr(self, event: Event, phase_after: Phase, x, p):
-        return reset_expression(self.cm, self.legs, event, phase_after, x, p)
-
-    def _phase_after(self, k: int) -> Phase:
-        return phase_after(self.pattern, k)
-
     def _timescale(self, x, p) -> float:
         legs = self.cm.call("legs", x, p)
-        L = max(abs(legs[NF * k + 4]) for k in range(len(self.legs))) or 1.0
+        L = max(abs(legs[leg_index(k, "length")]) for k in range(len(self.legs))) or 1.0
         return self.model.scales(p, length=L)["time"]
 
     def _check_inputs(self, x0, p):
