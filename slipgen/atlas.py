@@ -22,7 +22,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .continuation import Branch, Continuation, ContinuationOptions, continue_gait
+from .continuation import Branch, Continuation, ContinuationOptions, continue_gait, \
+    switch_parameter
 from .errors import SolveError
 from .io import write_json
 from .jobs import ATLAS
@@ -146,8 +147,7 @@ def _switch(cm, solver, parent: Branch, sp: dict, max_points: int, ds_max: float
                               limits=limits)
     base = Continuation(solver, parent.parameter, fixes, p, opt)
     fwd = cm.model.role("forward_rate")
-    other = fwd if parent.parameter != fwd else cm.model.role("vertical")
-    c2 = Continuation(solver, other, fixes, p, opt)
+    c2 = Continuation(solver, switch_parameter(cm.model, parent.parameter), fixes, p, opt)
     prob = solver.problem(Discretisation(**sp["discretisation"]))
     starts = base.switch_directions(sp)
     ix = prob.z_names.index(fwd) if fwd in prob.z_names else None

@@ -176,6 +176,10 @@ class OrbitSolver:
             rates.append(r)
         return np.array(rates)
 
+    def calibrate(self, stride, p: np.ndarray) -> None:
+        """Take the phases' stiffness rates (for the mesh's step sizes) from this stride."""
+        self._rates = self._phase_rates(stride, p)
+
     def guess(self, prob: ShootingProblem, stride, p: np.ndarray) -> np.ndarray:
         """The unknowns of `prob` from an event-based stride; its nodes come from timing-based
         integration by a simulator kept per problem (its step sizes calibrate over calls)."""
@@ -192,7 +196,7 @@ class OrbitSolver:
             raise SolveError(f"seed does not complete the {self.pattern.name} pattern: "
                              f"{e}") from None
         T = np.diff([0.0] + [e.time for e in stride.events])
-        self._rates = self._phase_rates(stride, p)
+        self.calibrate(stride, p)
         prob = self.problem(self.discretisation_for(T, p))
         return prob, self.guess(prob, stride, p)
 

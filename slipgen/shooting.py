@@ -254,6 +254,16 @@ class ShootingProblem:
                          f"or 'energy' (section: {', '.join(self.z_names)}; free: "
                          f"{', '.join(self.free) or 'none'})")
 
+    def quantity_function(self, name: str) -> NumericFunction:
+        """(q(w), dq/dw) of a fixable quantity (energy in its own unit, not scaled) as a
+        function of (w, p_fixed): the continuation parameter and its gradient."""
+        G = self._graph
+        expr = self.fix_expr(name)
+        if name == "energy":
+            expr = expr * self.scales["energy"]
+        return NumericFunction(ca.Function("lam", [G["w"], G["pf"]],
+                                           [expr, ca.gradient(expr, G["w"])]))
+
     def _residual(self, fixes: list[str]):
         """(v, R): internal rows, periodicity rows and one row per fix (value v[k])."""
         G = self._graph

@@ -1,0 +1,62 @@
+"""continue_gait: a gait family of a compiled model in one quantity, and with `switch` every
+branch leaving one of its branch points."""
+from __future__ import annotations
+
+from ..errors import SolveError
+from ..orbit import Orbit
+from ..shooting import Discretisation
+from .problem import Branch, ContinuationOptions
+from .switching import switch_parameter
+
+
+def continue_gait(cm, gait: str, parameter: str, start: float, end: float,
+                  fixes: dict[str, float] | None = None, params: dict[str, float] | None = None,
+                  seed: Orbit | None = None, switch: bool = False, progress: bool = False,
+                  **opts) -> list[Branch]:
+    """Continue a gait family from parameter = start to end; with `switch`, also every branch
+    leaving a branch point of it (one level), both directions."""
+    from ..orbit import orbit_solver, solve_gait
+    from . import Continuation
+
+    model = cm.model
+    fixes = dict(fixes or {})
+    free = ()
+    if parameter in model.param_names and parameter not in model.control_names:
+        free = (parameter,)
+    solver = orbit_solver(cm, gait, free_params=free) if free else orbit_solver(cm, gait)
+    opt = ContinuationOptions(**{k: v for k, v in opts.items()
+                                 if k in ContinuationOptions.__dataclass_fields__})
+    seed_fixes = {**fixes, parameter: start}
+    if free:
+        over = {**(params or {}), parameter: start}
+        orbit0 = solve_gait(cm, gait, seed_fixes, over, seed, free_params=free)
+    else:
+        orbit0 = solve_gait(cm, gait, seed_fixes, params, seed)
+    p = orbit0.param_vector(model)
+    cont = Continuation(solver, parameter, fixes, p, opt)
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=opt.max_points, desc=f"{model.name} {gait}", unit="pt", leave=False,
+                   file=__import__("sys").stderr)
+        cont.on_point = lambda n: bar.update(1)
+    main = cont.run(orbit0, start, end, label="main")
+    branches = [main]
+    if switch:
+        for sp in main.special_points:
+            if sp["type"] != "branch_point":
+                continue
+            prob = solver.problem(Discretisation(**sp["discretisation"]))
+            c2 = Continuation(solver, switch_parameter(model, parameter), fixes, p, opt)
+            for d, (w, t) in enumerate(cont.switch_directions(sp)):
+                try:
+                    br = c2.run_from(prob, w, t, (-1e3, 1e3),
+                                     label=f"from {sp['type']} at {parameter}="
+                                           f"{sp['value']:.6g} ({'+' if d == 0 else '-'})")
+                except SolveError:
+                    continue
+                branches.append(br)
+    if bar is not None:
+        bar.close()
+    return branches

@@ -1,0 +1,152 @@
+"""Pseudo-arclength predictor-corrector with step control. From a point w_k with tangent t_k:
+
+    predictor   w~ = w_k + ds t_k
+    corrector   Newton on  [R(w); t_k . (w - w~)] = 0,  Jacobian [J(w); t_k^T]
+
+The corrector is a chord iteration on residuals with the previous point's Jacobian (refreshed
+only when convergence slows); ds grows by 1.5 after an easy corrector (no refresh, <= 10
+iterations) and halves after a failure or when a non-trivial multiplier moves by more than
+max_mu_jump. Physical limits and the parameter bounds stop a branch with the reason recorded;
+the mesh is re-discretised when the phase durations drift from its step size.
+"""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from .. import __version__
+from ..newton import newton
+from ..orbit import Orbit
+from .problem import Branch, Point
+from .special_points import multiplier_jump
+
+
+class PredictorCorrector:
+    """Mixin of Continuation: corrector, main loop and remeshing."""
+
+    # -- corrector ------------------------------------------------------------------------------
+    def correct(self, prob, w_pred, t, J0=None):
+        """Pseudo-arclength corrector; with J0 (the previous point's Jacobian) a chord
+        iteration on residuals alone, the Jacobian refreshed only if convergence slows."""
+        Fr = self.solver.residual_only(prob, list(self.fixes))
+        v = [self.fixes[k] for k in self.fixes]
+
+        def fun(w):
+            R, J = self.residual(prob, np.asarray(w, float))
+            return np.r_[R, t @ (w - w_pred)], np.vstack([J, t])
+
+        def fun_r(w):
+            R = np.array(Fr(w, self.p, v), float).ravel()
+            return np.r_[R, t @ (w - w_pred)]
+
+        res = newton(fun, w_pred, tol=self.opt.tol, max_iter=2 * self.opt.max_corrector,
+                     feasible=lambda w: bool(np.all(w[prob.i_T] > 0)), fun_r=fun_r,
+                     J0=None if J0 is None else np.vstack([J0, t]))
+        self.n_newton += res.iterations
+        return res
+
+    def solve_at(self, prob, w0, value: float):
+        """Newton with the continuation quantity fixed at `value` (start, end, remeshing)."""
+        fixes = {**self.fixes, self.parameter: value}
+        F = self.solver.residual(prob, list(fixes))
+        v = [fixes[k] for k in fixes]
+        res = newton(lambda w: F(w, self.p, v), w0, tol=self.opt.tol, max_iter=30,
+                     feasible=lambda w: bool(np.all(w[prob.i_T] > 0)))
+        self.n_newton += res.iterations
+        return res
+
+    # -- the main loop ----------------------------------------------------------------------------
+    def run(self, start: Orbit, lam_from: float, lam_to: float,
+            direction_tangent: np.ndarray | None = None, label: str = "") -> Branch:
+        t0 = time.perf_counter()
+        prob = self.solver.problem_of(start)
+        w = np.array(start.unknowns, float)
+        direction = 1.0 if lam_to >= lam_from else -1.0
+        lo, hi = min(lam_from, lam_to), max(lam_from, lam_to)
+        t = self.tangent(prob, w, direction_tangent, direction)
+        pts = [self.make_point(prob, w, t)]
+        specials: list[dict] = []
+        ds = self.opt.ds
+        stop = "max_points reached"
+        from ..deadline import check
+
+        while len(pts) < self.opt.max_points:
+            check()
+            cur = pts[-1]
+            res = self.correct(cur.prob, cur.w + ds * cur.t, cur.t, cur.J)
+            if not res.converged:
+                ds /= 2
+                if ds < self.opt.ds_min:
+                    stop = f"step size below {self.opt.ds_min} (corrector failed: {res.message})"
+                    break
+                continue
+            w_new = res.w
+            bad = cur.prob.violations(w_new, self.p) if self.opt.limits else []
+            if bad:
+                if ds > self.opt.limit_step:    # approach the limit with shorter steps
+                    ds /= 4
+                    continue
+                stop = "physical limit: " + "; ".join(f"{n} ({v:.3g})" for n, v in bad[:2])
+                break
+            t_new = self.tangent(cur.prob, w_new, cur.t)
+            lam_new, _ = self.lam(cur.prob, w_new)
+            if not (lo - 1e-12 <= lam_new <= hi + 1e-12):
+                bound = hi if lam_new > hi else lo      # the end the branch leaves through
+                end = self.solve_at(cur.prob, cur.w + (bound - cur.lam) / (lam_new - cur.lam)
+                                    * (w_new - cur.w), bound)
+                if end.converged and not (self.opt.limits and
+                                          cur.prob.violations(end.w, self.p)):
+                    t_end = self.tangent(cur.prob, end.w, cur.t)
+                    pts.append(self.make_point(cur.prob, end.w, t_end))
+                    self._specials(pts[-2], pts[-1], specials)
+                stop = f"parameter bound {self.parameter} = {bound:g}"
+                break
+            new = self.make_point(cur.prob, w_new, t_new)
+            if "singular" in new.tests:
+                stop = "singular stride map (event guards degenerate)"
+                break
+            if ds > 4 * self.opt.ds_min and multiplier_jump(cur, new) > self.opt.max_mu_jump:
+                ds /= 2          # resolve closely spaced crossings instead of stepping over
+                continue
+            self._specials(cur, new, specials)   # on the same mesh, before any remeshing
+            pts.append(self._remesh(new))
+            if self.on_point is not None:
+                self.on_point(len(pts))
+            if res.jacobians == 0 and res.iterations <= 10:   # easy: the chord sufficed
+                ds = min(ds * 1.5, self.opt.ds_max)
+        m = self.model
+        return Branch(m.name, self.solver.gait, self.parameter, [p.orbit for p in pts], specials,
+                      stop, {"slipgen_version": __version__, "model_hash": m.hash,
+                             "label": label, "fixes": self.fixes},
+                      {"points": len(pts), "newton_iterations": self.n_newton,
+                       "time_s": time.perf_counter() - t0,
+                       "points_per_second": len(pts) / max(time.perf_counter() - t0, 1e-9)})
+
+    def _remesh(self, pt: Point) -> Point:
+        """Re-discretise when the phase durations have drifted from the mesh's step size."""
+        prob = pt.prob
+        T = pt.w[prob.i_T]
+        target = self.solver.discretisation_for(T, self.p if not prob.free else
+                                                prob.full_params(pt.w, self.p))
+        if target.key() == prob.disc.key():
+            return pt
+        h_now = T / (np.array(prob.disc.segments) * np.array(prob.disc.steps))
+        h_new = T / (np.array(target.segments) * np.array(target.steps))
+        if np.all(h_now <= 1.5 * h_new) and np.all(h_now >= 0.5 * h_new):
+            return pt
+        x0 = prob.start_state(pt.w[prob.i_z], prob.full_params(pt.w, self.p))
+        p_full = prob.full_params(pt.w, self.p)
+        stride = self.solver.sim.stride(x0, p_full)
+        self.solver.calibrate(stride, p_full)
+        target = self.solver.discretisation_for(T, p_full)
+        new_prob = self.solver.problem(target)
+        w0 = self.solver.guess(new_prob, stride, p_full)
+        res = self.solve_at(new_prob, w0, pt.lam)
+        if not res.converged:
+            return pt
+        t = self.tangent(new_prob, res.w, None, 1.0)
+        # keep the direction of travel in the continuation parameter
+        if np.sign(self.lam(new_prob, res.w)[1] @ t) != np.sign(pt.tests["fold"]):
+            t = -t
+        return self.make_point(new_prob, res.w, t)

@@ -1,0 +1,146 @@
+"""The continuation problem: a shooting problem without the fix on the continuation quantity
+lambda, R(w) = 0 with one unknown more than equations; its solutions form a curve with unit
+tangent t (J(w) t = 0, |t| = 1). Options, points and branches (and their result files).
+"""
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+import numpy as np
+
+from ..orbit import Orbit, OrbitSolver
+from ..shooting import ShootingProblem
+
+SCHEMA = "slipgen.branch/1"
+BRANCHES_SCHEMA = "slipgen.branches/1"      # several branches of one run (continue --switch)
+
+
+@dataclasses.dataclass
+class ContinuationOptions:
+    ds: float = 0.05            # initial arclength step (in unknowns' units)
+    ds_min: float = 1e-5
+    ds_max: float = 0.5
+    max_points: int = 200
+    tol: float = 1e-10
+    max_corrector: int = 8
+    floquet: bool = True
+    locate: bool = True
+    locate_tol: float = 1e-6
+    limits: bool = True          # stop at physical limits (off: the thesis's unchecked search)
+    limit_step: float = 1e-3     # a limit ends the branch once steps this short still cross it
+    max_mu_jump: float = 0.3     # largest change of a non-trivial multiplier in one step
+
+
+@dataclasses.dataclass
+class Point:
+    w: np.ndarray
+    t: np.ndarray
+    lam: float
+    orbit: Orbit
+    tests: dict[str, float]
+    prob: ShootingProblem
+    J: np.ndarray | None = None
+
+
+@dataclasses.dataclass
+class Branch:
+    """A continued family: its points, special points and why it stopped."""
+
+    model: str
+    gait: str
+    parameter: str
+    points: list[Orbit]
+    special_points: list[dict]
+    stop_reason: str
+    provenance: dict
+    stats: dict[str, Any]
+
+    def to_dict(self) -> dict:
+        return {"schema": SCHEMA, "model": self.model, "gait": self.gait,
+                "parameter": self.parameter,
+                "points": [point_dict(o) for o in self.points],
+                "special_points": self.special_points, "stop_reason": self.stop_reason,
+                "provenance": self.provenance, "stats": self.stats}
+
+    def values(self, name: str) -> np.ndarray:
+        return np.array([_quantity(o, name) for o in self.points])
+
+
+def branches_document(model: str, gait: str, parameter: str, branches: list[Branch]) -> dict:
+    """The result file of a run that produced several branches."""
+    return {"schema": BRANCHES_SCHEMA, "model": model, "gait": gait, "parameter": parameter,
+            "branches": [b.to_dict() for b in branches]}
+
+
+def point_dict(o: Orbit) -> dict:
+    d = o.to_dict()
+    for k in ("schema", "slipgen_version"):
+        d.pop(k, None)
+    return d
+
+
+def _quantity(o: Orbit, name: str) -> float:
+    if name == "energy":
+        return o.energy
+    if name in o.apex:
+        return o.apex[name]
+    if name in o.controls:
+        return o.controls[name]
+    return o.params[name]
+
+
+class ContinuationProblem:
+    """R, J, lambda and the tangent of one gait family's shooting problems (one per mesh)."""
+
+    def __init__(self, solver: OrbitSolver, parameter: str, fixes: dict[str, float],
+                 p_fixed: np.ndarray, options: ContinuationOptions | None = None):
+        self.solver = solver
+        self.model = solver.model
+        self.parameter = parameter
+        self.fixes = dict(fixes)
+        self.p = np.asarray(p_fixed, float)
+        self.opt = options or ContinuationOptions()
+        self._funcs: dict = {}
+        self.n_newton = 0
+        self.on_point = None
+        self._last = None
+
+    # -- functions of a problem ----------------------------------------------------------------
+    def _fun(self, prob: ShootingProblem):
+        key = prob.disc.key()
+        if key not in self._funcs:
+            F = self.solver.residual(prob, list(self.fixes))
+            self._funcs[key] = (F, prob.quantity_function(self.parameter))
+        return self._funcs[key]
+
+    def residual(self, prob, w):
+        """R and J at w; the last evaluation is reused (corrector, tangent and test functions
+        all need it at the same point)."""
+        key = (prob.disc.key(), w.tobytes())
+        if self._last is not None and self._last[0] == key:
+            return self._last[1]
+        F, _ = self._fun(prob)
+        R, J = F(w, self.p, [self.fixes[k] for k in self.fixes])
+        out = (np.array(R, float).ravel(), np.array(J, float))
+        self._last = (key, out)
+        return out
+
+    def lam(self, prob, w) -> tuple[float, np.ndarray]:
+        _, L = self._fun(prob)
+        v, g = L(w, self.p)
+        return float(v), np.array(g, float).ravel()
+
+    def tangent(self, prob, w, t_prev=None, direction: float = 1.0) -> np.ndarray:
+        """Unit null vector of J, oriented along t_prev (or so that lambda moves `direction`)."""
+        _, J = self.residual(prob, w)
+        _, _, Vt = np.linalg.svd(J)
+        t = Vt[-1]
+        if t_prev is not None:
+            if t @ t_prev < 0:
+                t = -t
+        else:
+            _, g = self.lam(prob, w)
+            if (g @ t) * direction < 0:
+                t = -t
+        return t / np.linalg.norm(t)

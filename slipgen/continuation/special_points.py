@@ -1,0 +1,130 @@
+"""Test functions along a branch; a sign change between two points brackets a special point,
+located by a bracketing secant (Illinois) in arclength until lambda is known to locate_tol:
+
+    fold            d(lambda)/ds                 (the tangent's parameter component)
+    branch point    det [J; t^T]                 (J loses rank: another family crosses)
+    mu = +1         prod_i (mu_i - 1)            over the non-trivial multipliers of P
+    mu = -1         prod_i (mu_i + 1)            (period doubling)
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from ..floquet import classify, implicit_monodromy, monodromy_exact
+from .problem import Point, point_dict
+
+
+def multiplier_jump(a: Point, b: Point) -> float:
+    """Largest change between non-trivial multipliers of two points that are near +1 or -1
+    (sorted by modulus, capped at modulus 2)."""
+    def nt(o):
+        if not o.multipliers:
+            return np.array([])
+        mu = [complex(*m) for m, l in zip(o.multipliers, o.multiplier_labels) if not l]
+        return np.array(sorted((min(abs(m), 2.0) * np.exp(1j * np.angle(m)) for m in mu),
+                               key=abs))
+
+    x, y = nt(a.orbit), nt(b.orbit)
+    if x.size != y.size or x.size == 0:
+        return 0.0
+    # only moves near +1 or -1 can hide crossings of the test functions
+    near = np.minimum.reduce([np.abs(x - 1), np.abs(x + 1), np.abs(y - 1), np.abs(y + 1)]) < 0.5
+    return float(np.max(np.abs(x - y)[near])) if np.any(near) else 0.0
+
+
+class SpecialPoints:
+    """Mixin of Continuation: points with their test functions, detection and location."""
+
+    # -- points and test functions -----------------------------------------------------------
+    def make_point(self, prob, w, t) -> Point:
+        lam, g = self.lam(prob, w)
+        _, J = self.residual(prob, w)
+        tests = {"fold": float(g @ t)}
+        sign, logdet = np.linalg.slogdet(np.vstack([J, t]))
+        tests["branch_point"] = float(sign * np.exp(min(logdet, 700.0)))
+        orbit = self.solver.make_orbit(prob, w, self.p, list(self.fixes),
+                                       [self.fixes[k] for k in self.fixes],
+                                       {"converged": True})
+        point_J = J
+        if self.opt.floquet:
+            try:
+                M = self._monodromy(prob, w, J, orbit)
+            except np.linalg.LinAlgError:
+                tests["singular"] = 1.0
+                return Point(w.copy(), t.copy(), lam, orbit, tests, prob, point_J)
+            eg = prob.energy_gradient(w, self.p) if self.model.conservative else None
+            mu, labels, stable = classify(self.model, M, eg)
+            orbit.multipliers = [[float(m.real), float(m.imag)] for m in mu]
+            orbit.multiplier_labels = labels
+            orbit.stable = stable
+            nt = [m for m, l in zip(mu, labels) if not l]
+            tests["mu_plus_one"] = float(np.real(np.prod([m - 1 for m in nt]))) if nt else 1.0
+            tests["mu_minus_one"] = float(np.real(np.prod([m + 1 for m in nt]))) if nt else 1.0
+        return Point(w.copy(), t.copy(), lam, orbit, tests, prob, point_J)
+
+    def _monodromy(self, prob, w, J, orbit):
+        """dP/dz from the residual Jacobian already at hand: its internal rows are G and, when
+        every free section state has a periodicity row, those rows are Z - z (so Z_w = J_per +
+        [I 0]). Otherwise (conservative models drop one row) from the stride-map function."""
+        if prob.periodic_rows != prob.free_section:
+            return monodromy_exact(self.solver, orbit)
+        n = prob.n_internal
+        JZ = J[n:n + len(prob.free_section)].copy()
+        JZ[:, prob.i_z] += np.eye(prob.i_z.stop - prob.i_z.start)
+        return implicit_monodromy(prob, J[:n], JZ)
+
+    # -- special points -----------------------------------------------------------------------
+    def _specials(self, a: Point, b: Point, out: list[dict]) -> None:
+        if a.prob.disc.key() != b.prob.disc.key():
+            return
+        kinds = {"fold": "fold", "branch_point": "branch_point", "mu_plus_one": "mu=+1",
+                 "mu_minus_one": "mu=-1"}
+        for key, kind in kinds.items():
+            if key not in a.tests or key not in b.tests:
+                continue
+            if np.sign(a.tests[key]) * np.sign(b.tests[key]) < 0:
+                sp = self._locate(a, b, key) if self.opt.locate else b
+                o = sp.orbit
+                # the old branch's direction through the point: the bracket's secant (at a
+                # branch point the null space is 2-D, so an SVD tangent there is ambiguous)
+                sec = b.w - a.w
+                sec = sec / np.linalg.norm(sec) if np.linalg.norm(sec) > 0 else sp.t
+                out.append({"type": kind, "parameter": self.parameter, "value": sp.lam,
+                            "apex": o.apex, "controls": o.controls,
+                            "multipliers": o.multipliers, "stable": o.stable,
+                            "unknowns": [float(v) for v in sp.w],
+                            "tangent": [float(v) for v in sec],
+                            "discretisation": o.discretisation, "orbit": point_dict(o)})
+
+    def _locate(self, a: Point, b: Point, key: str) -> Point:
+        """Bracketing secant (Illinois) in arclength on test function `key` between a and b,
+        until the continuation parameter is known to locate_tol (folds: the arclength)."""
+        prob = a.prob
+        s_lo, s_hi = 0.0, float(np.linalg.norm(b.w - a.w))
+        lo_pt, hi_pt = a, b
+        f_lo, f_hi = a.tests[key], b.tests[key]
+        side = 0
+        for _ in range(40):
+            if abs(hi_pt.lam - lo_pt.lam) < self.opt.locate_tol and \
+                    (key != "fold" or s_hi - s_lo < 1e-8):
+                break
+            s = s_hi - f_hi * (s_hi - s_lo) / (f_hi - f_lo) if f_hi != f_lo else 0.5 * (
+                s_lo + s_hi)
+            if not (s_lo < s < s_hi):
+                s = 0.5 * (s_lo + s_hi)
+            res = self.correct(prob, a.w + s * a.t, a.t, a.J)
+            if not res.converged:
+                break
+            mid = self.make_point(prob, res.w, self.tangent(prob, res.w, a.t))
+            fm = mid.tests[key]
+            if np.sign(fm) == np.sign(f_lo):
+                s_lo, lo_pt, f_lo = s, mid, fm
+                if side == -1:
+                    f_hi /= 2
+                side = -1
+            else:
+                s_hi, hi_pt, f_hi = s, mid, fm
+                if side == 1:
+                    f_lo /= 2
+                side = 1
+        return hi_pt if abs(hi_pt.tests.get(key, 1)) < abs(lo_pt.tests.get(key, 1)) else lo_pt
