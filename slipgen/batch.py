@@ -13,9 +13,14 @@ Job file:
     [jobs.sweep]               # optional: the cartesian product of these lists
     "fix.y" = [1.2, 1.5, 2.0]
 
-    continue: from = { y = 1.1 }, to = { y = 3.0 }, max_points, ds_max, switch
-    atlas:    depth, y_max, max_points, branch_points, ds_max
-    design:   seed, generations, popsize  (model = "pantograph")
+    solve:    floquet, check
+    continue: from = { y = 1.1 }, to = { y = 3.0 }, max_points, ds, ds_max, switch, limits
+    atlas:    depth, y_min, y_max, max_points, branch_points, ds_max, limits
+    design:   seed, generations, popsize, target_model, study, compare_gaits
+              (model = "pantograph")
+
+A job's optional fields and their defaults are those of its command's dataclass in jobs.py,
+shared with the command line: a job runs the same recipe as the equivalent command.
 
 Everything is validated before anything runs; an error names the job and the field. Each
 expanded job has a content hash; its result goes to DIR/jobs/<index>-<name>-<hash>.json (an
@@ -44,16 +49,17 @@ from pathlib import Path
 from typing import Any
 
 from .errors import ModelError, SlipgenError
-from .jobs import ATLAS
+from . import jobs as recipes
 
 COMMANDS = ("solve", "continue", "atlas", "design")
 COMMON = {"command", "model", "gait", "fix", "set", "control", "sweep", "timeout", "name"}
-EXTRA = {"solve": set(),
-         "continue": {"from", "to", "max_points", "ds", "ds_max", "switch"},
-         "atlas": {"depth", "y_min", "y_max", "max_points", "branch_points", "ds_max"},
-         "design": {"seed", "generations", "popsize"}}
-INT_FIELDS = {"max_points", "depth", "branch_points", "seed", "generations", "popsize"}
-FLOAT_FIELDS = {"ds", "ds_max", "y_min", "y_max", "timeout"}
+EXTRA = {c: set(recipes.option_fields(c)) | ({"from", "to"} if c == "continue" else set())
+         for c in COMMANDS}
+TYPES = {k: t for c in COMMANDS for k, t in recipes.option_fields(c).items()}
+INT_FIELDS = {k for k, t in TYPES.items() if t == "int"}
+FLOAT_FIELDS = {k for k, t in TYPES.items() if t == "float"} | {"timeout"}
+BOOL_FIELDS = {k for k, t in TYPES.items() if t == "bool"}
+STR_FIELDS = {k for k, t in TYPES.items() if t == "str"}
 
 
 class JobFileError(SlipgenError):
@@ -201,8 +207,12 @@ def _validate(n: int, s: dict) -> None:
     for k in FLOAT_FIELDS & set(s):
         if isinstance(s[k], bool) or not isinstance(s[k], (int, float)) or s[k] <= 0:
             fail(k, f"must be a positive number, got {s[k]!r}")
-    if "switch" in s and not isinstance(s["switch"], bool):
-        fail("switch", "must be true or false")
+    for k in BOOL_FIELDS & set(s):
+        if not isinstance(s[k], bool):
+            fail(k, "must be true or false")
+    for k in STR_FIELDS & set(s):
+        if not isinstance(s[k], str):
+            fail(k, f"must be a string, got {s[k]!r}")
     for k in ("set", "control"):
         for name, val in (s.get(k) or {}).items():
             try:
@@ -242,48 +252,24 @@ def _execute(spec: dict, result_path: Path) -> dict:
     cm = compile_model(m)
     cmd = spec["command"]
     params = {**(spec.get("set") or {}), **(spec.get("control") or {})}
+    opts = recipes.options(cmd, spec)
     if cmd == "solve":
-        from .floquet import attach, floquet
-        from .orbit import orbit_solver, solve_gait
-
-        orbit = solve_gait(cm, spec["gait"], spec.get("fix") or None, params)
-        solver = orbit_solver(cm, spec["gait"])
-        attach(orbit, floquet(solver, orbit, "exact"))
-        orbit.resimulation_residual = solver.resimulate(orbit)
+        orbit = recipes.solve(cm, spec["gait"], spec.get("fix") or None, params, opts=opts)
         return orbit.to_dict()          # the result file is an orbit file (slipgen floquet F)
     if cmd == "continue":
-        from .continuation import branches_document, continue_gait
-
         (q, a), = spec["from"].items()
-        opts = {k: spec[k] for k in ("max_points", "ds", "ds_max") if k in spec}
-        brs = continue_gait(cm, spec["gait"], q, a, spec["to"][q], spec.get("fix") or {},
-                            params, switch=spec.get("switch", False), **opts)
-        if len(brs) == 1:
-            return brs[0].to_dict()     # a branch file, as `slipgen continue --out`
-        return branches_document(m.name, spec["gait"], q, brs)
+        # a branch file (one branch) or a branches file, as `slipgen continue --out`
+        return recipes.continue_(cm, spec["gait"], q, a, spec["to"][q], spec.get("fix") or {},
+                                 params, opts=opts)[1]
     out_dir = result_path.with_suffix("")
     tmp = out_dir.with_name(out_dir.name + ".partial")
     import shutil
 
     shutil.rmtree(tmp, ignore_errors=True)
     if cmd == "atlas":
-        from .atlas import build_atlas, write_atlas
-
-        entries = build_atlas(cm, spec.get("gait"), (spec.get("y_min", ATLAS.y_min),
-                                                     spec.get("y_max", ATLAS.y_max)),
-                              spec.get("depth", ATLAS.depth),
-                              spec.get("max_points", ATLAS.max_points),
-                              spec.get("branch_points", ATLAS.branch_points),
-                              spec.get("ds_max", ATLAS.ds_max))
-        info = write_atlas(entries, tmp, m.name, m.role("forward_rate"), m.role("vertical"))
+        info = recipes.atlas(cm, spec.get("gait"), tmp, opts)
     else:
-        from .design.optimize import design
-        from .design.pantograph import slip_targets
-        from .design.report import write_design
-
-        best = design(slip_targets(), spec.get("seed", 1), spec.get("popsize", 100),
-                      spec.get("generations", 60))
-        info = write_design(best, [(1.0, best.key["k_lin"], best)], tmp)
+        info = recipes.design(tmp, opts)
     shutil.rmtree(out_dir, ignore_errors=True)
     os.replace(tmp, out_dir)
     info["directory"] = str(out_dir)
@@ -403,9 +389,7 @@ def _prewarm(todo) -> None:
     """Load each model and build each gait's shooting functions once, before forking: the
     workers inherit them (fork copies memory; nothing is pickled)."""
     from .codegen import compile_model
-    from .floquet import floquet
     from .model import load_model
-    from .orbit import orbit_solver, solve_gait
 
     seen = set()
     for j, _, _ in todo:
@@ -415,11 +399,8 @@ def _prewarm(todo) -> None:
             continue
         seen.add(key)
         try:
-            cm = compile_model(load_model(s["model"]))
-            orbit = solve_gait(cm, s["gait"])
-            solver = orbit_solver(cm, s["gait"])
-            floquet(solver, orbit, "exact")           # the stride-map Jacobian function
-            solver.resimulate(orbit)                  # the re-simulation's phase flows
+            # the stride-map Jacobian function and the re-simulation's phase flows
+            recipes.solve(compile_model(load_model(s["model"])), s["gait"])
         except SlipgenError:
             pass   # the job itself will report what is wrong
 

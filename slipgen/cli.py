@@ -13,7 +13,8 @@ import click
 import numpy as np
 
 from .errors import ModelError, SlipgenError, SolveError
-from .jobs import ATLAS
+from . import jobs
+from .jobs import ATLAS, CONTINUE, DESIGN
 
 
 def parse_pairs(values: tuple[str, ...], what: str) -> dict[str, float]:
@@ -250,9 +251,8 @@ def simulate(name, apex, set_, control, gait, orbit_file, strides, tol, plot, an
 def solve(name, gait, fix, set_, seed_file, passive_file, out, no_floquet, check, as_json,
           models_dir):
     """Solve for a periodic orbit of a gait (multiple shooting, exact Newton)."""
-    from .floquet import attach, floquet
     from .io import read_json, write_json
-    from .orbit import Orbit, orbit_solver, solve_gait
+    from .orbit import Orbit
 
     m = _load(name, models_dir)
     fixes = parse_pairs(fix, "--fix") or None
@@ -262,20 +262,10 @@ def solve(name, gait, fix, set_, seed_file, passive_file, out, no_floquet, check
     seed = Orbit.from_dict(read_json(seed_file)) if seed_file else None
     if seed is not None and seed.model != m.name:
         raise ModelError(f"seed orbit is of model {seed.model}, not {m.name}")
+    passive = Orbit.from_dict(read_json(passive_file)) if passive_file else None
     cm = _compiled(m)
-    if passive_file:
-        from .orbit import transfer_from_passive
-
-        passive = Orbit.from_dict(read_json(passive_file))
-        orbit, stage1 = transfer_from_passive(cm, gait, passive, fixes=fixes)
-        orbit.stats["transfer_stage1"] = stage1
-    else:
-        orbit = solve_gait(cm, gait, fixes, params, seed)
-    solver = orbit_solver(cm, gait)
-    if not no_floquet:
-        attach(orbit, floquet(solver, orbit, "exact"))
-    if check:
-        orbit.resimulation_residual = solver.resimulate(orbit)
+    orbit = jobs.solve(cm, gait, fixes, params, seed, passive,
+                       jobs.options("solve", {"floquet": not no_floquet, "check": check}))
     if out:
         write_json(out, orbit.to_dict())
     d = orbit.to_dict()
@@ -353,10 +343,11 @@ def floquet_cmd(orbit_file, method, step, as_json, models_dir):
 @click.option("--fix", multiple=True, help="further fixes (when continuing in a parameter)")
 @click.option("--set", "set_", multiple=True, help="parameters, e.g. b_l=0.5")
 @click.option("--seed", "seed_file", type=click.Path(), help="start near this orbit file")
-@click.option("--max-points", default=200, show_default=True, type=click.IntRange(2, 100000))
-@click.option("--ds", default=0.05, show_default=True, type=float, help="initial step")
-@click.option("--ds-max", default=0.5, show_default=True, type=float)
-@click.option("--switch/--no-switch", default=False, show_default=True,
+@click.option("--max-points", default=CONTINUE.max_points, show_default=True,
+              type=click.IntRange(2, 100000))
+@click.option("--ds", default=CONTINUE.ds, show_default=True, type=float, help="initial step")
+@click.option("--ds-max", default=CONTINUE.ds_max, show_default=True, type=float)
+@click.option("--switch/--no-switch", default=CONTINUE.switch, show_default=True,
               help="also follow the branches leaving each branch point")
 @click.option("--out", type=click.Path(), help="branch file (JSON)")
 @click.option("--plot", type=click.Path(), help="figure of the branch(es)")
@@ -368,7 +359,6 @@ def floquet_cmd(orbit_file, method, step, as_json, models_dir):
 def continue_cmd(name, gait, from_, to, fix, set_, seed_file, max_points, ds, ds_max, switch,
                  out, plot, quiet, ignore_limits, as_json, models_dir):
     """Follow a gait family by pseudo-arclength continuation; locate its special points."""
-    from .continuation import branches_document, continue_gait
     from .io import read_json, write_json
     from .orbit import Orbit
 
@@ -380,17 +370,12 @@ def continue_cmd(name, gait, from_, to, fix, set_, seed_file, max_points, ds, ds
     v1 = b[param]
     seed = Orbit.from_dict(read_json(seed_file)) if seed_file else None
     cm = _compiled(m)
-    branches = continue_gait(cm, gait, param, v0, v1, parse_pairs(fix, "--fix"),
-                             parse_pairs(set_, "--set"), seed=seed, max_points=max_points,
-                             ds=ds, ds_max=ds_max, switch=switch,
-                             progress=not (quiet or as_json), limits=not ignore_limits)
     command = "slipgen continue " + " ".join(sys.argv[2:]) if len(sys.argv) > 2 else ""
-    data = branches_document(m.name, gait, param, branches)
-    for br in data["branches"]:
-        br["provenance"]["command"] = command
-    main_branch = data["branches"][0]
-    if len(branches) == 1:
-        data = main_branch
+    opts = jobs.options("continue", {"max_points": max_points, "ds": ds, "ds_max": ds_max,
+                                     "switch": switch, "limits": not ignore_limits})
+    branches, data = jobs.continue_(cm, gait, param, v0, v1, parse_pairs(fix, "--fix"),
+                                    parse_pairs(set_, "--set"), seed, opts,
+                                    progress=not (quiet or as_json), command=command)
     if out:
         write_json(out, data)
     if plot:
@@ -433,16 +418,15 @@ def continue_cmd(name, gait, from_, to, fix, set_, seed_file, max_points, ds, ds
 def atlas(name, gait, out_dir, depth, y_min, y_max, max_points, branch_points, ds_max,
           ignore_limits, as_json, models_dir):
     """A gait family and every family bifurcating from it, classified and named."""
-    from .atlas import build_atlas, write_atlas
-
     m = _load(name, models_dir)
     if gait is not None and gait not in m.gaits:
         raise ModelError(f"unknown gait {gait!r} for model {m.name}; known: "
                          f"{', '.join(m.gaits)}")
     cm = _compiled(m)
-    entries = build_atlas(cm, gait, (y_min, y_max), depth, max_points, branch_points, ds_max,
-                          progress=not as_json, limits=not ignore_limits)
-    info = write_atlas(entries, Path(out_dir), m.name, m.role("forward_rate"), m.role("vertical"))
+    opts = jobs.options("atlas", {"depth": depth, "y_min": y_min, "y_max": y_max,
+                                  "max_points": max_points, "branch_points": branch_points,
+                                  "ds_max": ds_max, "limits": not ignore_limits})
+    info = jobs.atlas(cm, gait, Path(out_dir), opts, progress=not as_json)
     text = (Path(out_dir) / "summary.md").read_text() + f"\nwrote {out_dir}/"
     emit(info, as_json, text)
 
@@ -452,10 +436,12 @@ def atlas(name, gait, out_dir, depth, y_min, y_max, max_points, branch_points, d
 @click.option("--evaluate", "evaluate_file", type=click.Path(),
               help="evaluate this parameter set (JSON) instead of optimising")
 @click.option("--out", "out_dir", default="design", show_default=True, type=click.Path())
-@click.option("--seed", default=1, show_default=True, type=int)
-@click.option("--generations", default=60, show_default=True, type=click.IntRange(1, 10000))
-@click.option("--popsize", default=100, show_default=True, type=click.IntRange(4, 10000))
-@click.option("--target-model", default="nc_hopper", show_default=True,
+@click.option("--seed", default=DESIGN.seed, show_default=True, type=int)
+@click.option("--generations", default=DESIGN.generations, show_default=True,
+              type=click.IntRange(1, 10000))
+@click.option("--popsize", default=DESIGN.popsize, show_default=True,
+              type=click.IntRange(4, 10000))
+@click.option("--target-model", default=DESIGN.target_model, show_default=True,
               help="SLIP template whose eigenfrequencies are the targets")
 @click.option("--no-study", is_flag=True, help="skip the stiffness study (Figs. 4.3-4.5)")
 @click.option("--compare-gaits", is_flag=True,
@@ -464,9 +450,7 @@ def atlas(name, gait, out_dir, depth, y_min, y_max, max_points, branch_points, d
 def design(leg, evaluate_file, out_dir, seed, generations, popsize, target_model, no_study,
            compare_gaits, as_json):
     """Design the pantograph leg by CMA-ES, or evaluate a parameter set."""
-    from .design.pantograph import slip_targets
-    from .design.report import evaluate_file as evaluate, stiffness_study, \
-        write_design
+    from .design.report import evaluate_file as evaluate
     from .io import read_json
 
     if evaluate_file:
@@ -477,20 +461,13 @@ def design(leg, evaluate_file, out_dir, seed, generations, popsize, target_model
             f"{d['damping_ratio_swing_alpha']:.4g}; decoupling {d['decoupling']:.2e}"
         emit(d, as_json, text)
         return
-    from .design.optimize import design as run_design
-
-    targets = slip_targets(target_model)
-    best = run_design(targets, seed, popsize, generations, progress=not as_json)
-    study = [] if no_study else stiffness_study(best, seed, generations)
-    data = write_design(best, study or [(1.0, best.key["k_lin"], best)], Path(out_dir))
+    opts = jobs.options("design", {"seed": seed, "generations": generations, "popsize": popsize,
+                                   "target_model": target_model, "study": not no_study,
+                                   "compare_gaits": compare_gaits})
+    data = jobs.design(Path(out_dir), opts, progress=not as_json)
     text = (Path(out_dir) / "design.md").read_text()
     if compare_gaits:
-        from .design.transfer import compare_hopping
-        from .io import write_json
-
-        tr = compare_hopping(out=Path(out_dir) / "gait_transfer.png")
-        write_json(Path(out_dir) / "gait_transfer.json", tr)
-        data["gait_transfer"] = tr
+        tr = data["gait_transfer"]
         text += (f"\nHP of the pantograph vs a matched nc_hopper: largest thrust difference "
                  f"{tr.get('max_thrust_difference', float('nan')):.3g} l_0 over the common "
                  f"height range (gait_transfer.png)")
