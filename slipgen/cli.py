@@ -92,15 +92,14 @@ def models(as_json, models_dir):
 @models_opt
 def generate(names, opt, as_json, models_dir):
     """Derive, emit and compile models (all when none are named); cached by content hash."""
-    from .codegen import CompiledModel, DEFAULT_OPTIONS
+    from .codegen import CompiledModel, options_at_level
     from .model import available_models
 
     names = names or tuple(available_models(models_dir))
     out = []
     for name in names:
         m = _load(name, models_dir)
-        flags = [f for f in DEFAULT_OPTIONS["cflags"] if not f.startswith("-O")] + [opt]
-        cm = CompiledModel(m, {"cflags": flags})
+        cm = CompiledModel(m, options_at_level(opt))
         out.append({"model": m.name, "library": str(cm.library), "built": cm.built,
                     "timings_s": cm.timings, "key": cm.key})
     text = "\n".join(f"{r['model']:22s} {'built' if r['built'] else 'cached'}  {r['library']}  "

@@ -204,3 +204,19 @@ def test_two_processes_building_at_once(tmp_path):
     import hashlib
     assert man["sha256"] == hashlib.sha256(libs[0].read_bytes()).hexdigest()
     assert not [p for p in (tmp_path / "c").iterdir() if p.name.startswith(".")]
+
+
+def test_generate_and_solve_build_under_one_key():
+    """`slipgen generate` at the default level and compile_model (solve, simulate, ...) agree
+    on the cache key; the key covers every module of the code generator."""
+    import slipgen.codegen as cg
+    from slipgen.codegen import DEFAULT_OPTIONS
+
+    m = load_model("nc_hopper")
+    level = next(f for f in DEFAULT_OPTIONS["cflags"] if f.startswith("-O"))
+    assert build_key(m, {**DEFAULT_OPTIONS, **cg.options_at_level(level)}) == \
+        build_key(m, DEFAULT_OPTIONS)
+    assert build_key(m, {**DEFAULT_OPTIONS, **cg.options_at_level("-O2")}) != \
+        build_key(m, DEFAULT_OPTIONS)
+    modules = {p.name for p in Path(cg.__file__).parent.glob("*.py")}
+    assert {"translate.py", "dynamics.py", "build.py", "__init__.py"} <= modules
