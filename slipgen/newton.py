@@ -57,21 +57,28 @@ def newton(fun, w0: np.ndarray, tol: float = 1e-10, max_iter: int = 30,
     while hist[-1] > tol and it < max_iter:
         check()
         it += 1
-        if not checked:
-            if not np.all(np.isfinite(J)):
-                msg = "non-finite residual or Jacobian"
-                break
-            checked = True
         if not np.all(np.isfinite(R)):
             msg = "non-finite residual or Jacobian"
             break
-        try:
-            dw = np.linalg.solve(J, -R) if square else np.linalg.lstsq(J, -R, rcond=None)[0]
-        except (np.linalg.LinAlgError, ValueError):
-            msg = "singular Jacobian"
-            break
-        if not np.all(np.isfinite(dw)):
-            msg = "singular Jacobian"
+        dw = None
+        if checked or np.all(np.isfinite(J)):
+            checked = True
+            try:
+                dw = np.linalg.solve(J, -R) if square else np.linalg.lstsq(J, -R, rcond=None)[0]
+            except (np.linalg.LinAlgError, ValueError):
+                dw = None
+            if dw is not None and not np.all(np.isfinite(dw)):
+                dw = None
+        if dw is None:
+            if not fresh:      # a reused or updated Jacobian that fails: evaluate it here
+                R, J = (np.array(a, float) for a in fun(w))
+                R = R.ravel()
+                n_jac += 1
+                checked, rate, fresh = False, None, True
+                it -= 1
+                continue
+            msg = ("singular Jacobian" if np.all(np.isfinite(J))
+                   else "non-finite residual or Jacobian")
             break
         n0 = float(np.linalg.norm(R))
         alpha = 1.0

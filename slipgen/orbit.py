@@ -225,8 +225,10 @@ class OrbitSolver:
                      feasible=lambda w: bool(np.all(w[prob.i_T] > 0)),
                      fun_r=lambda w: Fr(w, p, v), J0=self._jacobians.get(jkey),
                      fun_last=residual_and_summary)
-        if res.jacobian is not None:
+        if res.converged and res.jacobian is not None:
             self._jacobians[jkey] = res.jacobian   # a later neighbouring solve starts from it
+        else:
+            self._jacobians.pop(jkey, None)        # a failed solve leaves nothing behind
         stats = {"iterations": res.iterations, "jacobian_evaluations": res.jacobians,
                  "residual_history": res.history, "time_s": res.time,
                  "converged": res.converged, "unknowns": prob.nw,
