@@ -362,12 +362,22 @@ def run_batch(jobs: list[Job], out: Path, workers: int | None = None,
                 bar.set_postfix(failed=sum(r["status"] != "done" for r in records.values()))
 
         timing = {}
-        if scheduler:
-            t0 = time.perf_counter()
-            _run_dask(todo, scheduler, done)
-            timing["jobs_s"] = time.perf_counter() - t0
-        else:
-            _run_local(todo, workers or os.cpu_count() or 1, done, timing)
+        try:
+            if scheduler:
+                t0 = time.perf_counter()
+                _run_dask(todo, scheduler, done)
+                timing["jobs_s"] = time.perf_counter() - t0
+            else:
+                _run_local(todo, workers or os.cpu_count() or 1, done, timing)
+        except KeyboardInterrupt:
+            if bar is not None:
+                bar.close()
+            for j, path, base in todo:      # results of a chunk cut short are on disk
+                if j.index not in records and _finished(path):
+                    records[j.index] = {**base, "status": "done", "error": None,
+                                        "result": j.filename, "time_s": None}
+            save()          # what finished is recorded; the rest stays pending for a resume
+            raise
         if bar is not None:
             bar.close()
         save()
@@ -405,6 +415,55 @@ def _prewarm(todo) -> None:
             pass   # the job itself will report what is wrong
 
 
+def run_chunk(items: list[tuple[dict, str]]) -> list[dict]:
+    """run_job for each (spec, result path) of a chunk, in order, in this process."""
+    return [run_job(spec, path) for spec, path in items]
+
+
+def _chunks(todo, workers: int) -> list[list]:
+    """Consecutive chunks of the jobs, about four per worker (at most 16 jobs each): one
+    submission per job costs the parent a round trip per result, which on 2 cores competes
+    with the workers; a few chunks per worker still balance uneven jobs."""
+    size = max(1, min(16, len(todo) // (4 * workers)))
+    return [todo[i:i + size] for i in range(0, len(todo), size)]
+
+
+def _die_with_parent(parent: int) -> None:
+    """Make this worker end when the batch's parent process ends, however it ends (kill -9
+    included): the kernel's parent-death signal where there is one (Linux), else a thread
+    watching the parent's pid. A worker outliving its parent would hold the directory's lock
+    (inherited at fork) and could write results a resumed batch is writing too."""
+    import signal
+    import threading
+
+    try:
+        import ctypes
+
+        libc = ctypes.CDLL(None, use_errno=True)
+        PR_SET_PDEATHSIG = 1
+        if libc.prctl(PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0) == 0:
+            if os.getppid() != parent:       # the parent ended before the call
+                os._exit(1)
+            return
+    except (OSError, AttributeError):
+        pass
+
+    def watch():
+        while os.getppid() == parent:
+            time.sleep(0.2)
+        os._exit(1)
+
+    threading.Thread(target=watch, daemon=True).start()
+
+
+def _worker_init(parent: int) -> None:
+    import signal
+
+    # Ctrl-C reaches the whole process group: the parent alone handles it (and ends us)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    _die_with_parent(parent)
+
+
 def _run_local(todo, workers: int, done, timing: dict) -> None:
     from concurrent.futures import ProcessPoolExecutor, as_completed
     import multiprocessing as mp
@@ -419,19 +478,32 @@ def _run_local(todo, workers: int, done, timing: dict) -> None:
     # the prewarmed objects leave the collector's view: its passes in the workers would touch
     # (and so copy) every page they share with this process
     gc.freeze()
+    pool = ProcessPoolExecutor(max_workers=min(workers, len(todo)), mp_context=ctx,
+                               initializer=_worker_init, initargs=(os.getpid(),))
     try:
-        with ProcessPoolExecutor(max_workers=min(workers, len(todo)), mp_context=ctx) as pool:
-            futs = {pool.submit(run_job, j.spec, str(path)): (j, base)
-                    for j, path, base in todo}
-            for f in as_completed(futs):
-                j, base = futs[f]
-                try:
-                    rec = f.result()
-                except Exception as e:   # a worker that died (killed, out of memory)
-                    rec = {"status": "failed", "error": f"worker died: {e}", "time_s": None,
-                           "result": None}
+        futs = {pool.submit(run_chunk, [(j.spec, str(path)) for j, path, _ in chunk]): chunk
+                for chunk in _chunks(todo, workers)}
+        for f in as_completed(futs):
+            chunk = futs[f]
+            try:
+                recs = f.result()
+            except Exception as e:   # a worker that died (killed, out of memory)
+                recs = [{"status": "done", "error": None, "result": path.name, "time_s": None}
+                        if _finished(path) else
+                        {"status": "failed", "error": f"worker died: {e}", "time_s": None,
+                         "result": None} for _, path, _ in chunk]
+            for (j, _, base), rec in zip(chunk, recs):
                 done(j, base, rec)
-            timing["jobs_s"] = time.perf_counter() - t1    # to the last result (no teardown)
+        timing["jobs_s"] = time.perf_counter() - t1    # to the last result (no teardown)
+        pool.shutdown(wait=True)
+    except BaseException:
+        # interrupted (Ctrl-C) or failing: end the workers now rather than after their jobs
+        pool.shutdown(wait=False, cancel_futures=True)
+        for child in mp.active_children():
+            child.terminate()
+        for child in mp.active_children():
+            child.join(5)
+        raise
     finally:
         gc.unfreeze()
 
