@@ -36,6 +36,19 @@ def _plain(o):
     raise TypeError(f"not JSON serialisable: {type(o).__name__}")
 
 
+def _umask() -> int:
+    """The process's umask (read without changing it where /proc says it)."""
+    try:
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith("Umask:"):
+                return int(line.split()[1], 8)
+    except (OSError, ValueError, IndexError):
+        pass
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
 def dumps(data) -> str:
     return json.dumps(_plain(data), indent=1)
 
@@ -49,6 +62,7 @@ def write_json(path: str | Path, data, durable: bool = True) -> Path:
     text = dumps(data)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
     try:
+        os.fchmod(fd, 0o666 & ~_umask())      # mkstemp's 0600 -> what open() would give
         with os.fdopen(fd, "w") as f:
             f.write(text)
             if durable:

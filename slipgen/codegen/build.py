@@ -207,12 +207,40 @@ def source_hash(path: str) -> str:
     return _sha_file(Path(path))
 
 
+def _digest_path(path: Path) -> Path:
+    return path.with_name(path.name + ".sha256")
+
+
+_VERIFIED: dict[Path, tuple] = {}
+
+
+def library_ok(path: Path) -> bool:
+    """The library at path is whole: its sha256 equals the one recorded beside it when it was
+    built (a truncated or overwritten library would crash the process when called, with a
+    bus error or a segfault, not an exception). Checked once per file version and process."""
+    try:
+        st = path.stat()
+    except OSError:
+        return False
+    stamp = (st.st_ino, st.st_size, st.st_mtime_ns)
+    if _VERIFIED.get(path) == stamp:
+        return True
+    try:
+        ok = _digest_path(path).read_text().strip() == _sha_file(path)
+    except OSError:
+        ok = False
+    if ok:
+        _VERIFIED[path] = stamp
+    return ok
+
+
 def build_libraries(cm: CompiledModel, jobs: dict, what: str, level: str | None = None) -> None:
-    """Build the missing small libraries among jobs {path: () -> [ca.Function]} (the phase
-    flows and RK steps beside a model's library): C emitted here, one file per library
+    """Build the missing or damaged small libraries among jobs {path: () -> [ca.Function]} (the
+    phase flows and RK steps beside a model's library): C emitted here, one file per library
     (CasADi's symbolic core is not shared between threads), compiled in parallel and published
-    by atomic rename; `level` (e.g. "-O2") replaces the model's optimisation flag."""
-    missing = {path: make for path, make in jobs.items() if not path.is_file()}
+    by atomic rename, each followed by its sha256 (library_ok); `level` (e.g. "-O2") replaces
+    the model's optimisation flag."""
+    missing = {path: make for path, make in jobs.items() if not library_ok(path)}
     if not missing:
         return
     flags = [f for f in cm.options["cflags"] if f != "-shared"]
@@ -232,9 +260,13 @@ def build_libraries(cm: CompiledModel, jobs: dict, what: str, level: str | None 
 
         def compile_one(job):
             src, target = job
-            run_compiler([cm.options["compiler"], *flags, "-shared", str(src), "-o",
-                          str(src.with_suffix(".so")), "-lm"], what)
-            os.replace(src.with_suffix(".so"), target)
+            so = src.with_suffix(".so")
+            run_compiler([cm.options["compiler"], *flags, "-shared", str(src), "-o", str(so),
+                          "-lm"], what)
+            digest = src.with_suffix(".sha256")
+            digest.write_text(_sha_file(so) + "\n")
+            os.replace(so, target)
+            os.replace(digest, _digest_path(target))
 
         from concurrent.futures import ThreadPoolExecutor
 
