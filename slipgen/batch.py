@@ -42,6 +42,7 @@ import gc
 import hashlib
 import itertools
 import json
+import math
 import os
 import time
 import tomllib
@@ -195,6 +196,8 @@ def _validate(n: int, s: dict) -> None:
                 fail(f"{table}.{k}", f"unknown name; allowed: {', '.join(sorted(names))}")
             if isinstance(x, bool) or not isinstance(x, (int, float)):
                 fail(f"{table}.{k}", f"must be a number, got {type(x).__name__}")
+            if not math.isfinite(x):
+                fail(f"{table}.{k}", f"must be a finite number, got {x!r}")
     if cmd == "continue":
         for t in ("from", "to"):
             if not s.get(t) or len(s[t]) != 1:
@@ -205,7 +208,8 @@ def _validate(n: int, s: dict) -> None:
         if isinstance(s[k], bool) or not isinstance(s[k], int) or s[k] < 0:
             fail(k, f"must be a non-negative integer, got {s[k]!r}")
     for k in FLOAT_FIELDS & set(s):
-        if isinstance(s[k], bool) or not isinstance(s[k], (int, float)) or s[k] <= 0:
+        if isinstance(s[k], bool) or not isinstance(s[k], (int, float)) or \
+                not math.isfinite(s[k]) or s[k] <= 0:
             fail(k, f"must be a positive number, got {s[k]!r}")
     for k in BOOL_FIELDS & set(s):
         if not isinstance(s[k], bool):
@@ -219,6 +223,14 @@ def _validate(n: int, s: dict) -> None:
                 m.param_vector({name: val})
             except ModelError as e:
                 fail(f"{k}.{name}", str(e))
+    try:
+        recipes.check_params(m, {**(s.get("set") or {}), **(s.get("control") or {})})
+    except ModelError as e:
+        fail("set", str(e))
+    try:
+        recipes.options(cmd, s)         # every option within its range
+    except recipes.OptionError as e:
+        fail(e.field, str(e))
 
 
 # -- running one job ------------------------------------------------------------------------------

@@ -1,24 +1,30 @@
 """The slipgen command line (contract in DESIGN.md).
 
 Every command takes --json (the result on stdout, nothing else there). Bad input or a failed
-computation gives one line on stderr and a non-zero exit: 2 for bad input, 1 for a computation
-that did not succeed (e.g. a solve that did not converge).
+computation gives one line on stderr and a non-zero exit. Exit statuses: 0 success, 1 a
+computation that did not succeed (a solve that did not converge, a stride that failed, a batch
+job that failed), 2 bad input (checked before any work: names, values, files, output paths),
+130 interrupted (Ctrl-C).
 """
 from __future__ import annotations
 
+import os
 import sys
 from pathlib import Path
 
 import click
 import numpy as np
 
-from .errors import ModelError, SlipgenError, SolveError
+from .errors import ModelError, SimulationError, SlipgenError, SolveError
 from . import jobs
 from .jobs import ATLAS, CONTINUE, DESIGN
 
+EXIT_STATUSES = ("Exit status: 0 success, 1 a computation failed (the reason on stderr), "
+                 "2 bad input (checked before any work), 130 interrupted.")
+
 
 def parse_pairs(values: tuple[str, ...], what: str) -> dict[str, float]:
-    """'a=1,b=2' (repeatable) -> {'a': 1.0, 'b': 2.0}."""
+    """'a=1,b=2' (repeatable) -> {'a': 1.0, 'b': 2.0}; names non-empty, values finite."""
     out: dict[str, float] = {}
     for chunk in values:
         for item in chunk.split(","):
@@ -27,12 +33,79 @@ def parse_pairs(values: tuple[str, ...], what: str) -> dict[str, float]:
                 continue
             if "=" not in item:
                 raise ModelError(f"{what}: expected NAME=VALUE, got {item!r}")
-            k, v = item.split("=", 1)
+            k, v = (a.strip() for a in item.split("=", 1))
+            if not k:
+                raise ModelError(f"{what}: no name before '=' in {item!r}")
             try:
-                out[k.strip()] = float(v)
+                out[k] = float(v)
             except ValueError:
-                raise ModelError(f"{what}: value of {k.strip()!r} is not a number: {v!r}") from None
-    return out
+                raise ModelError(f"{what}: value of {k!r} is not a number: {v!r}") from None
+    return jobs.check_values(what, out)
+
+
+def _options(command: str, values: dict):
+    """The command's options (jobs.options), a value out of range named by its flag."""
+    try:
+        return jobs.options(command, values)
+    except jobs.OptionError as e:
+        flag = {"limits": "ignore-limits", "floquet": "no-floquet", "study": "no-study"}.get(
+            e.field, e.field.replace("_", "-"))
+        raise ModelError(f"--{flag}: {e}") from None
+
+
+def _output_path(path, flag: str, directory: bool = False, suffixes=None) -> None:
+    """Refuse an output path before any work: under a file, not writable, a directory where a
+    file is written (or the reverse), or a suffix no writer knows. A missing directory is
+    fine (created when the result is written)."""
+    if path is None:
+        return
+    p = Path(path)
+    if suffixes is not None and p.suffix.lower().lstrip(".") not in suffixes:
+        raise ModelError(f"{flag} {path}: cannot write {p.suffix or 'files without a suffix'}"
+                         f" (known: {', '.join('.' + x for x in sorted(suffixes))})")
+    if p.exists():
+        if directory and not p.is_dir():
+            raise ModelError(f"{flag} {path}: exists and is not a directory")
+        if not directory and p.is_dir():
+            raise ModelError(f"{flag} {path}: is a directory")
+        if not os.access(p if directory else p.parent, os.W_OK | os.X_OK) or \
+                (not directory and not os.access(p, os.W_OK)):
+            raise ModelError(f"{flag} {path}: not writable")
+        return
+    parent = p.parent
+    while not parent.exists():
+        parent = parent.parent
+    if not parent.is_dir():
+        raise ModelError(f"{flag} {path}: {parent} is a file, not a directory")
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise ModelError(f"{flag} {path}: cannot create files in {parent} (not writable)")
+
+
+def _figure_suffixes() -> set[str]:
+    from matplotlib.backend_bases import FigureCanvasBase
+
+    return set(FigureCanvasBase.get_supported_filetypes())
+
+
+def _animation_suffixes() -> set[str]:
+    from PIL import Image
+
+    Image.init()
+    return {ext.lstrip(".") for ext, fmt in Image.registered_extensions().items()
+            if fmt in Image.SAVE_ALL}
+
+
+def _read_orbit(path, model=None):
+    """An orbit file, checked against `model` (names, lengths) when given."""
+    from .io import read_json
+    from .orbit import Orbit
+
+    orbit = Orbit.from_dict(read_json(path), str(path))
+    if model is not None:
+        if orbit.model != model.name:
+            raise ModelError(f"{path} is an orbit of model {orbit.model}, not {model.name}")
+        orbit.check(model, str(path))
+    return orbit
 
 
 def emit(data, as_json: bool, text: str | None = None) -> None:
@@ -56,27 +129,71 @@ def _compiled(model):
     return compile_model(model)
 
 
+class Finite(click.ParamType):
+    """A finite float (click's FLOAT takes nan and inf), optionally > 0."""
+
+    name = "float"
+
+    def __init__(self, positive: bool = False):
+        self.positive = positive
+
+    def convert(self, value, param, ctx):
+        import math
+
+        try:
+            v = float(value)
+        except (TypeError, ValueError):
+            self.fail(f"{value!r} is not a number", param, ctx)
+        if not math.isfinite(v):
+            self.fail(f"{value!r} is not a finite number", param, ctx)
+        if self.positive and not v > 0:
+            self.fail(f"{value!r} is not positive", param, ctx)
+        return v
+
+
+FINITE, POSITIVE = Finite(), Finite(positive=True)
+
+
+def _models_dirs(ctx, param, value):
+    for d in value:
+        if not Path(d).is_dir():
+            raise click.BadParameter(f"{d}: no such directory")
+    return value
+
+
 json_opt = click.option("--json", "as_json", is_flag=True, help="machine-readable output")
 models_opt = click.option("--models-dir", multiple=True, type=click.Path(),
+                          callback=_models_dirs,
                           help="extra directory of model files (searched first)")
 
 
-@click.group(context_settings={"help_option_names": ["-h", "--help"]})
+@click.group(context_settings={"help_option_names": ["-h", "--help"]}, epilog=EXIT_STATUSES)
 @click.version_option(package_name="slipgen")
 def cli():
     """slipgen: gaits of compliant legged templates, from a Lagrangian to Floquet multipliers."""
 
 
-@cli.command()
+def command(*args, **kwargs):
+    """A subcommand whose --help ends with the exit statuses."""
+    kwargs.setdefault("epilog", EXIT_STATUSES)
+    return cli.command(*args, **kwargs)
+
+
+@command()
 @json_opt
 @models_opt
 def models(as_json, models_dir):
-    """List the templates (name, dof, legs, summary, gaits)."""
+    """List the templates (name, dof, legs, summary, gaits); a broken file is named on stderr
+    and the others are listed."""
     from .model import available_models, load_model_file
 
     rows = []
     for path in available_models(models_dir).values():
-        m = load_model_file(path)
+        try:
+            m = load_model_file(path)
+        except ModelError as e:
+            click.echo(f"slipgen: warning: skipped {e}", err=True)
+            continue
         rows.append({"name": m.name, "dof": m.nq, "legs": m.leg_names, "summary": m.summary,
                      "gaits": list(m.gaits), "parameters": m.param_names,
                      "controls": m.control_names, "file": str(path)})
@@ -85,7 +202,7 @@ def models(as_json, models_dir):
     emit(rows, as_json, text)
 
 
-@cli.command()
+@command()
 @click.argument("names", nargs=-1)
 @click.option("--opt", default="-O1", show_default=True, help="compiler optimisation flag")
 @json_opt
@@ -107,7 +224,7 @@ def generate(names, opt, as_json, models_dir):
     emit(out, as_json, text)
 
 
-@cli.command()
+@command()
 @click.argument("name")
 @click.option("--latex", is_flag=True, help="print LaTeX instead of plain text")
 @json_opt
@@ -148,7 +265,7 @@ def _pattern(m, gait):
     return pattern_for(m, "hop")
 
 
-@cli.command()
+@command()
 @click.argument("name")
 @click.option("--apex", multiple=True, help="apex state, e.g. y=1.3,l=1.0 (others 0, lengths l_0)")
 @click.option("--set", "set_", multiple=True, help="parameters, e.g. k_l=12")
@@ -157,26 +274,27 @@ def _pattern(m, gait):
 @click.option("--orbit", "orbit_file", type=click.Path(),
               help="start from this orbit file's apex state, parameters and gait")
 @click.option("--strides", default=1, show_default=True, type=click.IntRange(1, 10000))
-@click.option("--tol", default=1e-12, show_default=True, type=float, help="integrator tolerance")
+@click.option("--tol", default=1e-12, show_default=True, type=POSITIVE,
+              help="integrator tolerance")
 @click.option("--plot", type=click.Path(), help="energy and state figure (PNG/PDF)")
 @click.option("--animate", type=click.Path(), help="stick-figure animation (GIF)")
 @json_opt
 @models_opt
 def simulate(name, apex, set_, control, gait, orbit_file, strides, tol, plot, animate, as_json,
              models_dir):
-    """Simulate strides from an apex state with event detection."""
-    from .io import read_json
-    from .orbit import Orbit, apex_state
-    from .simulate import Simulator, mirrored, simulate_strides
+    """Simulate strides from an apex state with event detection. A stride that fails is
+    reported after the strides before it (exit 1)."""
+    from .orbit import apex_state
+    from .simulate import Simulator, StridesFailed, mirrored, simulate_strides
 
+    _output_path(plot, "--plot", suffixes=_figure_suffixes() if plot else None)
+    _output_path(animate, "--animate", suffixes=_animation_suffixes() if animate else None)
     m = _load(name, models_dir)
     params = parse_pairs(set_, "--set")
     controls = parse_pairs(control, "--control")
     start = parse_pairs(apex, "--apex")
     if orbit_file:
-        orb = Orbit.from_dict(read_json(orbit_file))
-        if orb.model != m.name:
-            raise ModelError(f"{orbit_file} is an orbit of model {orb.model}, not {m.name}")
+        orb = _read_orbit(orbit_file, m)
         params = {**orb.params, **params}
         controls = {**orb.controls, **controls}
         start = {**orb.apex, **start}
@@ -189,10 +307,16 @@ def simulate(name, apex, set_, control, gait, orbit_file, strides, tol, plot, an
         if k in m.control_names:
             raise ModelError(f"{k} is a control: use --control")
     pattern = _pattern(m, gait)
-    p = np.array(m.param_vector({**params, **controls}), float)
+    p = np.array(jobs.check_params(m, {**params, **controls}), float)
     x0 = apex_state(m, start, p)
     cm = _compiled(m)
-    result = simulate_strides(cm, pattern, x0, p, strides, tol)
+    failure = None
+    try:
+        result = simulate_strides(cm, pattern, x0, p, strides, tol)
+    except StridesFailed as e:
+        if e.at_start:
+            raise ModelError(str(e)) from None      # the given start state is invalid
+        result, failure = e.strides, e
     sims = [Simulator(cm, pattern, tol)]
     if pattern.symmetry == "swap":
         sims.append(Simulator(cm, mirrored(pattern), tol))
@@ -206,6 +330,9 @@ def simulate(name, apex, set_, control, gait, orbit_file, strides, tol, plot, an
                        for e in st.events],
             "apex_end": dict(zip(names, st.end.tolist())),
             "period": st.period, "energy": st.energy})
+    if failure is not None:
+        out["failure"] = str(failure)
+        plot = animate = None          # no figure of an incomplete run
     if plot or animate:     # the same strides with dense samples (steps <= period / 300)
         dense = simulate_strides(cm, pattern, x0, p, strides, tol,
                                  max_step=result[0].period / 300)
@@ -230,10 +357,12 @@ def simulate(name, apex, set_, control, gait, orbit_file, strides, tol, plot, an
                      f"{en['touchdown_loss']:.3g}, dissipated {en['dissipated']:.3g}, thrust "
                      f"{en['thrust_input']:.3g}, liftoff {en['liftoff_input']:.3g}; balance "
                      f"residual {en['balance_residual']:.2g})")
-    emit(out, as_json, "\n".join(lines))
+    emit(out, as_json, "\n".join(lines) if lines else None)
+    if failure is not None:
+        raise SimulationError(str(failure))
 
 
-@cli.command()
+@command()
 @click.argument("name")
 @click.option("--gait", required=True)
 @click.option("--fix", multiple=True, help="select the orbit: a section state, control or energy")
@@ -250,21 +379,21 @@ def simulate(name, apex, set_, control, gait, orbit_file, strides, tol, plot, an
 def solve(name, gait, fix, set_, seed_file, passive_file, out, no_floquet, check, as_json,
           models_dir):
     """Solve for a periodic orbit of a gait (multiple shooting, exact Newton)."""
-    from .io import read_json, write_json
-    from .orbit import Orbit
+    from .io import write_json
+    from .orbit import gait_pattern
 
+    _output_path(out, "--out")
     m = _load(name, models_dir)
+    gait_pattern(m, gait)
     fixes = parse_pairs(fix, "--fix") or None
     params = parse_pairs(set_, "--set")
-    for k in params:
-        m.param(k)
-    seed = Orbit.from_dict(read_json(seed_file)) if seed_file else None
-    if seed is not None and seed.model != m.name:
-        raise ModelError(f"seed orbit is of model {seed.model}, not {m.name}")
-    passive = Orbit.from_dict(read_json(passive_file)) if passive_file else None
+    jobs.check_fixes(m, fixes or {})
+    jobs.check_params(m, params)
+    seed = _read_orbit(seed_file, m) if seed_file else None
+    passive = _read_orbit(passive_file) if passive_file else None
+    opts = _options("solve", {"floquet": not no_floquet, "check": check})
     cm = _compiled(m)
-    orbit = jobs.solve(cm, gait, fixes, params, seed, passive,
-                       jobs.options("solve", {"floquet": not no_floquet, "check": check}))
+    orbit = jobs.solve(cm, gait, fixes, params, seed, passive, opts)
     if out:
         write_json(out, orbit.to_dict())
     d = orbit.to_dict()
@@ -304,28 +433,28 @@ def _fmt_mus(mus, labels) -> str:
     return ", ".join(s if k == 1 else f"{s} x{k}" for s, k in out)
 
 
-@cli.command("floquet")
+@command("floquet")
 @click.argument("orbit_file", type=click.Path())
 @click.option("--method", type=click.Choice(["exact", "fd"]), default="exact", show_default=True)
-@click.option("--step", default=1e-5, show_default=True, type=float,
+@click.option("--step", default=1e-5, show_default=True, type=POSITIVE,
               help="finite-difference step (the error V-curve has its minimum near 1e-5)")
 @json_opt
 @models_opt
 def floquet_cmd(orbit_file, method, step, as_json, models_dir):
     """Monodromy matrix and Floquet multipliers of an orbit's stride map."""
     from .floquet import floquet
-    from .io import read_json
-    from .orbit import Orbit, orbit_solver
+    from .orbit import orbit_solver
 
-    orbit = Orbit.from_dict(read_json(orbit_file))
+    orbit = _read_orbit(orbit_file)
     m = _load(orbit.model, models_dir)
+    orbit.check(m, orbit_file)
     if orbit.model_hash != m.hash:
         click.echo(f"slipgen: warning: {orbit_file} was solved with another version of model "
                    f"{m.name}", err=True)
     cm = _compiled(m)
-    if step <= 0:
-        raise ModelError("--step must be positive")
-    fl = floquet(orbit_solver(cm, orbit.gait), orbit, method, step)
+    solver = orbit_solver(cm, orbit.gait)
+    solver.problem_of(orbit, orbit_file)          # unknowns and mesh agree with the gait
+    fl = floquet(solver, orbit, method, step)
     d = fl.to_dict()
     d.update(model=m.name, gait=orbit.gait)
     text = f"{m.name} {orbit.gait} ({method}, {fl.time * 1e3:.1f} ms): " + \
@@ -334,7 +463,7 @@ def floquet_cmd(orbit_file, method, step, as_json, models_dir):
     emit(d, as_json, text)
 
 
-@cli.command("continue")
+@command("continue")
 @click.argument("name")
 @click.option("--gait", required=True)
 @click.option("--from", "from_", required=True, help="start, e.g. y=1.1 (the quantity followed)")
@@ -344,8 +473,8 @@ def floquet_cmd(orbit_file, method, step, as_json, models_dir):
 @click.option("--seed", "seed_file", type=click.Path(), help="start near this orbit file")
 @click.option("--max-points", default=CONTINUE.max_points, show_default=True,
               type=click.IntRange(2, 100000))
-@click.option("--ds", default=CONTINUE.ds, show_default=True, type=float, help="initial step")
-@click.option("--ds-max", default=CONTINUE.ds_max, show_default=True, type=float)
+@click.option("--ds", default=CONTINUE.ds, show_default=True, type=FINITE, help="initial step")
+@click.option("--ds-max", default=CONTINUE.ds_max, show_default=True, type=FINITE)
 @click.option("--switch/--no-switch", default=CONTINUE.switch, show_default=True,
               help="also follow the branches leaving each branch point")
 @click.option("--out", type=click.Path(), help="branch file (JSON)")
@@ -358,22 +487,27 @@ def floquet_cmd(orbit_file, method, step, as_json, models_dir):
 def continue_cmd(name, gait, from_, to, fix, set_, seed_file, max_points, ds, ds_max, switch,
                  out, plot, quiet, ignore_limits, as_json, models_dir):
     """Follow a gait family by pseudo-arclength continuation; locate its special points."""
-    from .io import read_json, write_json
-    from .orbit import Orbit
+    from .io import write_json
+    from .orbit import gait_pattern
 
+    _output_path(out, "--out")
+    _output_path(plot, "--plot", suffixes=_figure_suffixes() if plot else None)
     m = _load(name, models_dir)
+    gait_pattern(m, gait)
     a, b = parse_pairs((from_,), "--from"), parse_pairs((to,), "--to")
     if len(a) != 1 or len(b) != 1 or set(a) != set(b):
         raise ModelError("--from and --to take one NAME=V each, with the same NAME")
     (param, v0), = a.items()
     v1 = b[param]
-    seed = Orbit.from_dict(read_json(seed_file)) if seed_file else None
+    fixes, params = parse_pairs(fix, "--fix"), parse_pairs(set_, "--set")
+    jobs.check_fixes(m, {param: v0, **fixes})
+    jobs.check_params(m, params)
+    seed = _read_orbit(seed_file, m) if seed_file else None
+    opts = _options("continue", {"max_points": max_points, "ds": ds, "ds_max": ds_max,
+                                 "switch": switch, "limits": not ignore_limits})
     cm = _compiled(m)
     command = "slipgen continue " + " ".join(sys.argv[2:]) if len(sys.argv) > 2 else ""
-    opts = jobs.options("continue", {"max_points": max_points, "ds": ds, "ds_max": ds_max,
-                                     "switch": switch, "limits": not ignore_limits})
-    branches, data = jobs.continue_(cm, gait, param, v0, v1, parse_pairs(fix, "--fix"),
-                                    parse_pairs(set_, "--set"), seed, opts,
+    branches, data = jobs.continue_(cm, gait, param, v0, v1, fixes, params, seed, opts,
                                     progress=not (quiet or as_json), command=command)
     if out:
         write_json(out, data)
@@ -397,19 +531,19 @@ def continue_cmd(name, gait, from_, to, fix, set_, seed_file, max_points, ds, ds
     emit(data, as_json, "\n".join(lines))
 
 
-@cli.command()
+@command()
 @click.argument("name")
 @click.option("--gait", default=None, help="the in-place gait to start from (default HP or RP)")
 @click.option("--out", "out_dir", default="atlas", show_default=True, type=click.Path())
 @click.option("--depth", default=ATLAS.depth, show_default=True, type=click.IntRange(0, 5),
               help="levels of branch switching")
-@click.option("--y-min", default=ATLAS.y_min, show_default=True, type=float)
-@click.option("--y-max", default=ATLAS.y_max, show_default=True, type=float)
+@click.option("--y-min", default=ATLAS.y_min, show_default=True, type=FINITE)
+@click.option("--y-max", default=ATLAS.y_max, show_default=True, type=FINITE)
 @click.option("--max-points", default=ATLAS.max_points, show_default=True,
               type=click.IntRange(2, 100000), help="points of the in-place family (each direction)")
 @click.option("--branch-points", default=ATLAS.branch_points, show_default=True,
               type=click.IntRange(2, 100000), help="points of each bifurcating branch")
-@click.option("--ds-max", default=ATLAS.ds_max, show_default=True, type=float)
+@click.option("--ds-max", default=ATLAS.ds_max, show_default=True, type=FINITE)
 @click.option("--ignore-limits", is_flag=True,
               help="do not stop at physical limits (negative contact force, ...)")
 @json_opt
@@ -417,20 +551,21 @@ def continue_cmd(name, gait, from_, to, fix, set_, seed_file, max_points, ds, ds
 def atlas(name, gait, out_dir, depth, y_min, y_max, max_points, branch_points, ds_max,
           ignore_limits, as_json, models_dir):
     """A gait family and every family bifurcating from it, classified and named."""
+    _output_path(out_dir, "--out", directory=True)
     m = _load(name, models_dir)
     if gait is not None and gait not in m.gaits:
         raise ModelError(f"unknown gait {gait!r} for model {m.name}; known: "
                          f"{', '.join(m.gaits)}")
-    cm = _compiled(m)
-    opts = jobs.options("atlas", {"depth": depth, "y_min": y_min, "y_max": y_max,
+    opts = _options("atlas", {"depth": depth, "y_min": y_min, "y_max": y_max,
                                   "max_points": max_points, "branch_points": branch_points,
                                   "ds_max": ds_max, "limits": not ignore_limits})
+    cm = _compiled(m)
     info = jobs.atlas(cm, gait, Path(out_dir), opts, progress=not as_json)
     text = (Path(out_dir) / "summary.md").read_text() + f"\nwrote {out_dir}/"
     emit(info, as_json, text)
 
 
-@cli.command()
+@command()
 @click.argument("leg", type=click.Choice(["pantograph"]))
 @click.option("--evaluate", "evaluate_file", type=click.Path(),
               help="evaluate this parameter set (JSON) instead of optimising")
@@ -460,7 +595,8 @@ def design(leg, evaluate_file, out_dir, seed, generations, popsize, target_model
             f"{d['damping_ratio_swing_alpha']:.4g}; decoupling {d['decoupling']:.2e}"
         emit(d, as_json, text)
         return
-    opts = jobs.options("design", {"seed": seed, "generations": generations, "popsize": popsize,
+    _output_path(out_dir, "--out", directory=True)
+    opts = _options("design", {"seed": seed, "generations": generations, "popsize": popsize,
                                    "target_model": target_model, "study": not no_study,
                                    "compare_gaits": compare_gaits})
     data = jobs.design(Path(out_dir), opts, progress=not as_json)
@@ -474,7 +610,7 @@ def design(leg, evaluate_file, out_dir, seed, generations, popsize, target_model
     emit(data, as_json, text)
 
 
-@cli.command()
+@command()
 @click.argument("jobs_file", type=click.Path())
 @click.option("--workers", type=click.IntRange(1, 1024), default=None,
               help="local worker processes (default: the number of cores)")
@@ -485,6 +621,7 @@ def batch(jobs_file, workers, scheduler, out_dir, as_json):
     """Run a TOML file of jobs; rerunning resumes (finished jobs are skipped)."""
     from .batch import load_jobs, run_batch
 
+    _output_path(out_dir, "--out", directory=True)
     jobs = load_jobs(jobs_file)
     summary = run_batch(jobs, Path(out_dir), workers, scheduler, progress=not as_json)
     c = summary["counts"]

@@ -8,11 +8,56 @@ This module imports nothing heavy at load time (the CLI reads its defaults for -
 from __future__ import annotations
 
 import dataclasses
+import math
 from pathlib import Path
+
+from .errors import ModelError
+
+
+class OptionError(ModelError):
+    """A command option out of its range; `field` is its name in the defaults dataclass (the
+    command line's --field-name, a batch job's field)."""
+
+    def __init__(self, field: str, message: str):
+        super().__init__(message)
+        self.field = field
+
+
+def _opt(default, lo=None, hi=None, open_lo=False):
+    """A field with an allowed range [lo, hi] ((lo, hi] with open_lo)."""
+    return dataclasses.field(default=default, metadata={"lo": lo, "hi": hi, "open_lo": open_lo})
+
+
+class _Checked:
+    """Defaults dataclasses check every field's type and range when built (so every front end
+    refuses the same values, before any work)."""
+
+    def __post_init__(self):
+        for f in dataclasses.fields(self):
+            v, t = getattr(self, f.name), str(f.type)
+            if t == "bool":
+                if not isinstance(v, bool):
+                    raise OptionError(f.name, f"must be true or false, got {v!r}")
+                continue
+            if t == "str":
+                if not isinstance(v, str):
+                    raise OptionError(f.name, f"must be a string, got {v!r}")
+                continue
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or \
+                    (t == "int" and not isinstance(v, int)):
+                raise OptionError(f.name, f"must be {'an integer' if t == 'int' else 'a number'}"
+                                          f", got {v!r}")
+            if not math.isfinite(v):
+                raise OptionError(f.name, f"must be a finite number, got {v!r}")
+            lo, hi, open_lo = (f.metadata.get(k) for k in ("lo", "hi", "open_lo"))
+            if lo is not None and (v <= lo if open_lo else v < lo):
+                raise OptionError(f.name, f"must be {'>' if open_lo else '>='} {lo:g}, got {v!r}")
+            if hi is not None and v > hi:
+                raise OptionError(f.name, f"must be <= {hi:g}, got {v!r}")
 
 
 @dataclasses.dataclass(frozen=True)
-class SolveDefaults:
+class SolveDefaults(_Checked):
     """`slipgen solve` / a solve job: Newton on the shooting system, then (optionally) the exact
     Floquet analysis and the event-based re-simulation check."""
 
@@ -21,38 +66,43 @@ class SolveDefaults:
 
 
 @dataclasses.dataclass(frozen=True)
-class ContinueDefaults:
+class ContinueDefaults(_Checked):
     """`slipgen continue` / a continue job: pseudo-arclength continuation."""
 
-    max_points: int = 200
-    ds: float = 0.05
-    ds_max: float = 0.5
+    max_points: int = _opt(200, 2)
+    ds: float = _opt(0.05, 0, open_lo=True)
+    ds_max: float = _opt(0.5, 0, open_lo=True)
     switch: bool = False
     limits: bool = True
 
 
 @dataclasses.dataclass(frozen=True)
-class AtlasDefaults:
+class AtlasDefaults(_Checked):
     """`slipgen atlas` / an atlas job: the in-place family over [y_min, y_max] (max_points each
     way), then branch_points per bifurcating family, to `depth` levels of switching."""
 
-    depth: int = 1
-    y_min: float = 1.001
-    y_max: float = 60.0
-    max_points: int = 400
-    branch_points: int = 120
-    ds_max: float = 0.05
+    depth: int = _opt(1, 0, 5)
+    y_min: float = _opt(1.001, 0, open_lo=True)
+    y_max: float = _opt(60.0, 0, open_lo=True)
+    max_points: int = _opt(400, 2)
+    branch_points: int = _opt(120, 2)
+    ds_max: float = _opt(0.05, 0, open_lo=True)
     limits: bool = True
+
+    def __post_init__(self):
+        super().__post_init__()
+        if not self.y_min < self.y_max:
+            raise OptionError("y_max", f"must exceed y_min ({self.y_min:g}), got {self.y_max:g}")
 
 
 @dataclasses.dataclass(frozen=True)
-class DesignDefaults:
+class DesignDefaults(_Checked):
     """`slipgen design pantograph` / a design job: CMA-ES on the pantograph's parameters
     against a SLIP template's eigenfrequencies, the stiffness study, the gait comparison."""
 
     seed: int = 1
-    generations: int = 60
-    popsize: int = 100
+    generations: int = _opt(60, 1)
+    popsize: int = _opt(100, 4)
     target_model: str = "nc_hopper"
     study: bool = True
     compare_gaits: bool = False
@@ -72,6 +122,47 @@ def options(command: str, values: dict):
     """The command's defaults with the given fields replaced."""
     d = DEFAULTS[command]
     return dataclasses.replace(d, **{k: v for k, v in values.items() if k in option_fields(command)})
+
+
+def check_values(what: str, values: dict) -> dict:
+    """NAME=V values (fixes, parameters, controls, states) must be finite numbers."""
+    for k, v in values.items():
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+            raise ModelError(f"{what}: value of {k!r} must be a finite number, got {v!r}")
+    return values
+
+
+def check_fixes(model, fixes: dict) -> dict:
+    """Fix names are section states, parameters or controls, or 'energy'; values finite."""
+    check_values("--fix", fixes)
+    allowed = [*model.state_names, *model.param_names, "energy"]
+    for k in fixes:
+        if k not in allowed:
+            raise ModelError(f"cannot fix {k!r} for model {model.name}: choose from "
+                             f"{', '.join(allowed)}")
+    return fixes
+
+
+def check_params(model, values: dict) -> list[float]:
+    """The parameter vector with these overrides: names known, values within their declared
+    bounds, and (when anything is overridden) every body's mass and inertia positive, since a
+    massless body makes the mass matrix singular."""
+    check_values("parameter", values)
+    p = model.param_vector(values)
+    if values:
+        import sympy as sp
+
+        subs = {par.symbol: v for par, v in zip(model.params, p)}
+        for body in [*getattr(model, "point_masses", ()), *getattr(model, "rigid_bodies", ())]:
+            for what in ("mass", "inertia"):
+                expr = getattr(body, what, None)
+                if expr is None:
+                    continue
+                v = complex(sp.sympify(expr).subs(subs))
+                if not (v.imag == 0 and v.real > 0):
+                    raise ModelError(f"{what} of {body.name} is {v.real:.3g} with these "
+                                     f"parameters ({expr} must be positive)")
+    return p
 
 
 # -- the recipes ------------------------------------------------------------------------------

@@ -68,15 +68,60 @@ class Orbit:
         return d
 
     @classmethod
-    def from_dict(cls, d: dict) -> "Orbit":
+    def from_dict(cls, d: dict, source: str = "orbit file") -> "Orbit":
+        """An Orbit from an orbit file's JSON, its fields' types checked (`source` names the
+        file in errors)."""
+        if not isinstance(d, dict):
+            raise ModelError(f"{source}: not an orbit file (a JSON {type(d).__name__}, not an "
+                             f"object)")
         if d.get("schema") != SCHEMA:
-            raise ModelError(f"not an orbit file (schema {d.get('schema')!r}, "
+            raise ModelError(f"{source}: not an orbit file (schema {d.get('schema')!r}, "
                              f"expected {SCHEMA!r})")
-        fields = {f.name for f in dataclasses.fields(cls)}
+        fields = {f.name: f for f in dataclasses.fields(cls)}
         missing = [f for f in ("model", "gait", "params", "apex", "unknowns") if f not in d]
         if missing:
-            raise ModelError(f"orbit file lacks {', '.join(missing)}")
+            raise ModelError(f"{source}: orbit file lacks {', '.join(missing)}")
+        d = {"model_hash": "", "pattern": "", "controls": {}, "events": [], "period": 0.0,
+             "residual": 0.0, "energy": 0.0, "stats": {}, "discretisation": None, "fixes": {},
+             **d}
+
+        def bad(field, what):
+            raise ModelError(f"{source}: field {field!r} must be {what}")
+
+        def number(v):
+            return isinstance(v, (int, float)) and not isinstance(v, bool) and np.isfinite(v)
+
+        for k in ("model", "gait"):
+            if not isinstance(d[k], str):
+                bad(k, "a string")
+        for k in ("params", "controls", "apex", "fixes"):
+            if not isinstance(d[k], dict) or not all(number(v) for v in d[k].values()):
+                bad(k, "an object of finite numbers")
+        if not isinstance(d["unknowns"], list) or not all(number(v) for v in d["unknowns"]):
+            bad("unknowns", "a list of finite numbers")
+        disc = d["discretisation"]
+        if not (isinstance(disc, dict) and set(disc) <= {"segments", "steps", "method"}
+                and all(isinstance(disc.get(k), list) and disc[k] and
+                        all(isinstance(n, int) and not isinstance(n, bool) and n > 0
+                            for n in disc[k]) for k in ("segments", "steps"))
+                and isinstance(disc.get("method", "rk4"), str)):
+            bad("discretisation", "an object with lists of positive integers 'segments' and "
+                                  "'steps' and a 'method'")
         return cls(**{k: v for k, v in d.items() if k in fields})
+
+    def check(self, model: Model, source: str = "orbit file") -> None:
+        """The orbit's names fit `model`: its gait, every state and every parameter."""
+        if self.gait not in model.gaits:
+            raise ModelError(f"{source}: gait {self.gait!r} is not a gait of model "
+                             f"{model.name} (known: {', '.join(model.gaits) or 'none'})")
+        for what, have, need in (("apex states", set(self.apex), set(model.state_names)),
+                                 ("parameters and controls", {*self.params, *self.controls},
+                                  set(model.param_names))):
+            if have != need:
+                diff = sorted(need - have) or sorted(have - need)
+                raise ModelError(f"{source}: its {what} do not match model {model.name} "
+                                 f"({'missing' if need - have else 'unknown'}: "
+                                 f"{', '.join(diff)})")
 
     def apex_vector(self, model: Model) -> np.ndarray:
         return np.array([self.apex[n] for n in model.state_names], float)
@@ -206,7 +251,7 @@ class OrbitSolver:
         n_eq = prob.n_eq_base + len(names)
         if n_eq != prob.nw:
             need = prob.nw - prob.n_eq_base
-            raise SolveError(f"gait {self.gait} needs exactly {need} --fix "
+            raise ModelError(f"gait {self.gait} needs exactly {need} --fix "
                              f"(got {len(names)}: {', '.join(names) or 'none'}); "
                              f"choose from {', '.join(prob.z_names + prob.free + ['energy'])}")
         F = self.residual(prob, names)
@@ -268,8 +313,16 @@ class OrbitSolver:
             discretisation=prob.disc.to_dict(),
             fixes=dict(zip(fix_names, map(float, fix_values))))
 
-    def problem_of(self, orbit: Orbit) -> ShootingProblem:
-        return self.problem(Discretisation(**orbit.discretisation))
+    def problem_of(self, orbit: Orbit, source: str = "orbit") -> ShootingProblem:
+        """The shooting problem the orbit was solved on; its unknowns must fit it."""
+        try:
+            prob = self.problem(Discretisation(**orbit.discretisation))
+        except (TypeError, ValueError, KeyError) as e:
+            raise ModelError(f"{source}: unusable discretisation ({e})") from None
+        if len(orbit.unknowns) != prob.nw:
+            raise ModelError(f"{source}: {len(orbit.unknowns)} unknowns, but gait {self.gait} "
+                             f"of {self.model.name} on its mesh has {prob.nw}")
+        return prob
 
     def resimulate(self, orbit: Orbit, tol: float = 1e-12) -> float:
         """Max abs periodicity residual of the orbit re-simulated event-based at tight tolerance."""

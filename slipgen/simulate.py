@@ -114,7 +114,9 @@ class Simulator:
             raise SimulationError(f"parameter vector has {p.size} entries, model needs "
                                   f"{self.np}")
         if not (np.all(np.isfinite(x)) and np.all(np.isfinite(p))):
-            raise SimulationError("state or parameters are not finite")
+            e = SimulationError("state or parameters are not finite")
+            e.at_start = True
+            raise e
         return x, p
 
     def _initial_step(self, k: int, ts: float) -> float:
@@ -152,7 +154,7 @@ class Simulator:
                 K = _chunk_size(expected - taken + 1)
                 Z, G, Gd, (j, e, lmin, E0, _) = fl.chunk(K, z, h, tol)
                 if first:
-                    self._check_phase_start(k, phase, z, G[0])
+                    self._check_phase_start(k, phase, z, G[0], t)
                     if k == 0:
                         E_start = E0
                     first = False
@@ -213,11 +215,18 @@ class Simulator:
         return Stride(x.copy(), records, np.concatenate(times), np.concatenate(blocks), modes,
                       ledger)
 
-    def _check_phase_start(self, k, phase, z, g0):
+    def _check_phase_start(self, k, phase, z, g0, t):
         # right after an event a guard may start at zero (a massless leg touches down with
         # its spring at rest, so lambda_y = 0): allow round-off there, nowhere else
         if g0 <= 0 and not (k > 0 and g0 > -1e-9 * (1.0 + float(np.max(np.abs(z))))):
-            raise SimulationError(self._invalid_start(phase, z[:self.nx], g0))
+            what = self._invalid_start(phase, z[:self.nx], g0)
+            if k == 0:
+                e = SimulationError(f"invalid start: {what}")
+                e.at_start = True           # the given state itself, not a later phase
+                raise e
+            raise SimulationError(f"phase {k + 1} of {self.pattern.name} (ending at "
+                                  f"{self._event_names[k]}) cannot start at t = {t:.6g} after "
+                                  f"{self._event_names[k - 1]}: {what}")
 
     def _locate(self, fl: PhaseFlow, za, ga: float, gpa: float, gb: float, gpb: float,
                 h: float):
@@ -256,14 +265,13 @@ class Simulator:
         names = self.model.state_names
         which = f"leg {ev.legs[0]}" if len(self.legs) > 1 and ev.legs else "the leg"
         if ev.kind == "touchdown":
-            return f"invalid start: the foot of {which} is not above the ground " \
-                   f"(height {g0:.3g})"
+            return f"the foot of {which} is not above the ground (height {g0:.3g})"
         if ev.kind == "apex":
-            return f"invalid phase start: body not rising before apex ({names[self.n + self.iy]}" \
+            return f"body not rising before apex ({names[self.n + self.iy]}" \
                    f" = {x[self.n + self.iy]:.3g})"
         if ev.kind == "liftoff":
-            return f"invalid phase: no positive contact force on {which} ({g0:.3g})"
-        return f"invalid phase: {which} is not compressing (rate {-g0:.3g})"
+            return f"no positive contact force on {which} ({g0:.3g})"
+        return f"{which} is not compressing (rate {-g0:.3g})"
 
     # -- timing-based ---------------------------------------------------------------------------
     def integrate(self, k: int, z, p, T: float):
@@ -370,16 +378,30 @@ def mirrored(pattern: HybridPattern) -> HybridPattern:
                                      pattern.symmetry)
 
 
+class StridesFailed(SimulationError):
+    """A stride failed: `strides` holds the ones simulated before it; `at_start` says the
+    given start state itself was invalid (bad input rather than a failed computation)."""
+
+    def __init__(self, message: str, strides: list, at_start: bool):
+        super().__init__(message)
+        self.strides, self.at_start = strides, at_start
+
+
 def simulate_strides(cm: CompiledModel, pattern: HybridPattern, x0, p, strides: int = 1,
                      tol: float = 1e-12, max_step: float | None = None) -> list[Stride]:
-    """N full strides; a half-stride ('swap') pattern is followed by its mirror image."""
+    """N full strides; a half-stride ('swap') pattern is followed by its mirror image. A
+    failing stride raises StridesFailed with the strides before it."""
     seq = [Simulator(cm, pattern, tol, max_step)]
     if pattern.symmetry == "swap":
         seq.append(Simulator(cm, mirrored(pattern), tol, max_step))
     out, x = [], np.asarray(x0, float)
     for _ in range(strides):
         for sim in seq:
-            st = sim.stride(x, p)
+            try:
+                st = sim.stride(x, p)
+            except SimulationError as e:
+                raise StridesFailed(f"stride {len(out) + 1}: {e}", out,
+                                    not out and getattr(e, "at_start", False)) from None
             out.append(st)
             x = st.end
     return out

@@ -92,4 +92,5 @@ def test_simulate_json_plot_and_animation(tmp_path, capsys):
 def test_console_script_exit_code():
     r = subprocess.run([sys.executable, "-m", "slipgen.cli", "solve", "nc_hopper", "--gait",
                         "HP", "--fix", "y=1.5,dx=0"], capture_output=True, text=True)
-    assert r.returncode == 1 and "needs exactly 1 --fix" in r.stderr and r.stdout == ""
+    # the wrong number of fixes is bad input (2), not a failed computation (1)
+    assert r.returncode == 2 and "needs exactly 1 --fix" in r.stderr and r.stdout == ""

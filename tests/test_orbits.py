@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 import scipy.linalg
 
-from slipgen.errors import SolveError
+from slipgen.errors import ModelError, SolveError
 from slipgen.floquet import floquet, monodromy_exact, monodromy_fd
 from slipgen.orbit import OrbitSolver, solve_gait
 
@@ -125,7 +125,7 @@ def test_solve_reports_failure_with_residual_and_iterations(compiled):
         assert "did not converge" in msg and "residual" in msg and "iterations" in msg
     with pytest.raises(SolveError, match="leg length leg in phase 2"):
         solve_gait(cm, "HP", fixes={"y": 30.0})        # converges through a negative leg length
-    with pytest.raises(SolveError, match="needs exactly 1 --fix"):
+    with pytest.raises(ModelError, match="needs exactly 1 --fix"):
         solve_gait(cm, "HP", fixes={"y": 1.5, "dx": 0.0})
 
 
