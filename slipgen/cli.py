@@ -15,7 +15,7 @@ from pathlib import Path
 import click
 import numpy as np
 
-from .errors import ModelError, SimulationError, SlipgenError, SolveError
+from .errors import ComputationFailed, ModelError, SlipgenError
 from . import jobs
 from .jobs import ATLAS, CONTINUE, DESIGN
 
@@ -359,7 +359,7 @@ def simulate(name, apex, set_, control, gait, orbit_file, strides, tol, plot, an
                      f"residual {en['balance_residual']:.2g})")
     emit(out, as_json, "\n".join(lines) if lines else None)
     if failure is not None:
-        raise SimulationError(str(failure))
+        raise ComputationFailed(str(failure))
 
 
 @command()
@@ -648,7 +648,7 @@ def main(argv=None) -> int:
     except click.ClickException as e:
         click.echo(f"slipgen: error: {e.format_message()}", err=True)
         return 2
-    except SolveError as e:
+    except ComputationFailed as e:
         click.echo(f"slipgen: error: {e}", err=True)
         return 1
     except SlipgenError as e:

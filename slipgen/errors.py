@@ -17,7 +17,11 @@ class SimulationError(SlipgenError):
     """A stride cannot be simulated from the given state (invalid start, no event reached)."""
 
 
-class SolveError(SlipgenError):
+class ComputationFailed(SlipgenError):
+    """A computation on valid input that did not succeed (exit status 1, not 2)."""
+
+
+class SolveError(ComputationFailed):
     """A periodic-orbit solve did not converge; carries the statistics."""
 
     def __init__(self, message: str, stats: dict | None = None):
