@@ -455,7 +455,7 @@ def _die_with_parent(parent: int) -> None:
         PR_SET_PDEATHSIG = 1
         if libc.prctl(PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0) == 0:
             if os.getppid() != parent:       # the parent ended before the call
-                os._exit(1)
+                os.kill(os.getpid(), signal.SIGKILL)
             return
     except (OSError, AttributeError):
         pass
@@ -463,7 +463,7 @@ def _die_with_parent(parent: int) -> None:
     def watch():
         while os.getppid() == parent:
             time.sleep(0.2)
-        os._exit(1)
+        os.kill(os.getpid(), signal.SIGKILL)
 
     threading.Thread(target=watch, daemon=True).start()
 

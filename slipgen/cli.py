@@ -68,17 +68,18 @@ def _output_path(path, flag: str, directory: bool = False, suffixes=None) -> Non
             raise ModelError(f"{flag} {path}: exists and is not a directory")
         if not directory and p.is_dir():
             raise ModelError(f"{flag} {path}: is a directory")
-        if not os.access(p if directory else p.parent, os.W_OK | os.X_OK) or \
-                (not directory and not os.access(p, os.W_OK)):
-            raise ModelError(f"{flag} {path}: not writable")
-        return
-    parent = p.parent
+    parent = p if p.is_dir() else p.parent
     while not parent.exists():
         parent = parent.parent
     if not parent.is_dir():
         raise ModelError(f"{flag} {path}: {parent} is a file, not a directory")
-    if not os.access(parent, os.W_OK | os.X_OK):
-        raise ModelError(f"{flag} {path}: cannot create files in {parent} (not writable)")
+    import tempfile
+
+    try:        # results are written by temporary file and rename: try exactly that
+        with tempfile.TemporaryFile(dir=parent):
+            pass
+    except OSError as e:
+        raise ModelError(f"{flag} {path}: cannot write in {parent} ({e.strerror})") from None
 
 
 def _figure_suffixes() -> set[str]:
@@ -208,17 +209,25 @@ def models(as_json, models_dir):
 @json_opt
 @models_opt
 def generate(names, opt, as_json, models_dir):
-    """Derive, emit and compile models (all when none are named); cached by content hash."""
+    """Derive, emit and compile models (all when none are named), and the phase flows and
+    shooting steps of their gaits (so a later solve compiles nothing); cached by content hash."""
     from .codegen import CompiledModel, options_at_level
     from .model import available_models
 
     names = names or tuple(available_models(models_dir))
+    models = [_load(name, models_dir) for name in names]
     out = []
-    for name in names:
-        m = _load(name, models_dir)
+    for m in models:
         cm = CompiledModel(m, options_at_level(opt))
+        gaits = {}
+        for gait in m.gaits:      # solving the seed builds every library a solve uses
+            try:
+                jobs.solve(cm, gait)
+                gaits[gait] = "ready"
+            except SlipgenError as e:
+                gaits[gait] = f"seed does not solve: {e}"
         out.append({"model": m.name, "library": str(cm.library), "built": cm.built,
-                    "timings_s": cm.timings, "key": cm.key})
+                    "timings_s": cm.timings, "key": cm.key, "gaits": gaits})
     text = "\n".join(f"{r['model']:22s} {'built' if r['built'] else 'cached'}  {r['library']}  "
                      + " ".join(f"{k}={v:.2f}s" for k, v in r["timings_s"].items()) for r in out)
     emit(out, as_json, text)

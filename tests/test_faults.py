@@ -1,0 +1,493 @@
+"""Faults and bad input through the real command line (issue 16).
+
+Every case runs `python -m slipgen.cli ...` in an empty working directory and checks the exit
+status (0 ok, 1 a computation failed, 2 bad input), one line on stderr, no traceback, and that
+nothing is left behind: no result, no partial or temporary file, in the working directory or
+beside the inputs. Then: NAME=V strings and numbers never give a traceback (hypothesis); a
+corrupt model, phase-flow or step library is rebuilt; `generate` then `solve` compiles
+nothing; a batch whose parent is killed alone (SIGKILL) or interrupted (Ctrl-C) leaves no
+worker behind and resumes with every job exactly once; a failing job does not poison its
+worker.
+"""
+import hashlib
+import json
+import math
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+import pytest
+
+from slipgen.cli import main
+
+ROOT = Path(__file__).resolve().parent.parent
+CLI = [sys.executable, "-m", "slipgen.cli"]
+SOLVES = """
+[[jobs]]
+command = "solve"
+model = "nc_hopper"
+gait = "HP"
+[jobs.sweep]
+"fix.y" = [{ys}]
+"""
+
+
+def listing(d: Path) -> list[str]:
+    return sorted(str(p.relative_to(d)) for p in d.rglob("*"))
+
+
+@pytest.fixture(scope="module")
+def inputs(tmp_path_factory):
+    """Input files: a good orbit, broken orbit files, a file to put paths under, model files,
+    job files."""
+    from slipgen import jobs
+    from slipgen.codegen import compile_model
+    from slipgen.io import write_json
+    from slipgen.model import load_model
+
+    d = tmp_path_factory.mktemp("inputs")
+    orbit = jobs.solve(compile_model(load_model("nc_hopper")), "HP", {"y": 1.5}).to_dict()
+    write_json(d / "orbit.json", orbit)
+    write_json(d / "list.json", [orbit])
+    write_json(d / "short.json", {**orbit, "unknowns": orbit["unknowns"][:-3]})
+    write_json(d / "swapped.json", {**orbit, "model": "nc_biped"})
+    write_json(d / "nan_apex.json", {**orbit, "apex": {**orbit["apex"], "y": "high"}})
+    (d / "notjson.json").write_text("{ not json")
+    (d / "afile").write_text("a file, not a directory\n")
+    (d / "models").mkdir()
+    shutil.copy(ROOT / "models" / "slip.py", d / "models" / "good_slip.py")
+    (d / "models" / "bad.py").write_text("from slipgen.model import Template\nmodel = (\n")
+    (d / "broken.py").write_text("from slipgen.model import Template\nmodel = Template('b', "
+                                 "'x')\nx, y = model.coordinates('x y')\nmodel.point_mass('b', "
+                                 "1, (x, y + zz))\n")
+    (d / "bad.toml").write_text("[[jobs]\ncommand = 'solve'\n")
+    (d / "nan.toml").write_text(SOLVES.format(ys="nan"))
+    (d / "failing.toml").write_text(SOLVES.format(ys="100.0, 1.5"))
+    return d
+
+
+I = "{I}"      # placeholder for the inputs directory in the table below
+
+# (arguments, exit status, text on stderr, text on stdout or None)
+CASES = [
+    # names and NAME=V syntax (these worked before issue 16: kept from regressing)
+    (["show", "nc_hoper"], 2, "known models:", None),
+    (["simulate", "nc_hopper", "--set", "k_q=3", "--apex", "y=1.2"], 2, "unknown parameter 'k_q'",
+     None),
+    (["simulate", "nc_hopper", "--apex", "zz=1"], 2, "unknown state 'zz'", None),
+    (["simulate", "nc_hopper", "--apex", "y=abc"], 2, "not a number", None),
+    (["simulate", "nc_hopper", "--apex", "y"], 2, "expected NAME=VALUE", None),
+    (["simulate", "nc_hopper", "--apex", "=1"], 2, "no name before '='", None),
+    (["simulate", "nc_hopper", "--apex", "y=0.5"], 2, "invalid start: the foot of the leg", None),
+    (["simulate", "nc_hopper", "--set", "m_b=-1", "--apex", "y=1.2"], 2, "below its lower bound",
+     None),
+    (["solve", "nc_hopper", "--gait", "G9"], 2, "unknown gait 'G9'", None),
+    (["solve", "nc_hopper", "--gait", "HP", "--fix", "q=1"], 2, "cannot fix 'q'", None),
+    (["show", f"{I}/broken.py"], 2, "NameError", None),
+    (["batch", f"{I}/bad.toml", "--out", "b"], 2, "not valid TOML", None),
+    (["floquet", "/nonexistent/orbit.json"], 2, "no such file", None),
+    (["floquet", f"{I}/notjson.json"], 2, "not valid JSON", None),
+    # values (item 6)
+    (["solve", "nc_hopper", "--gait", "HP", "--fix", "y=nan"], 2, "'y' must be a finite", None),
+    (["solve", "nc_hopper", "--gait", "HP", "--fix", "y=inf"], 2, "'y' must be a finite", None),
+    (["solve", "nc_hopper", "--gait", "HP", "--fix", "y=1.5", "--set", "k_l=nan"], 2,
+     "'k_l' must be a finite", None),
+    (["solve", "nc_hopper", "--gait", "HP", "--fix", "y=1.5", "--set", "m_b=0"], 2,
+     "mass of body is 0", None),
+    (["simulate", "nc_hopper", "--apex", "y=1.3", "--set", "m_f=0"], 2, "mass of foot is 0",
+     None),
+    (["solve", "nc_hopper", "--gait", "HP", "--fix", "y=1.5,dx=1"], 2, "needs exactly 1 --fix",
+     None),
+    (["continue", "nc_hopper", "--gait", "HP", "--from", "y=1.2", "--to", "y=nan"], 2,
+     "--to: value of 'y' must be a finite", None),
+    (["continue", "nc_hopper", "--gait", "HP", "--from", "y=1.2", "--to", "y=2", "--ds", "0"],
+     2, "--ds: must be > 0", None),
+    (["continue", "nc_hopper", "--gait", "HP", "--from", "y=1.2", "--to", "y=2", "--ds", "-1"],
+     2, "--ds: must be > 0", None),
+    (["continue", "nc_hopper", "--gait", "HP", "--from", "y=1.2", "--to", "y=2", "--ds-max",
+      "0"], 2, "--ds-max: must be > 0", None),
+    (["continue", "nc_hopper", "--gait", "HP", "--from", "y=1.2", "--to", "y=2", "--ds",
+      "nan"], 2, "not a finite number", None),
+    (["continue", "nc_hopper", "--gait", "HP", "--from", "y=1.2", "--to", "dx=2"], 2,
+     "with the same NAME", None),
+    (["atlas", "nc_hopper", "--y-min", "3", "--y-max", "2", "--out", "a"], 2,
+     "--y-max: must exceed y_min", None),
+    (["simulate", "nc_hopper", "--apex", "y=1.3", "--tol", "0"], 2, "is not positive", None),
+    (["floquet", f"{I}/orbit.json", "--step", "nan"], 2, "not a finite number", None),
+    (["batch", f"{I}/nan.toml", "--out", "b"], 2, "field fix.y: must be a finite number", None),
+    # orbit files (item 6)
+    (["floquet", f"{I}/list.json"], 2, "not an orbit file (a JSON list", None),
+    (["floquet", f"{I}/short.json"], 2, "unknowns, but gait HP of nc_hopper", None),
+    (["solve", "nc_hopper", "--gait", "HP", "--fix", "y=1.6", "--seed", f"{I}/short.json"], 2,
+     "unknowns, but gait HP", None),
+    (["floquet", f"{I}/swapped.json"], 2, "do not match model nc_biped", None),
+    (["floquet", f"{I}/nan_apex.json"], 2, "field 'apex' must be an object of finite", None),
+    (["solve", "nc_biped", "--gait", "HP", "--fix", "y=1.5", "--seed", f"{I}/orbit.json"], 2,
+     "is an orbit of model nc_hopper, not nc_biped", None),
+    (["simulate", "nc_biped", "--orbit", f"{I}/orbit.json"], 2, "not nc_biped", None),
+    # output paths, before any work (item 5)
+    (["solve", "nc_hopper", "--gait", "HP", "--fix", "y=1.5", "--out", f"{I}/afile/o.json"], 2,
+     "afile is a file, not a directory", None),
+    (["solve", "nc_hopper", "--gait", "HP", "--fix", "y=1.5", "--out",
+      "/proc/slipgen-test/o.json"], 2, "cannot write in /proc", None),
+    (["solve", "nc_hopper", "--gait", "HP", "--fix", "y=1.5", "--out", "."], 2,
+     "is a directory", None),
+    (["simulate", "nc_hopper", "--apex", "y=1.3", "--plot", "x.xyz"], 2, "cannot write .xyz",
+     None),
+    (["simulate", "nc_hopper", "--apex", "y=1.3", "--animate", "x.mp4"], 2, "cannot write .mp4",
+     None),
+    (["continue", "nc_hopper", "--gait", "HP", "--from", "y=1.2", "--to", "y=2", "--plot",
+      "b.xyz"], 2, "cannot write .xyz", None),
+    (["continue", "nc_hopper", "--gait", "HP", "--from", "y=1.2", "--to", "y=2", "--out",
+      f"{I}/afile/b.json"], 2, "is a file, not a directory", None),
+    (["atlas", "nc_hopper", "--out", f"{I}/afile"], 2, "exists and is not a directory", None),
+    (["design", "pantograph", "--out", f"{I}/afile/d"], 2, "is a file, not a directory", None),
+    (["batch", f"{I}/failing.toml", "--out", f"{I}/afile"], 2, "not a directory", None),
+    # models directories (item 7)
+    (["models", "--models-dir", "/nonexistent/models"], 2, "no such directory", None),
+    (["solve", "nc_hopper", "--gait", "HP", "--models-dir", "/nonexistent/models"], 2,
+     "no such directory", None),
+    (["models", "--models-dir", f"{I}/models"], 0, "bad.py", "good_slip.py"),
+    # computations that fail: exit 1, the reason, nothing written (items 6, 8)
+    (["solve", "nc_hopper", "--gait", "HP", "--fix", "y=100", "--out", "o.json"], 1,
+     "did not converge", None),
+    (["simulate", "nc_hopper", "--apex", "y=1.3", "--control", "l_thrust=0.07", "--strides",
+      "10", "--plot", "s.png"], 1, "stride 5: no LO_leg event", "stride 4:"),
+    # a later phase that cannot start names the stride, the phase, the event and the time
+    # (item 10), and is a failed computation, not an invalid start state
+    (["simulate", "nc_hopper", "--apex", "y=1.05", "--control", "l_thrust=-0.3"], 1,
+     "stride 1: phase 3 of hop (ending at LO) cannot start at t = 0.998", None),
+    (["simulate", "slip", "--apex", "y=1.05,dx=2"], 1,
+     "stride 1: phase 3 of hop (ending at Apex) cannot start at t = 0.326", None),
+]
+
+
+def _run(args, inputs: Path):
+    args = [a.replace(I, str(inputs)) for a in args]
+    before = listing(inputs)
+    work = Path(tempfile.mkdtemp(prefix="slipgen-fault-"))
+    try:
+        r = subprocess.run(CLI + args, cwd=work, capture_output=True, text=True, timeout=300)
+        return r, listing(work), before, listing(inputs)
+    finally:
+        shutil.rmtree(work, ignore_errors=True)
+
+
+@pytest.fixture(scope="module")
+def results(inputs):
+    """Every case, two at a time (each is a fresh process: start-up dominates)."""
+    with ThreadPoolExecutor(2) as pool:
+        futs = {i: pool.submit(_run, args, inputs) for i, (args, *_) in enumerate(CASES)}
+        return {i: f.result() for i, f in futs.items()}
+
+
+@pytest.mark.parametrize("case", range(len(CASES)),
+                         ids=[" ".join(c[0])[:60] for c in CASES])
+def test_command_line_fault(case, results):
+    args, code, err_text, out_text = CASES[case]
+    r, left, before, after = results[case]
+    lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
+    assert "Traceback" not in r.stderr, r.stderr
+    assert r.returncode == code, r.stderr
+    assert len(lines) == 1 and err_text in lines[0], r.stderr
+    if code == 2:
+        assert r.stdout == ""
+    if out_text is not None:
+        assert out_text in r.stdout
+    assert left == [], left                      # no result, no partial or temporary file
+    assert after == before                       # nothing written beside the inputs
+
+
+def test_simulate_reports_strides_before_failure_as_json(inputs):
+    r, left, _, _ = _run(["simulate", "nc_hopper", "--apex", "y=1.3", "--control",
+                          "l_thrust=0.07", "--strides", "10", "--json"], inputs)
+    assert r.returncode == 1 and "Traceback" not in r.stderr
+    d = json.loads(r.stdout)
+    assert len(d["strides"]) == 4 and d["failure"].startswith("stride 5:")
+    # each stride simulated ends at an apex (vertical velocity zero) a little lower
+    ys = [s["apex_end"]["y"] for s in d["strides"]]
+    assert all(abs(s["apex_end"]["dy"]) < 1e-9 for s in d["strides"])
+    assert all(b < a for a, b in zip([1.3] + ys, ys))
+
+
+@pytest.fixture
+def fresh_dir():
+    d = Path(tempfile.mkdtemp(prefix="slipgen-prop-"))
+    old = os.getcwd()
+    os.chdir(d)
+    try:
+        yield d
+    finally:
+        os.chdir(old)
+        shutil.rmtree(d, ignore_errors=True)
+
+
+# -- property: NAME=V strings and numbers never give a traceback -------------------------------
+
+from hypothesis import HealthCheck, given, settings, strategies as st   # noqa: E402
+
+NAMES = st.sampled_from(["y", "dx", "l", "alpha", "k_l", "m_b", "m_f", "l_0", "g", "l_thrust",
+                         "energy", "b_l", "zz", "", " y", "y ", "Y"])
+NUMBERS = st.one_of(
+    st.floats(allow_nan=True, allow_infinity=True).map(repr),
+    st.floats(-3, 3).map(lambda v: f"{v:.3g}"),
+    st.sampled_from(["", "abc", "1e999", "-0", "0x1p3", "1_000", "nan", "-inf", "1,", "=", "1=2"]))
+PAIR = st.builds(lambda n, v: f"{n}={v}", NAMES, NUMBERS) | st.text(max_size=12)
+PAIRS = st.lists(PAIR, min_size=1, max_size=3).map(",".join)
+
+
+@st.composite
+def command_lines(draw):
+    cmd = draw(st.sampled_from(["simulate", "solve", "continue", "floquet", "atlas"]))
+    base = {"simulate": ["simulate", "nc_hopper", "--strides", "1"],
+            "solve": ["solve", "nc_hopper", "--gait", "HP", "--no-check"],
+            "continue": ["continue", "nc_hopper", "--gait", "HP", "--max-points", "3",
+                         "--quiet"],
+            "floquet": ["floquet", "orbit.json"],
+            "atlas": ["atlas", "nc_hopper", "--depth", "0", "--max-points", "2",
+                      "--branch-points", "2", "--out", "atlas"]}[cmd]
+    args = list(base)
+    if cmd in ("simulate", "solve", "continue"):
+        flags = {"simulate": ["--apex", "--set", "--control"], "solve": ["--fix", "--set"],
+                 "continue": ["--fix", "--set"]}[cmd]
+        for flag in draw(st.lists(st.sampled_from(flags), max_size=3)):
+            args += [flag, draw(PAIRS)]
+        if cmd == "continue":
+            args += ["--from", draw(PAIRS), "--to", draw(PAIRS), "--ds", draw(NUMBERS)]
+    elif cmd == "floquet":
+        args += ["--step", draw(NUMBERS)]
+    else:
+        args += ["--y-min", draw(NUMBERS), "--y-max", draw(NUMBERS), "--ds-max", draw(NUMBERS)]
+    return args
+
+
+@settings(max_examples=80, deadline=None, suppress_health_check=[HealthCheck.too_slow,
+                                                                 HealthCheck.function_scoped_fixture])
+@given(args=command_lines())
+def test_name_value_inputs_never_trace(args, fresh_dir, inputs, capsys):
+    shutil.copy(inputs / "orbit.json", fresh_dir / "orbit.json")
+    code = main(args + ["--json"])          # any exception but the handled ones escapes here
+    out, err = capsys.readouterr()
+    assert code in (0, 1, 2), (args, code, err)
+    if code:
+        assert len(err.strip().splitlines()) == 1, err
+    if code == 2:
+        assert out == "" and set(os.listdir(fresh_dir)) == {"orbit.json"}
+
+
+# -- corrupt compiled libraries are rebuilt --------------------------------------------------------
+
+def _sha(p: Path) -> str:
+    return hashlib.sha256(p.read_bytes()).hexdigest()
+
+
+def _cli_env(cache: Path) -> dict:
+    return {**os.environ, "SLIPGEN_CACHE_DIR": str(cache)}
+
+
+SOLVE = ["solve", "nc_hopper", "--gait", "HP", "--fix", "y=1.5", "--json"]
+
+
+@pytest.fixture(scope="module")
+def cache(tmp_path_factory):
+    """A cache holding what `solve nc_hopper --gait HP` needs (built by generate), and the
+    reference result."""
+    d = tmp_path_factory.mktemp("cache")
+    r = subprocess.run(CLI + ["generate", "nc_hopper"], env=_cli_env(d), capture_output=True,
+                       text=True, timeout=600)
+    assert r.returncode == 0, r.stderr
+    r = subprocess.run(CLI + SOLVE, env=_cli_env(d), capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    return d, json.loads(r.stdout)
+
+
+def test_generate_then_solve_compiles_nothing(cache):
+    d, _ = cache
+    before = {p: (p.stat().st_mtime_ns, _sha(p)) for p in d.rglob("*") if p.is_file()}
+    r = subprocess.run(CLI + ["solve", "nc_hopper", "--gait", "G2", "--fix", "dx=1.0"],
+                       env=_cli_env(d), capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    r = subprocess.run(CLI + SOLVE, env=_cli_env(d), capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    after = {p: (p.stat().st_mtime_ns, _sha(p)) for p in d.rglob("*") if p.is_file()}
+    assert after == before          # no library written, none rewritten
+
+
+@pytest.mark.parametrize("kind,how", [("model", "truncate"), ("flow", "truncate"),
+                                      ("flow", "overwrite"), ("steps", "truncate"),
+                                      ("steps", "zero")])
+def test_corrupt_library_is_rebuilt(cache, tmp_path, kind, how):
+    src, ref = cache
+    d = tmp_path / "cache"
+    shutil.copytree(src, d)
+    libs = sorted({"model": d.glob("*.so"), "flow": (d / "flow").glob("*.so"),
+                   "steps": (d / "steps").glob("*.so")}[kind])
+    assert libs
+    good = {p: p.read_bytes() for p in libs}
+    for p in libs:
+        data = good[p]
+        if how == "truncate":
+            p.write_bytes(data[:len(data) // 3])
+        elif how == "zero":
+            p.write_bytes(data[:4096] + bytes(len(data) - 4096))
+        else:                                     # another library of the same kind
+            other = good[libs[(libs.index(p) + 1) % len(libs)]]
+            p.write_bytes(other if other != data else data[::-1])
+    r = subprocess.run(CLI + SOLVE, env=_cli_env(d), capture_output=True, text=True,
+                       timeout=600)
+    assert r.returncode == 0, (r.returncode, r.stderr)      # no bus error, no segfault
+    res = json.loads(r.stdout)
+    assert res["apex"] == pytest.approx(ref["apex"], abs=1e-10)
+    assert res["multipliers"] == pytest.approx(ref["multipliers"], abs=1e-8)
+    for p in libs:
+        assert p.read_bytes() == good[p]          # rebuilt, identical to the first build
+
+
+# -- batches: a failing job, a killed parent, an interrupt -----------------------------------------
+
+def test_failing_job_between_good_ones_on_one_worker(tmp_path, compiled):
+    from slipgen import jobs
+
+    f = tmp_path / "jobs.toml"
+    f.write_text(SOLVES.format(ys="2.0, 100.0, 1.5, 1.8"))
+    out = tmp_path / "o"
+    code = main(["batch", str(f), "--out", str(out), "--workers", "1", "--json"])
+    assert code == 1
+    s = json.loads((out / "summary.json").read_text())
+    assert [r["status"] for r in s["jobs"]] == ["done", "failed", "done", "done"]
+    cm = compiled("nc_hopper")
+    for r in s["jobs"]:
+        if r["status"] != "done":
+            assert "did not converge" in r["error"]
+            continue
+        got = json.loads((out / "jobs" / r["result"]).read_text())
+        alone = jobs.solve(cm, "HP", {"y": got["apex"]["y"]})
+        assert got["controls"]["l_thrust"] == pytest.approx(alone.controls["l_thrust"],
+                                                            abs=1e-9)
+    assert oct((out / "summary.json").stat().st_mode & 0o777) == oct(0o666 & ~_umask())
+
+
+def test_failed_solve_leaves_solver_usable(compiled):
+    """In one process: a solve that fails (singular Jacobian far from any orbit) and then
+    neighbouring solves that work alone."""
+    from slipgen.errors import SolveError
+    from slipgen.orbit import solve_gait
+
+    cm = compiled("nc_hopper")
+    a = solve_gait(cm, "HP", {"y": 2.0})
+    with pytest.raises(SolveError):
+        solve_gait(cm, "HP", {"y": 100.0})
+    b = solve_gait(cm, "HP", {"y": 2.0})
+    c = solve_gait(cm, "HP", {"y": 1.5})
+    assert b.controls["l_thrust"] == pytest.approx(a.controls["l_thrust"], abs=1e-10)
+    assert c.residual < 1e-10
+
+
+def _umask() -> int:
+    m = os.umask(0o022)
+    os.umask(m)
+    return m
+
+
+def _alive(pid: int) -> bool:
+    try:
+        status = Path(f"/proc/{pid}/status").read_text()
+    except OSError:
+        return False
+    return "\nState:\tZ" not in status
+
+
+def _children(pid: int) -> list[int]:
+    r = subprocess.run(["pgrep", "-P", str(pid)], capture_output=True, text=True)
+    return [int(x) for x in r.stdout.split()]
+
+
+def _start_batch(tmp_path, n=30, workers=2):
+    ys = [round(1.2 + 0.05 * k, 2) for k in range(n)]
+    f = tmp_path / "jobs.toml"
+    f.write_text(SOLVES.format(ys=", ".join(map(str, ys))))
+    out = tmp_path / "o"
+    cmd = CLI + ["batch", str(f), "--out", str(out), "--workers", str(workers), "--json"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            start_new_session=True)
+    deadline = time.time() + 240
+    while time.time() < deadline:
+        done = list((out / "jobs").glob("*.json")) if (out / "jobs").exists() else []
+        if len(done) >= 3:
+            break
+        time.sleep(0.02)
+    workers_ = _children(proc.pid)
+    assert len(workers_) == workers
+    return proc, cmd, out, ys, workers_
+
+
+def _resume_and_check(cmd, out, ys, first):
+    r = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    s = json.loads(r.stdout)
+    assert s["counts"]["done"] == len(ys) and s["counts"]["skipped"] == len(first)
+    files = sorted(p.name for p in (out / "jobs").iterdir())
+    assert len(files) == len(ys)                     # every job exactly once
+    assert {p: (out / "jobs" / p).stat().st_mtime_ns for p in first} == first
+    assert sorted(json.loads((out / "jobs" / p).read_text())["apex"]["y"] for p in files) == ys
+    assert not [p for p in out.rglob("*") if p.name.startswith(".") and p.suffix != ".lock"]
+
+
+def test_sigkill_of_batch_parent_alone_then_resume(tmp_path):
+    proc, cmd, out, ys, workers = _start_batch(tmp_path)
+    os.kill(proc.pid, signal.SIGKILL)               # the parent only, not its group
+    proc.communicate()
+    deadline = time.time() + 10
+    while any(_alive(w) for w in workers) and time.time() < deadline:
+        time.sleep(0.05)
+    assert not any(_alive(w) for w in workers)       # no orphan holds the lock
+    first = {p.name: p.stat().st_mtime_ns for p in (out / "jobs").glob("*.json")}
+    assert 3 <= len(first) < len(ys)
+    for p in (out / "jobs").glob("*.json"):
+        json.loads(p.read_text())                    # every file written is whole
+    _resume_and_check(cmd, out, ys, first)
+
+
+def test_ctrl_c_on_batch_exits_130_quietly_then_resume(tmp_path):
+    proc, cmd, out, ys, workers = _start_batch(tmp_path)
+    os.killpg(proc.pid, signal.SIGINT)               # what Ctrl-C in a terminal does
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130
+    assert "Traceback" not in err and "KeyboardInterrupt" not in err
+    assert err.strip().splitlines()[-1] == "slipgen: aborted"
+    assert not any(_alive(w) for w in workers)
+    first = {p.name: p.stat().st_mtime_ns for p in (out / "jobs").glob("*.json")}
+    s = json.loads((out / "summary.json").read_text())
+    assert s["counts"]["done"] == len(first)        # the summary says what finished
+    _resume_and_check(cmd, out, ys, first)
+
+
+def test_result_files_follow_the_umask(tmp_path, capsys):
+    out = tmp_path / "o.json"
+    old = os.umask(0o022)
+    try:
+        assert main(["solve", "nc_hopper", "--gait", "HP", "--fix", "y=1.5", "--out",
+                     str(out)]) == 0
+    finally:
+        os.umask(old)
+    assert out.stat().st_mode & 0o777 == 0o644
+
+
+def test_exit_statuses_in_help(capsys):
+    for args in (["--help"], ["solve", "--help"], ["batch", "--help"]):
+        with pytest.raises(SystemExit):
+            from slipgen.cli import cli
+
+            cli.main(args=args, prog_name="slipgen")
+        text = " ".join(capsys.readouterr().out.split())
+        assert "0 success, 1 a computation failed" in text and "2 bad input" in text \
+            and "130 interrupted" in text
+    readme = " ".join((ROOT / "README.md").read_text().split())
+    assert "exit status 130" in readme and "exit status 2" in readme and \
+        "exit status 1" in readme
