@@ -61,7 +61,9 @@ def inputs(tmp_path_factory):
     (d / "notjson.json").write_text("{ not json")
     (d / "afile").write_text("a file, not a directory\n")
     (d / "models").mkdir()
-    shutil.copy(ROOT / "models" / "slip.py", d / "models" / "good_slip.py")
+    (d / "models" / "good_slip.py").write_text((ROOT / "models" / "slip.py").read_text()
+                                               .replace('Template("slip"',
+                                                        'Template("good_slip"'))
     (d / "models" / "bad.py").write_text("from slipgen.model import Template\nmodel = (\n")
     (d / "broken.py").write_text("from slipgen.model import Template\nmodel = Template('b', "
                                  "'x')\nx, y = model.coordinates('x y')\nmodel.point_mass('b', "
@@ -153,7 +155,7 @@ CASES = [
     (["models", "--models-dir", "/nonexistent/models"], 2, "no such directory", None),
     (["solve", "nc_hopper", "--gait", "HP", "--models-dir", "/nonexistent/models"], 2,
      "no such directory", None),
-    (["models", "--models-dir", f"{I}/models"], 0, "bad.py", "good_slip.py"),
+    (["models", "--models-dir", f"{I}/models"], 0, "bad.py: SyntaxError", "good_slip "),
     # computations that fail: exit 1, the reason, nothing written (items 6, 8)
     (["solve", "nc_hopper", "--gait", "HP", "--fix", "y=100", "--out", "o.json"], 1,
      "did not converge", None),
@@ -344,7 +346,7 @@ def test_corrupt_library_is_rebuilt(cache, tmp_path, kind, how):
     assert r.returncode == 0, (r.returncode, r.stderr)      # no bus error, no segfault
     res = json.loads(r.stdout)
     assert res["apex"] == pytest.approx(ref["apex"], abs=1e-10)
-    assert res["multipliers"] == pytest.approx(ref["multipliers"], abs=1e-8)
+    assert sum(res["multipliers"], []) == pytest.approx(sum(ref["multipliers"], []), abs=1e-8)
     for p in libs:
         assert p.read_bytes() == good[p]          # rebuilt, identical to the first build
 
