@@ -281,7 +281,7 @@ def _execute(spec: dict, result_path: Path) -> dict:
 
         best = design(slip_targets(), spec.get("seed", 1), spec.get("popsize", 100),
                       spec.get("generations", 60))
-        info = write_design(best, [(1.0, best.key["k_lin"], best)], tmp)
+        info = write_design(best, [], tmp)
     shutil.rmtree(out_dir, ignore_errors=True)
     os.replace(tmp, out_dir)
     info["directory"] = str(out_dir)

@@ -449,7 +449,10 @@ def atlas(name, gait, out_dir, depth, y_min, y_max, max_points, branch_points, d
 @cli.command()
 @click.argument("leg", type=click.Choice(["pantograph"]))
 @click.option("--evaluate", "evaluate_file", type=click.Path(),
-              help="evaluate this parameter set (JSON) instead of optimising")
+              help="evaluate this parameter set or design.json instead of optimising")
+@click.option("--units", type=click.Choice(["thesis", "si"]), default=None,
+              help="reading of k_lin, b_lin: thesis (N/m, kg/s at l_tot; frequencies in "
+                   "sqrt(g/l_tot)) or si (N m/rad; sqrt(g/l_0)) [default: the file's, else thesis]")
 @click.option("--out", "out_dir", default="design", show_default=True, type=click.Path())
 @click.option("--seed", default=1, show_default=True, type=int)
 @click.option("--generations", default=60, show_default=True, type=click.IntRange(1, 10000))
@@ -459,40 +462,52 @@ def atlas(name, gait, out_dir, depth, y_min, y_max, max_points, branch_points, d
 @click.option("--no-study", is_flag=True, help="skip the stiffness study (Figs. 4.3-4.5)")
 @click.option("--compare-gaits", is_flag=True,
               help="also compare the pantograph's HP family with a matched nc_hopper")
+@click.option("--swing-study", is_flag=True,
+              help="also answer thesis 6.1.2: the least k_lin reaching the targets when the "
+                   "leg shortens during swing")
 @json_opt
-def design(leg, evaluate_file, out_dir, seed, generations, popsize, target_model, no_study,
-           compare_gaits, as_json):
+def design(leg, evaluate_file, units, out_dir, seed, generations, popsize, target_model,
+           no_study, compare_gaits, swing_study, as_json):
     """Design the pantograph leg by CMA-ES, or evaluate a parameter set."""
-    from .design.pantograph import slip_targets
+    from .design.pantograph import DEFAULT_UNITS, slip_targets
     from .design.report import evaluate_file as evaluate, stiffness_study, \
         write_design
     from .io import read_json
 
     if evaluate_file:
-        d = evaluate(read_json(evaluate_file))
+        d = evaluate(read_json(evaluate_file), units)
         fr, fd = d["frequencies_rad_s"], d["frequencies_dimensionless"]
-        text = "\n".join(f"{k:13s} {fr[k]:10.4g} rad/s  {fd[k]:8.4g} [{d['frequency_unit']}]"
-                         for k in fr) + f"\ndamping ratio (swing angle) " \
+        text = f"units: {d['unit_convention']}\n" + "\n".join(
+            f"{k:13s} {fr[k]:10.4g} rad/s  {fd[k]:8.4g} [{d['frequency_unit']}]"
+            for k in fr) + f"\ndamping ratio (swing angle) " \
             f"{d['damping_ratio_swing_alpha']:.4g}; decoupling {d['decoupling']:.2e}"
         emit(d, as_json, text)
         return
     from .design.optimize import design as run_design
 
+    units = units or DEFAULT_UNITS
     targets = slip_targets(target_model)
-    best = run_design(targets, seed, popsize, generations, progress=not as_json)
-    study = [] if no_study else stiffness_study(best, seed, generations)
-    data = write_design(best, study or [(1.0, best.key["k_lin"], best)], Path(out_dir))
+    best = run_design(targets, seed, popsize, generations, progress=not as_json, units=units)
+    study = [] if no_study else stiffness_study(best, seed, generations, popsize)
+    data = write_design(best, study, Path(out_dir))
     text = (Path(out_dir) / "design.md").read_text()
+    from .io import write_json
+
     if compare_gaits:
         from .design.transfer import compare_hopping
-        from .io import write_json
 
-        tr = compare_hopping(out=Path(out_dir) / "gait_transfer.png")
+        tr = compare_hopping(out=Path(out_dir) / "gait_transfer.png", units=units)
         write_json(Path(out_dir) / "gait_transfer.json", tr)
         data["gait_transfer"] = tr
         text += (f"\nHP of the pantograph vs a matched nc_hopper: largest thrust difference "
                  f"{tr.get('max_thrust_difference', float('nan')):.3g} l_0 over the common "
                  f"height range (gait_transfer.png)")
+    if swing_study:
+        from .design.swing import swing_length_study, write_swing_study
+
+        sw = swing_length_study(targets, seed, popsize, generations, units=units)
+        data["swing_study"] = write_swing_study(sw, Path(out_dir))
+        text += "\n" + data["swing_study"]["summary"]
     text += f"\nwrote {out_dir}/"
     emit(data, as_json, text)
 

@@ -20,13 +20,17 @@ Hessian K of its elastic energy, joint block j = (q1, q2), body block b = (x, y)
             M_st = M_bb - M_bj Phi - Phi^T M_bj^T + Phi^T M_jj Phi,  K_st = Phi^T K_jj Phi
 
 omega = sqrt(lambda) in rad/s. Modes are named by their task-space direction (leg angle
-versus leg length, d(alpha_leg, l) = J_task v), not by a fixed joint vector (MODELS.md). With
-proportional damping D = (b/k) K the modal damping ratio is zeta_i = (b/k) omega_i / 2.
-Dimensionless frequencies are omega / sqrt(g / l_0) (thesis Table 4.2's unit).
+versus leg length, d(alpha_leg, l) = J_task v), not by a fixed joint vector (MODELS.md). The
+modal damping ratio is zeta_i = v_i^T D v_i / (2 omega_i v_i^T M v_i) with D the Hessian of the
+model's Rayleigh function (= (b/k) omega_i / 2 for its proportional dampers).
 
-Units: k_lin is read as a torque stiffness in N m/rad and b_lin in N m s/rad (SI); the thesis's
-tables print N/m and kg/s and g = 1 (MODELS.md: inconsistent). `evaluate` reports both the SI
-values and the dimensionless ones with the unit named.
+Units (a `Reading` of Table 4.3's k and b; the model file's springs are torsional, N m/rad):
+
+    thesis  k_lin in N/m and b_lin in kg/s at the leg's length scale l_tot = l1 + l2 + l3:
+            k_rot = k_lin l_tot^2, b_rot = b_lin l_tot^2; frequencies in sqrt(g / l_tot),
+            g = 9.81 m/s^2. Table 4.3's set then gives Table 4.2 (swing angle 3.144 vs 3.16).
+    si      k_lin in N m/rad and b_lin in N m s/rad as the model's own; frequencies in
+            sqrt(g / l_0), g = 9.81 m/s^2 (Table 4.3's set gives swing angle 12.6).
 """
 from __future__ import annotations
 
@@ -54,22 +58,69 @@ PARAMETER_NAMES = ["m_trunk", "m_thigh", "m_shank", "m_foot", "l_thigh", "l_shan
 FREQ_KEYS = ("swing_alpha", "swing_l", "stance_alpha", "stance_l")
 
 
-def full_parameters(key: dict[str, float], check_bounds: bool = True) -> dict[str, float]:
+@dataclasses.dataclass(frozen=True)
+class Reading:
+    """A reading of the design's k_lin, b_lin: the model's torsional k = k_lin s^2 and
+    b = b_lin s^2 with s the length scale (1 when read as torsional already); frequencies in
+    units of sqrt(g / L), L the reading's length scale."""
+    name: str
+    length: str                 # "l_tot" or "l_0"
+    joint_scaled: bool          # k_lin, b_lin are linear (N/m, kg/s) at the length scale
+    stiffness_unit: str
+    damping_unit: str
+
+    def length_scale(self, par: dict) -> float:
+        if self.length == "l_tot":
+            return par["l_thigh"] + par["l_shank"] + par["l_foot"]
+        return par["l_0"]
+
+    def model_parameters(self, par: dict) -> dict:
+        """The parameters in the model file's units (k_lin in N m/rad, b_lin in N m s/rad)."""
+        s2 = self.length_scale(par) ** 2 if self.joint_scaled else 1.0
+        return dict(par, k_lin=par["k_lin"] * s2, b_lin=par["b_lin"] * s2)
+
+    def describe(self, g: float = None) -> str:
+        g = G_SI if g is None else g
+        joint = (f"k_rot = k_lin {self.length}^2, b_rot = b_lin {self.length}^2 on the joints"
+                 if self.joint_scaled else "k_lin, b_lin act on the joints as they are")
+        return (f"{self.name}: k_lin in {self.stiffness_unit}, b_lin in {self.damping_unit} "
+                f"({joint}); frequencies in sqrt(g / {self.length}), g = {g} m/s^2; "
+                f"masses kg, lengths m")
+
+
+READINGS = {"thesis": Reading("thesis", "l_tot", True, "N/m", "kg/s"),
+            "si": Reading("si", "l_0", False, "N m/rad", "N m s/rad")}
+DEFAULT_UNITS = "thesis"
+
+
+def reading(units: str | Reading) -> Reading:
+    if isinstance(units, Reading):
+        return units
+    if units not in READINGS:
+        raise ModelError(f"unknown units {units!r}: one of {', '.join(READINGS)}")
+    return READINGS[units]
+
+
+def full_parameters(key: dict[str, float], check_bounds: bool = True,
+                    bounds: dict | None = None) -> dict[str, float]:
     """The full pantograph parameter set from key parameters; raises ModelError with the reason
-    for a set that breaks a modal condition or a bound."""
+    for a set that breaks a modal condition or a bound (Table 4.1, updated by `bounds`; k2 must
+    lie within k_lin's bounds, thesis 4.4.1)."""
     missing = [k for k in KEYS if k not in key]
     if missing:
         raise ModelError(f"key parameters missing: {', '.join(missing)}")
+    box = {**BOUNDS, **(bounds or {})}
     if check_bounds:
-        for k, (lo, hi) in BOUNDS.items():
+        for k, (lo, hi) in box.items():
             if not lo * (1 - 1e-12) <= key[k] <= hi * (1 + 1e-12):
-                raise ModelError(f"{k} = {key[k]:.6g} outside [{lo}, {hi}] (thesis Table 4.1)")
+                where = "thesis Table 4.1" if box[k] == BOUNDS[k] else "the widened box"
+                raise ModelError(f"{k} = {key[k]:.6g} outside [{lo}, {hi}] ({where})")
     beta = key["beta"]
     if not 0 < beta < 2:
         raise ModelError(f"beta = {beta} must lie in (0, 2)")
     alpha = beta / (2 - beta)
     k_lin = key["k_lin"]
-    k_lo, k_hi = BOUNDS["k_lin"]
+    k_lo, k_hi = box["k_lin"]
     if not k_lo * (1 - 1e-12) <= alpha * k_lin <= k_hi * (1 + 1e-12):
         raise ModelError(f"k2 = alpha k_lin = {alpha * k_lin:.4g} outside [{k_lo}, {k_hi}]")
     l_tot = key["l_tot"]
@@ -129,6 +180,7 @@ class PantographAnalysis:
         args = [list(me.q), me.p, me.thrust]
         self._M = sp.lambdify(args, me.M, "numpy")
         self._K = sp.lambdify(args, sp.hessian(me.elastic, list(me.q)), "numpy")
+        self._D = sp.lambdify(args, sp.hessian(me.rayleigh, list(me.qd)), "numpy")
         leg = me.legs[0]
         task = sp.Matrix([leg.angle, leg.length])
         self._Jtask = sp.lambdify(args, task.jacobian(me.q), "numpy")
@@ -155,16 +207,30 @@ class PantographAnalysis:
         Ji = np.linalg.inv(J)
         return Ji.T @ M @ Ji
 
-    def frequencies(self, par: dict[str, float], g: float = G_SI) -> dict:
-        p = self.pvec(par, g)
-        q = self.rest_configuration(p)
-        M = np.asarray(self._M(q, p, [0.0]), float)
-        K = np.asarray(self._K(q, p, [0.0]), float)
-        Jt = np.asarray(self._Jtask(q, p, [0.0]), float)[:, 2:]
-        b, j = slice(0, 2), slice(2, 4)
+    def frequencies(self, par: dict[str, float], g: float = G_SI,
+                    units: str | Reading = DEFAULT_UNITS,
+                    swing_length: float | None = None) -> dict:
+        """Swing and stance eigenfrequencies of a design set read in `units`; the swing block
+        at the rest configuration of leg length `swing_length` (default l_0)."""
         import scipy.linalg as sl
 
-        lam_sw, V_sw = sl.eigh(K[j, j], M[j, j])
+        R = reading(units)
+        mp = R.model_parameters(par)
+        p = self.pvec(mp, g)
+        q = self.rest_configuration(p)
+        b, j = slice(0, 2), slice(2, 4)
+        M = np.asarray(self._M(q, p, [0.0]), float)
+        K = np.asarray(self._K(q, p, [0.0]), float)
+        D = np.asarray(self._D(q, p, [0.0]), float)
+        q_sw, p_sw = q, p
+        if swing_length is not None:
+            p_sw = self.pvec(dict(mp, l_0=swing_length), g)
+            q_sw = self.rest_configuration(p_sw)
+        M_sw = np.asarray(self._M(q_sw, p_sw, [0.0]), float)[j, j]
+        Jt_sw = np.asarray(self._Jtask(q_sw, p_sw, [0.0]), float)[:, 2:]
+        Jt = np.asarray(self._Jtask(q, p, [0.0]), float)[:, 2:]
+
+        lam_sw, V_sw = sl.eigh(K[j, j], M_sw)            # V^T M V = I
         Jr = np.asarray(self._Jtoe(q, p, [0.0]), float)
         Phi = np.linalg.solve(Jr[:, j], Jr[:, b])
         Mst = M[b, b] - M[b, j] @ Phi - Phi.T @ M[b, j].T + Phi.T @ M[j, j] @ Phi
@@ -172,23 +238,29 @@ class PantographAnalysis:
         lam_st, V_st = sl.eigh(Kst, Mst)
         l0 = par["l_0"]
 
-        def angle_first(lam, V, task):
+        def angle_first(task, V):
             # task-space direction of each mode: (d alpha_leg, d l / l_0)
             d = task @ V
             ang = np.abs(d[0]) / np.hypot(d[0], d[1] / l0)
-            ia = int(np.argmax(ang))
-            return np.sqrt(lam[ia]), np.sqrt(lam[1 - ia]), ang
+            return int(np.argmax(ang))
 
         # stance modes: hip displacement dq_b maps to task-space (alpha, l) by -Jt Phi
-        sw_a, sw_l, _ = angle_first(lam_sw, V_sw, Jt)
-        st_a, st_l, _ = angle_first(lam_st, V_st, -Jt @ Phi)
-        w = {"swing_alpha": sw_a, "swing_l": sw_l, "stance_alpha": st_a, "stance_l": st_l}
-        unit = np.sqrt(g / l0)
-        zeta = par["b_lin"] / par["k_lin"] * sw_a / 2
+        ia_sw = angle_first(Jt_sw, V_sw)
+        ia_st = angle_first(-Jt @ Phi, V_st)
+        w = {"swing_alpha": np.sqrt(lam_sw[ia_sw]), "swing_l": np.sqrt(lam_sw[1 - ia_sw]),
+             "stance_alpha": np.sqrt(lam_st[ia_st]), "stance_l": np.sqrt(lam_st[1 - ia_st])}
+        w = {k: float(v) for k, v in w.items()}
+        v = V_sw[:, ia_sw]
+        zeta = float(v @ D[j, j] @ v / (2 * w["swing_alpha"]))
+        L = R.length_scale(par)
+        unit = np.sqrt(g / L)
         return {"frequencies_rad_s": w,
-                "frequencies_dimensionless": {k: v / unit for k, v in w.items()},
-                "frequency_unit": f"sqrt(g / l_0) = {unit:.6g} rad/s (g = {g}, l_0 = {l0:.6g} m)",
-                "damping_ratio_swing_alpha": zeta}
+                "frequencies_dimensionless": {k: x / unit for k, x in w.items()},
+                "frequency_unit": f"sqrt(g / {R.length}) = {unit:.6g} rad/s (g = {g}, "
+                                  f"{R.length} = {L:.6g} m)",
+                "damping_ratio_swing_alpha": zeta, "units": R.name,
+                "joint_stiffness_N_m_per_rad": mp["k_lin"],
+                "joint_damping_N_m_s_per_rad": mp["b_lin"]}
 
     def decoupling(self, par: dict[str, float], g: float = G_SI, n: int = 7) -> float:
         """Largest normalised off-diagonal task-space inertia |M_al| / sqrt(M_aa M_ll) over leg
@@ -263,3 +335,24 @@ class DesignResult:
     history: list
     seed: int
     evaluations: int
+    units: str = DEFAULT_UNITS
+    swing_ratio: float = 1.0
+    g: float = G_SI
+
+
+# the thesis's acceptance (issue 19): swing leg angle within 1 %, stance frequencies within 3 %
+TOLERANCES = {"swing_alpha": 0.01, "stance_alpha": 0.03, "stance_l": 0.03}
+
+
+def target_errors(achieved: dict, targets: dict) -> dict[str, float]:
+    """Relative errors (achieved - target) / target of the frequencies and the damping ratio."""
+    a = achieved["frequencies_dimensionless"]
+    e = {k: (a[k] - targets[k]) / targets[k] for k in FREQ_KEYS}
+    e["damping_ratio"] = ((achieved["damping_ratio_swing_alpha"]
+                           - targets["damping_ratio_swing_alpha"])
+                          / targets["damping_ratio_swing_alpha"])
+    return e
+
+
+def reaches_targets(errors: dict[str, float]) -> bool:
+    return all(abs(errors[k]) <= tol for k, tol in TOLERANCES.items())

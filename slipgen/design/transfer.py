@@ -1,5 +1,11 @@
 """Do gaits transfer? The pantograph's hopping in place against an nc_hopper matched to it.
 
+The pantograph is Table 4.3's set (the model file's defaults) read in the chosen units (thesis:
+the joint springs k_lin l_tot^2, b_lin l_tot^2 and g = 9.81 m/s^2; si: the defaults as they
+are, with the printed g = 1). The match is physical, independent of the reading's frequency
+unit: the hopper's rest length is the pantograph's l_0, so its dimensionless frequencies are
+the pantograph's in rad/s over sqrt(g / l_0).
+
 The nc_hopper's eigenfrequencies (dimensionless, l_0 = g = m_tot = 1) are
     swing angle sqrt(k_a / m_f), swing length sqrt(k_l / m_f),
     stance angle sqrt(k_a / m_b), stance length sqrt(k_l / m_b),
@@ -19,12 +25,15 @@ import numpy as np
 from ..codegen import compile_model
 from ..continuation import continue_gait
 from ..model import load_model
-from .pantograph import analysis
+from .pantograph import DEFAULT_UNITS, G_SI, PARAMETER_NAMES, analysis, reading
 
 
-def matched_nc_hopper(pant_params: dict[str, float], g: float) -> dict[str, float]:
-    fr = analysis().frequencies(pant_params, g)
-    w = fr["frequencies_dimensionless"]
+def matched_nc_hopper(pant_params: dict[str, float], g: float,
+                      units: str = DEFAULT_UNITS) -> dict[str, float]:
+    """The nc_hopper parameters with the pantograph's frequencies at its own l_0 and g."""
+    fr = analysis().frequencies(pant_params, g, units)
+    unit = np.sqrt(g / pant_params["l_0"])
+    w = {k: v / unit for k, v in fr["frequencies_rad_s"].items()}
     zeta = fr["damping_ratio_swing_alpha"]
     m_f = 1.0 / (1.0 + (w["swing_alpha"] / w["stance_alpha"]) ** 2)
     m_b = 1.0 - m_f
@@ -36,22 +45,28 @@ def matched_nc_hopper(pant_params: dict[str, float], g: float) -> dict[str, floa
             "l_0": 1.0, "g": 1.0}
 
 
-def compare_hopping(y_max: float = 3.0, points: int = 40, out: Path | None = None) -> dict:
+def compare_hopping(y_max: float = 3.0, points: int = 40, out: Path | None = None,
+                    units: str = DEFAULT_UNITS) -> dict:
+    R = reading(units)
     pm = load_model("pantograph")
     cm_p = compile_model(pm)
     pd = pm.default_params()
-    g, l0 = pd["g"], pd["l_0"]
+    table = {k: pd[k] for k in PARAMETER_NAMES}
+    g = G_SI if R.joint_scaled else pd["g"]
+    l0 = pd["l_0"]
+    pant = {**R.model_parameters(table), "g": g}
     seed_y = pm.gaits["HP"]["seed"]["fix"]["y"]
     # the joint velocities in the shooting nodes dominate the arclength: larger steps
-    bp = continue_gait(cm_p, "HP", "y", seed_y, y_max * l0, max_points=points, ds=0.1,
-                       ds_max=5.0)[0]
-    nc_params = matched_nc_hopper({k: pd[k] for k in ("m_trunk", "m_thigh", "m_shank", "m_foot",
-                                                       "l_thigh", "l_shank", "l_foot", "k_lin",
-                                                       "b_lin", "beta", "alpha", "l_0")}, g)
+    bp = continue_gait(cm_p, "HP", "y", seed_y, y_max * l0, params=pant, max_points=points,
+                       ds=0.1, ds_max=5.0)[0]
+    nc_params = matched_nc_hopper(table, g, R)
     cm_n = compile_model(load_model("nc_hopper"))
     bn = continue_gait(cm_n, "HP", "y", seed_y / l0, y_max, params=nc_params,
                        max_points=points, ds=0.05, ds_max=0.2)[0]
-    res = {"pantograph": {"y": list(bp.values("y") / l0),
+    res = {"units": R.name, "unit_convention": R.describe(g),
+           "pantograph": {"params": {k: pant[k] for k in (*PARAMETER_NAMES, "g")},
+                          "params_units": "model file units: k_lin N m/rad, b_lin N m s/rad",
+                          "y": list(bp.values("y") / l0),
                           "l_thrust": list(bp.values("l_thrust") / l0),
                           "stop": bp.stop_reason},
            "matched_nc_hopper": {"params": nc_params, "y": list(bn.values("y")),
@@ -71,7 +86,7 @@ def compare_hopping(y_max: float = 3.0, points: int = 40, out: Path | None = Non
         import matplotlib.pyplot as plt
 
         fig, axes = plt.subplots(1, 2, figsize=(10, 3.8))
-        axes[0].plot(yp, lp, "o-", ms=3, label="pantograph (Table 4.3 set)")
+        axes[0].plot(yp, lp, "o-", ms=3, label=f"pantograph (Table 4.3 set, {R.name} units)")
         axes[0].plot(yn, ln, "s-", ms=3, label="nc_hopper matched to its frequencies")
         axes[0].set_xlabel("apex height y / l_0")
         axes[0].set_ylabel("l_thrust / l_0")
