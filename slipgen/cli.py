@@ -471,7 +471,7 @@ def design(leg, evaluate_file, units, out_dir, seed, generations, popsize, targe
     """Design the pantograph leg by CMA-ES, or evaluate a parameter set."""
     from .design.pantograph import DEFAULT_UNITS, slip_targets
     from .design.report import evaluate_file as evaluate, stiffness_study, \
-        write_design
+        thesis_comparison, write_design
     from .io import read_json
 
     if evaluate_file:
@@ -489,7 +489,8 @@ def design(leg, evaluate_file, units, out_dir, seed, generations, popsize, targe
     targets = slip_targets(target_model)
     best = run_design(targets, seed, popsize, generations, progress=not as_json, units=units)
     study = [] if no_study else stiffness_study(best, seed, generations, popsize)
-    data = write_design(best, study, Path(out_dir))
+    comparison = thesis_comparison(best, seed, popsize, generations)
+    data = write_design(best, study, Path(out_dir), comparison)
     text = (Path(out_dir) / "design.md").read_text()
     from .io import write_json
 

@@ -52,8 +52,10 @@ def _violation(key: dict) -> float:
 def design(targets: dict | None = None, seed: int = 1, popsize: int = 100,
            max_generations: int = 60, fixed: dict[str, float] | None = None,
            progress: bool = False, units: str = DEFAULT_UNITS, swing_ratio: float = 1.0,
-           bounds: dict | None = None) -> DesignResult:
-    """Run CMA-ES over the free key parameters in the box (Table 4.1 updated by `bounds`)."""
+           bounds: dict | None = None, x0: dict | None = None,
+           sigma0: float = 0.25) -> DesignResult:
+    """Run CMA-ES over the free key parameters in the box (Table 4.1 updated by `bounds`),
+    from the box's centre or from the key set `x0`, step sigma0 in box-normalised units."""
     import cma
 
     R = reading(units)
@@ -73,8 +75,10 @@ def design(targets: dict | None = None, seed: int = 1, popsize: int = 100,
         return {**fixed, **{k: float(min(max(l + ui * (h - l), l), h))
                             for k, ui, l, h in zip(free, u, lo, hi)}}
 
+    u0 = [0.5] * len(free) if x0 is None else \
+        [(x0[k] - l) / (h - l) for k, l, h in zip(free, lo, hi)]
     es = cma.CMAEvolutionStrategy(
-        [0.5] * len(free), 0.25,
+        u0, sigma0,
         {"bounds": [0.0, 1.0], "popsize": popsize, "seed": seed, "verbose": -9,
          "maxiter": max_generations, "tolfun": 1e-12})
     history = []

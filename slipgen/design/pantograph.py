@@ -136,6 +136,27 @@ def full_parameters(key: dict[str, float], check_bounds: bool = True,
             "l_0": key["epsilon"] * l_tot}
 
 
+def key_from_parameters(par: dict[str, float]) -> dict[str, float]:
+    """The key parameters of a full set (the inverse of full_parameters where it holds)."""
+    m_leg = par["m_thigh"] + par["m_shank"] + par["m_foot"]
+    m_tot = par["m_trunk"] + m_leg
+    l_tot = par["l_thigh"] + par["l_shank"] + par["l_foot"]
+    return {"m_tot": m_tot, "eta": m_leg / m_tot, "l_tot": l_tot,
+            "gamma": par["l_thigh"] / par["l_foot"], "epsilon": par["l_0"] / l_tot,
+            "beta": par["beta"], "k_lin": par["k_lin"], "b_over_k": par["b_lin"] / par["k_lin"]}
+
+
+def table_4_3() -> dict[str, float]:
+    """Table 4.3's printed set: the pantograph model file's defaults."""
+    d = load_model("pantograph").default_params()
+    return {k: float(d[k]) for k in PARAMETER_NAMES}
+
+
+# thesis Table 4.2's printed optimum, in its unit (read here as sqrt(g / l_tot))
+TABLE_4_2 = {"swing_alpha": 3.16, "swing_l": 8.77, "stance_alpha": 1.03, "stance_l": 3.37,
+             "damping_ratio": 0.1506}
+
+
 def segment_lengths(key: dict) -> tuple[float, float, float]:
     """(l2, l1, l3) from (4.16): l2 = l_tot / 2, l1 = gamma / (1 + gamma) l2, l3 = l2 - l1."""
     l2 = key["l_tot"] / 2

@@ -7,7 +7,8 @@ import numpy as np
 
 from ..io import write_json
 from .pantograph import BOUNDS, DEFAULT_UNITS, FREQ_KEYS, G_SI, PARAMETER_NAMES, READINGS, \
-    TOLERANCES, analysis, reaches_targets, reading, target_errors
+    TABLE_4_2, TOLERANCES, analysis, key_from_parameters, reaches_targets, reading, table_4_3, \
+    target_errors
 
 # Kilbourne and Hoffman 2013 (PLoS One 8(11):e78392), as quoted by the thesis (4.6): leg length
 # scales with body mass^0.4 and leg mass with body mass^1.0. The thesis gives no intercepts, so
@@ -36,6 +37,33 @@ def result_dict(r) -> dict:
             "frequencies_rad_s": ach["frequencies_rad_s"], "frequency_unit": ach["frequency_unit"],
             "cost": r.cost, "decoupling": r.decoupling, "modal_residuals": r.modal_residuals,
             "seed": r.seed, "evaluations": r.evaluations}
+
+
+def thesis_comparison(best, seed: int = 1, popsize: int = 100, generations: int = 60) -> dict:
+    """Beside Tables 4.2/4.3: Table 4.3's set evaluated in the design's reading, and the
+    optimum CMA-ES reaches started at Table 4.3's key set with a small step (0.02 of the box):
+    how far the printed set is from an optimum of this cost, parameter by parameter."""
+    from .optimize import design
+    from .pantograph import cost
+
+    printed = table_4_3()
+    key = key_from_parameters(printed)
+    ach = analysis().frequencies(printed, best.g, best.units)
+    c = cost(ach, best.targets)
+    near = design(best.targets, seed, popsize, generations, units=best.units, x0=key,
+                  sigma0=0.02)
+    return {"table_4_2": TABLE_4_2, "table_4_3_key": key,
+            "table_4_3_evaluated": {**ach["frequencies_dimensionless"],
+                                    "damping_ratio": ach["damping_ratio_swing_alpha"],
+                                    "cost": c, "relative_errors": target_errors(ach, best.targets),
+                                    "reaches_targets": reaches_targets(
+                                        target_errors(ach, best.targets))},
+            "refined_from_table_4_3": {"key_parameters": near.key, "cost": near.cost,
+                                       "relative_change": {k: near.key[k] / key[k] - 1
+                                                           for k in key},
+                                       "reaches_targets": reaches_targets(
+                                           target_errors(near.achieved, near.targets))},
+            "optimum_relative_to_table_4_3": {k: best.key[k] / key[k] - 1 for k in key}}
 
 
 STUDY_FACTORS = (0.5, 0.6, 0.7, 0.8, 0.9, 1.0, 1.1, 1.2)
@@ -69,8 +97,9 @@ def study_dict(rows) -> list[dict]:
             for row in rows]
 
 
-def write_design(best, study, out: Path) -> dict:
-    """design.json, design.md, stiffness_study.png (when `study` has rows), allometry.png."""
+def write_design(best, study, out: Path, comparison: dict | None = None) -> dict:
+    """design.json, design.md, stiffness_study.png (when `study` has rows), allometry.png;
+    with `comparison` (thesis_comparison) the columns of Tables 4.2/4.3 beside the design."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -81,6 +110,8 @@ def write_design(best, study, out: Path) -> dict:
     data = result_dict(best)
     data["stiffness_study"] = study_dict(study)
     data["allometry"] = ALLOMETRY
+    if comparison is not None:
+        data["thesis_comparison"] = comparison
     write_json(out / "design.json", data)
     lines = [f"Units: {data['unit_convention']}.", "",
              "| parameter | value | unit |", "|---|---|---|"]
@@ -104,6 +135,24 @@ def write_design(best, study, out: Path) -> dict:
                  f"within 3 %). Largest modal-condition residual "
                  f"{max(abs(v) for v in best.modal_residuals.values()):.1e}. Task-space "
                  f"decoupling |M_al|/sqrt(M_aa M_ll): {best.decoupling:.2e}.")
+    if comparison is not None:
+        t3, ref = comparison["table_4_3_evaluated"], comparison["refined_from_table_4_3"]
+        lines += ["", f"Beside the thesis ({R.name} units):", "",
+                  "| | target | Table 4.2 | Table 4.3's set, evaluated | this design |",
+                  "|---|---|---|---|---|"]
+        for k in (*FREQ_KEYS, "damping_ratio"):
+            lines.append(f"| {k} | {data['targets'][k]:.4g} | {TABLE_4_2[k]:.4g} | "
+                         f"{t3[k]:.4g} | {data['achieved'][k]:.4g} |")
+        lines.append(f"| cost (4.26) | 0 | | {t3['cost']:.3g} | {best.cost:.3g} |")
+        lines += ["", "| key parameter | Table 4.3 | this design | nearest optimum to Table 4.3 |",
+                  "|---|---|---|---|"]
+        for k, v in comparison["table_4_3_key"].items():
+            lines.append(f"| {k} | {v:.4g} | {best.key[k]:.4g} "
+                         f"({100 * comparison['optimum_relative_to_table_4_3'][k]:+.1f}%) | "
+                         f"{ref['key_parameters'][k]:.4g} "
+                         f"({100 * ref['relative_change'][k]:+.1f}%) |")
+        lines.append(f"\nThe nearest optimum (CMA-ES from Table 4.3's key set, step 0.02 of the "
+                     f"box) has cost {ref['cost']:.3g}.")
     if len(study) > 1:
         lines += ["", "Stiffness study (m_tot, l_tot and k_lin fixed, the rest re-optimised):", "",
                   "| k / k_opt | k_lin | in Table 4.1 | cost | reaches targets |",

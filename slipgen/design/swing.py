@@ -15,7 +15,8 @@ from pathlib import Path
 import numpy as np
 
 from ..io import write_json
-from .pantograph import BOUNDS, DEFAULT_UNITS, KEYS, reading, reaches_targets, target_errors
+from .pantograph import BOUNDS, DEFAULT_UNITS, KEYS, TOLERANCES, reading, reaches_targets, \
+    target_errors
 
 SWING_RATIOS = (1.0, 0.9, 0.8, 0.7, 0.6, 0.5)
 
@@ -54,9 +55,14 @@ def swing_length_study(targets: dict, seed: int = 1, popsize: int = 100, generat
                         b, best = m, r
                     else:
                         a = m
+        trials.sort(key=lambda t: t["k_lin"])
+        below = [t for t in trials if not t["reaches_targets"]]
         row = {"swing_ratio": sigma, "least_k_lin": b if ok_hi else None,
-               "resolution": (b - a) if ok_hi else None,
-               "trials": sorted(trials, key=lambda t: t["k_lin"])}
+               "resolution": (b - a) if ok_hi else None, "trials": trials,
+               # the targets missed just below the least stiffness
+               "limiting_targets": [k for k, tol in TOLERANCES.items()
+                                    if abs(below[-1]["relative_errors"][k]) > tol]
+               if below else []}
         if best is not None:
             at_bound = [k for k in KEYS if k != "k_lin" and
                         min(abs(best.key[k] - BOUNDS[k][0]), abs(best.key[k] - BOUNDS[k][1]))
