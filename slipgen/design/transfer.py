@@ -45,7 +45,7 @@ def matched_nc_hopper(pant_params: dict[str, float], g: float,
             "l_0": 1.0, "g": 1.0}
 
 
-def compare_hopping(y_max: float = 3.0, points: int = 40, out: Path | None = None,
+def compare_hopping(y_max: float = 3.0, points: int = 150, out: Path | None = None,
                     units: str = DEFAULT_UNITS) -> dict:
     R = reading(units)
     pm = load_model("pantograph")
