@@ -20,9 +20,11 @@ with l_tot = l1 + l2 + l3. Past the straight leg (l_des > l_tot) the rest length
 the excess and the knee bends the other way (thesis 4.2): q3_0 = -knee 2 acos(2 - l_des/l_tot).
 knee = +1 is the branch with q3 > 0 ((4.13)); -1 the other ((4.14)).
 
-Units: SI with the thesis's Table 4.3 values as defaults, read literally: k_lin in N m/rad,
-b_lin in N m s/rad and g = 1 m/s^2 as printed there (MODELS.md: the table's units are
-inconsistent; slipgen.design reports what this reading gives).
+Units: SI; the defaults are Table 4.3's values read literally (k_lin in N m/rad, b_lin in
+N m s/rad, g = 1 m/s^2 as printed; slipgen.design's `si` reading). Under the thesis's own
+reading (`slipgen design pantograph --units thesis`, which reproduces its Table 4.2) k_lin and
+b_lin are linear at the leg length l_tot, so the joint springs are k_lin l_tot^2 and
+b_lin l_tot^2 with g = 9.81: `--set k_lin=0.474054,b_lin=0.00695688,g=9.81`.
 """
 from sympy import Piecewise, acos, cos, sin
 

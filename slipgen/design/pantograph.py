@@ -283,6 +283,15 @@ class PantographAnalysis:
                 "joint_stiffness_N_m_per_rad": mp["k_lin"],
                 "joint_damping_N_m_s_per_rad": mp["b_lin"]}
 
+    def toe_mass(self, par: dict[str, float], g: float = G_SI) -> float:
+        """Effective vertical mass at the toe, ((J M^-1 J^T)^-1)_yy at rest: the mass a
+        touchdown impulse stops (the nc_hopper's m_f)."""
+        p = self.pvec(par, g)
+        q = self.rest_configuration(p)
+        M = np.asarray(self._M(q, p, [0.0]), float)
+        J = np.asarray(self._Jtoe(q, p, [0.0]), float)
+        return float(np.linalg.inv(J @ np.linalg.solve(M, J.T))[1, 1])
+
     def decoupling(self, par: dict[str, float], g: float = G_SI, n: int = 7) -> float:
         """Largest normalised off-diagonal task-space inertia |M_al| / sqrt(M_aa M_ll) over leg
         configurations around rest (0 for a perfectly decoupled leg)."""

@@ -63,14 +63,21 @@ def compare_hopping(y_max: float = 3.0, points: int = 150, out: Path | None = No
     cm_n = compile_model(load_model("nc_hopper"))
     bn = continue_gait(cm_n, "HP", "y", seed_y / l0, y_max, params=nc_params,
                        max_points=points, ds=0.05, ds_max=0.2)[0]
+    def max_multiplier(br):
+        return [max((abs(complex(*m)) for m, t in zip(o.multipliers, o.multiplier_labels)
+                     if not t), default=float("nan")) for o in br.points]
+
+    m_tot = sum(table[k] for k in ("m_trunk", "m_thigh", "m_shank", "m_foot"))
     res = {"units": R.name, "unit_convention": R.describe(g),
+           "toe_mass_ratio": analysis().toe_mass(table, g) / m_tot,
            "pantograph": {"params": {k: pant[k] for k in (*PARAMETER_NAMES, "g")},
                           "params_units": "model file units: k_lin N m/rad, b_lin N m s/rad",
                           "y": list(bp.values("y") / l0),
                           "l_thrust": list(bp.values("l_thrust") / l0),
-                          "stop": bp.stop_reason},
+                          "max_multiplier": max_multiplier(bp), "stop": bp.stop_reason},
            "matched_nc_hopper": {"params": nc_params, "y": list(bn.values("y")),
                                  "l_thrust": list(bn.values("l_thrust")),
+                                 "max_multiplier": max_multiplier(bn),
                                  "stop": bn.stop_reason}}
     yp, lp = np.array(res["pantograph"]["y"]), np.array(res["pantograph"]["l_thrust"])
     yn, ln = np.array(res["matched_nc_hopper"]["y"]), np.array(res["matched_nc_hopper"]["l_thrust"])
@@ -91,15 +98,14 @@ def compare_hopping(y_max: float = 3.0, points: int = 150, out: Path | None = No
         axes[0].set_xlabel("apex height y / l_0")
         axes[0].set_ylabel("l_thrust / l_0")
         axes[0].legend(fontsize=8)
-        for br, lab, scale in ((bp, "pantograph", l0), (bn, "nc_hopper", 1.0)):
-            mu = [max((abs(complex(*m)) for m, t in zip(o.multipliers, o.multiplier_labels)
-                       if not t), default=np.nan) for o in br.points]
-            axes[1].plot(br.values("y") / scale, mu, ".-", label=lab)
+        for key, lab in (("pantograph", "pantograph"), ("matched_nc_hopper", "nc_hopper")):
+            axes[1].plot(res[key]["y"], res[key]["max_multiplier"], ".-", label=lab)
         axes[1].axhline(1, color="k", lw=0.8)
         axes[1].set_xlabel("apex height y / l_0")
         axes[1].set_ylabel("max |non-trivial multiplier|")
         axes[1].legend(fontsize=8)
-        fig.suptitle("hopping in place: does the SLIP gait transfer to the pantograph leg?",
+        fig.suptitle("hopping in place: does the SLIP gait transfer to the pantograph leg? "
+                     f"(units: {R.name})",
                      fontsize=9)
         fig.tight_layout()
         fig.savefig(out, dpi=110)
