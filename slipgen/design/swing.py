@@ -12,8 +12,6 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import numpy as np
-
 from ..io import write_json
 from .pantograph import BOUNDS, DEFAULT_UNITS, KEYS, TOLERANCES, reading, reaches_targets, \
     target_errors
