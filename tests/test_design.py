@@ -110,6 +110,24 @@ def test_table_4_3_under_the_thesis_reading_gives_table_4_2():
         assert at_l0[k] / unit_l0 == pytest.approx(v, rel=5e-3)
 
 
+def test_stance_frequencies_by_the_null_space_of_the_foot_constraint():
+    """Independent route for stance: the pinned-foot motions are the null space N of the toe
+    Jacobian (4 x 2); eig(N^T K N, N^T M N) must give the stance pair of the Phi reduction."""
+    import scipy.linalg as sl
+
+    from slipgen.design.pantograph import reading
+
+    A = analysis()
+    p = A.pvec(reading("thesis").model_parameters(TABLE_4_3), 9.81)
+    q = A.rest_configuration(p)
+    M = np.asarray(A._M(q, p, [0.0]), float)
+    K = np.asarray(A._K(q, p, [0.0]), float)
+    N = sl.null_space(np.asarray(A._Jtoe(q, p, [0.0]), float))
+    w = np.sqrt(sl.eigh(N.T @ K @ N, N.T @ M @ N, eigvals_only=True))
+    got = A.frequencies(TABLE_4_3, 9.81, "thesis")["frequencies_rad_s"]
+    assert sorted(w) == pytest.approx(sorted([got["stance_alpha"], got["stance_l"]]), rel=1e-10)
+
+
 def test_table_4_3_under_si_gives_todays_values():
     r = analysis().frequencies(TABLE_4_3, 9.81, "si")
     want = {"swing_alpha": 12.63, "swing_l": 36.94, "stance_alpha": 4.142, "stance_l": 13.26}
