@@ -492,10 +492,9 @@ def design(leg, evaluate_file, units, out_dir, seed, generations, popsize, targe
     comparison = thesis_comparison(best, seed, popsize, generations)
     data = write_design(best, study, Path(out_dir), comparison)
     text = (Path(out_dir) / "design.md").read_text()
-    from .io import write_json
-
     if compare_gaits:
         from .design.transfer import compare_hopping
+        from .io import write_json
 
         tr = compare_hopping(out=Path(out_dir) / "gait_transfer.png", units=units)
         write_json(Path(out_dir) / "gait_transfer.json", tr)
