@@ -433,7 +433,10 @@ def atlas(name, gait, out_dir, depth, y_min, y_max, max_points, branch_points, d
 @cli.command()
 @click.argument("leg", type=click.Choice(["pantograph"]))
 @click.option("--evaluate", "evaluate_file", type=click.Path(),
-              help="evaluate this parameter set (JSON) instead of optimising")
+              help="evaluate this parameter set or design.json instead of optimising")
+@click.option("--units", type=click.Choice(["thesis", "si"]), default=None,
+              help="reading of k_lin, b_lin: thesis (N/m, kg/s at l_tot; frequencies in "
+                   "sqrt(g/l_tot)) or si (N m/rad; sqrt(g/l_0)) [default: the file's, else thesis]")
 @click.option("--out", "out_dir", default="design", show_default=True, type=click.Path())
 @click.option("--seed", default=DESIGN.seed, show_default=True, type=int)
 @click.option("--generations", default=DESIGN.generations, show_default=True,
@@ -445,24 +448,30 @@ def atlas(name, gait, out_dir, depth, y_min, y_max, max_points, branch_points, d
 @click.option("--no-study", is_flag=True, help="skip the stiffness study (Figs. 4.3-4.5)")
 @click.option("--compare-gaits", is_flag=True,
               help="also compare the pantograph's HP family with a matched nc_hopper")
+@click.option("--swing-study", is_flag=True,
+              help="also answer thesis 6.1.2: the least k_lin reaching the targets when the "
+                   "leg shortens during swing")
 @json_opt
-def design(leg, evaluate_file, out_dir, seed, generations, popsize, target_model, no_study,
-           compare_gaits, as_json):
+def design(leg, evaluate_file, units, out_dir, seed, generations, popsize, target_model,
+           no_study, compare_gaits, swing_study, as_json):
     """Design the pantograph leg by CMA-ES, or evaluate a parameter set."""
+    from .design.pantograph import DEFAULT_UNITS
     from .design.report import evaluate_file as evaluate
     from .io import read_json
 
     if evaluate_file:
-        d = evaluate(read_json(evaluate_file))
+        d = evaluate(read_json(evaluate_file), units)
         fr, fd = d["frequencies_rad_s"], d["frequencies_dimensionless"]
-        text = "\n".join(f"{k:13s} {fr[k]:10.4g} rad/s  {fd[k]:8.4g} [{d['frequency_unit']}]"
-                         for k in fr) + f"\ndamping ratio (swing angle) " \
+        text = f"units: {d['unit_convention']}\n" + "\n".join(
+            f"{k:13s} {fr[k]:10.4g} rad/s  {fd[k]:8.4g} [{d['frequency_unit']}]"
+            for k in fr) + f"\ndamping ratio (swing angle) " \
             f"{d['damping_ratio_swing_alpha']:.4g}; decoupling {d['decoupling']:.2e}"
         emit(d, as_json, text)
         return
     opts = jobs.options("design", {"seed": seed, "generations": generations, "popsize": popsize,
                                    "target_model": target_model, "study": not no_study,
-                                   "compare_gaits": compare_gaits})
+                                   "compare_gaits": compare_gaits, "swing_study": swing_study,
+                                   "units": units or DEFAULT_UNITS})
     data = jobs.design(Path(out_dir), opts, progress=not as_json)
     text = (Path(out_dir) / "design.md").read_text()
     if compare_gaits:
@@ -470,6 +479,8 @@ def design(leg, evaluate_file, out_dir, seed, generations, popsize, target_model
         text += (f"\nHP of the pantograph vs a matched nc_hopper: largest thrust difference "
                  f"{tr.get('max_thrust_difference', float('nan')):.3g} l_0 over the common "
                  f"height range (gait_transfer.png)")
+    if swing_study:
+        text += "\n" + data["swing_study"]["summary"]
     text += f"\nwrote {out_dir}/"
     emit(data, as_json, text)
 

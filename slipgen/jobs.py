@@ -56,6 +56,8 @@ class DesignDefaults:
     target_model: str = "nc_hopper"
     study: bool = True
     compare_gaits: bool = False
+    swing_study: bool = False
+    units: str = "thesis"        # reading of k_lin, b_lin (design.pantograph: thesis or si)
 
 
 SOLVE, CONTINUE, ATLAS, DESIGN = SolveDefaults(), ContinueDefaults(), AtlasDefaults(), \
@@ -130,22 +132,32 @@ def atlas(cm, gait: str | None, out_dir: Path, opts: AtlasDefaults = ATLAS,
 
 
 def design(out_dir: Path, opts: DesignDefaults = DESIGN, progress: bool = False) -> dict:
-    """CMA-ES design of the pantograph (and the stiffness study, the gait comparison), written
-    to out_dir; returns the design summary."""
+    """CMA-ES design of the pantograph under the chosen unit reading (and the stiffness study,
+    the comparison with Table 4.3, the gait comparison, the swing-length study), written to
+    out_dir; returns the design summary."""
     from .design.optimize import design as run_design
     from .design.pantograph import slip_targets
-    from .design.report import stiffness_study, write_design
+    from .design.report import stiffness_study, thesis_comparison, write_design
     from .io import write_json
 
     out_dir = Path(out_dir)
-    best = run_design(slip_targets(opts.target_model), opts.seed, opts.popsize,
-                      opts.generations, progress=progress)
-    study = stiffness_study(best, opts.seed, opts.generations) if opts.study else []
-    data = write_design(best, study or [(1.0, best.key["k_lin"], best)], out_dir)
+    targets = slip_targets(opts.target_model)
+    best = run_design(targets, opts.seed, opts.popsize, opts.generations, progress=progress,
+                      units=opts.units)
+    study = stiffness_study(best, opts.seed, opts.generations, opts.popsize) \
+        if opts.study else []
+    comparison = thesis_comparison(best, opts.seed, opts.popsize, opts.generations)
+    data = write_design(best, study, out_dir, comparison)
     if opts.compare_gaits:
         from .design.transfer import compare_hopping
 
-        tr = compare_hopping(out=out_dir / "gait_transfer.png")
+        tr = compare_hopping(out=out_dir / "gait_transfer.png", units=opts.units)
         write_json(out_dir / "gait_transfer.json", tr)
         data["gait_transfer"] = tr
+    if opts.swing_study:
+        from .design.swing import swing_length_study, write_swing_study
+
+        sw = swing_length_study(targets, opts.seed, opts.popsize, opts.generations,
+                                units=opts.units)
+        data["swing_study"] = write_swing_study(sw, out_dir)
     return data
