@@ -244,10 +244,12 @@ def simulate(name, apex, set_, control, gait, orbit_file, strides, tol, plot, an
 @click.option("--no-floquet", is_flag=True, help="skip the exact Floquet analysis")
 @click.option("--check/--no-check", default=True, show_default=True,
               help="re-simulate the orbit event-based and report the periodicity residual")
+@click.option("--energetics/--no-energetics", default=True, show_default=True,
+              help="the stride's energy ledger (control work, losses, cost of transport)")
 @json_opt
 @models_opt
-def solve(name, gait, fix, set_, seed_file, passive_file, out, no_floquet, check, as_json,
-          models_dir):
+def solve(name, gait, fix, set_, seed_file, passive_file, out, no_floquet, check, energetics,
+          as_json, models_dir):
     """Solve for a periodic orbit of a gait (multiple shooting, exact Newton)."""
     from .floquet import attach, floquet
     from .io import read_json, write_json
@@ -275,6 +277,10 @@ def solve(name, gait, fix, set_, seed_file, passive_file, out, no_floquet, check
         attach(orbit, floquet(solver, orbit, "exact"))
     if check:
         orbit.resimulation_residual = solver.resimulate(orbit)
+    if energetics:
+        from .energetics import orbit_energetics
+
+        orbit.energetics = orbit_energetics(cm, solver.pattern, orbit)
     if out:
         write_json(out, orbit.to_dict())
     d = orbit.to_dict()
@@ -288,6 +294,10 @@ def solve(name, gait, fix, set_, seed_file, passive_file, out, no_floquet, check
             f"\n  {'stable' if orbit.stable else 'unstable'}"
     if orbit.resimulation_residual is not None:
         text += f"\n  re-simulated periodicity residual {orbit.resimulation_residual:.2g}"
+    if orbit.energetics is not None:
+        from .energetics import format_energetics
+
+        text += "\n" + format_energetics(orbit.energetics)
     if out:
         text += f"\n  wrote {out}"
     emit(d, as_json, text)

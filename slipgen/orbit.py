@@ -58,6 +58,7 @@ class Orbit:
     stable: bool | None = None
     multiplier_labels: list[str] | None = None
     resimulation_residual: float | None = None
+    energetics: dict | None = None       # energetics.py: the stride's energy ledger
 
     def to_dict(self) -> dict:
         """The orbit file's fields (a shallow view: nested values are the orbit's own)."""

@@ -1,0 +1,215 @@
+"""Energetics of a stride: where the energy E = T + U_g + U_e(s) goes, per control and element.
+
+Over one full stride (a half-stride 'swap' pattern and its mirror image) of the event-based
+simulation,
+
+    E_end - E_start = sum_switches W_c + sum_resets R - sum_touchdowns L_td - sum_dampers D_i
+
+    W_c   = E(x, s+) - E(x, s-)       a thrust or liftoff switch of leg rest lengths at state x:
+                                      the work of the control in that rest length (thrust work)
+    L_td  = E(x-) - E(Delta(x-))      the kinetic energy lost in a touchdown impulse (3.11)
+    R     = E(Delta(x-)) - E(x-)      any other reset (a massless leg's held flight length)
+    D_i   = int b_i (ds_i/dt)^2 dt    damper i (Rayleigh D_i = b_i/2 ds_i^2, power 2 D_i)
+
+E and the damper powers come from the model's declarations (the compiled energy function; the
+power of each declared damper translated from its sympy expression); D_i is integrated by
+Gauss-Legendre quadrature on the phase flows (exact for the simulated trajectory to the
+integrator's tolerance). Derived figures: mean power = net control work / stride time,
+distance = forward displacement per stride, cost of transport = positive control work /
+(m_tot g distance) (null for a gait in place).
+"""
+from __future__ import annotations
+
+import functools
+import math
+
+import casadi as ca
+import numpy as np
+
+from .calls import NumericFunction
+from .codegen import CompiledModel
+from .flow import phase_after
+from .hybrid import HybridPattern
+from .simulate import Simulator, mirrored
+
+GAUSS_NODES = 6          # Gauss-Legendre nodes per panel
+PANEL = 0.1              # panel length, in units of the time scale sqrt(l_0 / g)
+
+
+@functools.lru_cache(maxsize=32)
+def _model_constants(model, p: tuple) -> tuple[float, float]:
+    """(m_tot, g) at the parameter values: the sum of the declared masses and the gravity."""
+    import sympy as sp
+
+    vals = {sp.Symbol(n, real=True): v for n, v in zip(model.param_names, p)}
+    mass = sum((pm.mass for pm in model.point_masses), sp.Integer(0)) + \
+        sum((b.mass for b in model.rigid_bodies), sp.Integer(0))
+    return float(sp.sympify(mass).subs(vals)), float(sp.sympify(model.gravity).subs(vals))
+
+
+def model_constants(model, p) -> tuple[float, float]:
+    return _model_constants(model, tuple(float(v) for v in p))
+
+
+_POWER: dict = {}
+
+
+def damper_powers(cm: CompiledModel) -> NumericFunction:
+    """P(x, p) -> the power b_i (ds_i/dt)^2 dissipated by each declared damper."""
+    key = (cm.key, cm.model.name)
+    if key not in _POWER:
+        import sympy as sp
+
+        from .codegen import to_casadi
+
+        m = cm.model
+        x = ca.SX.sym("x", m.nx)
+        p = ca.SX.sym("p", len(m.params))
+        table = {s: x[i] for i, s in enumerate(m.q + m.qd)}
+        table.update({sp.Symbol(n, real=True): p[i] for i, n in enumerate(m.param_names)})
+        cache: dict = {}
+        out = []
+        for d in m.dampers:
+            rate = sum(sp.diff(d.coordinate, q) * qd for q, qd in zip(m.q, m.qd))
+            out.append(to_casadi(d.coefficient * rate ** 2, table, cache))
+        P = ca.vertcat(*out) if out else ca.SX(0, 1)
+        _POWER[key] = NumericFunction(ca.Function("damper_power", [x, p], [P]))
+    return _POWER[key]
+
+
+def switch_controls(model) -> dict[str, list[str]]:
+    """Per leg, the controls in the rest values of the springs its thrust switch changes."""
+    out = {}
+    controls = set(model.control_names)
+    for leg in model.legs:
+        names = set()
+        for s in model.springs:
+            syms = {str(v) for v in s.rest.free_symbols}
+            if str(leg.thrust) in syms:
+                names |= syms & controls
+        out[leg.name] = sorted(names)
+    return out
+
+
+def _energy(cm, x, p, s) -> float:
+    return float(np.sum(cm.call("energy", x, p, s)))
+
+
+def _gauss(n: int):
+    t, w = np.polynomial.legendre.leggauss(n)
+    return (t + 1) / 2, w / 2
+
+
+def _damper_work(sim: Simulator, k: int, z0: np.ndarray, p, T: float, power, nx: int,
+                 ts: float) -> np.ndarray:
+    """int_0^T P_i(x(t)) dt on phase k's flow from z0, panel by panel."""
+    panels = max(1, math.ceil(T / (PANEL * ts)))
+    tn, wn = _gauss(GAUSS_NODES)
+    h = T / panels
+    total = None
+    z, t_now = np.array(z0, float), 0.0
+    for j in range(panels):
+        for tk, wk in zip(tn, wn):
+            t_node = (j + tk) * h
+            z, _ = sim.integrate(k, z, p, t_node - t_now)
+            t_now = t_node
+            val = wk * h * np.atleast_1d(power(z[:nx], p))
+            total = val if total is None else total + val
+    return total if total is not None else np.zeros(0)
+
+
+def stride_energetics(cm: CompiledModel, pattern: HybridPattern, x0, p,
+                      tol: float = 1e-12) -> dict:
+    """The ledger of one full stride from apex state x0 (event-based, tolerance tol)."""
+    m = cm.model
+    p = np.asarray(p, float)
+    legs = m.leg_names
+    controls = switch_controls(m)
+    sims = [Simulator(cm, pattern, tol)]
+    if pattern.symmetry == "swap":
+        sims.append(Simulator(cm, mirrored(pattern), tol))
+    power = damper_powers(cm)
+    ix = m.q.index(m.forward) if m.forward is not None else None
+    nx = m.nx
+    m_tot, g = model_constants(m, p)
+    L = p[m.param_names.index("l_0")] if "l_0" in m.param_names else 1.0
+    ts = math.sqrt(L / max(g, 1e-12))
+    x = np.asarray(x0, float)
+    E_start = _energy(cm, x, p, [0.0] * len(legs))
+    dampers = np.zeros(len(m.dampers))
+    control_work = {c: 0.0 for c in m.control_names}
+    switches, impacts, resets = [], [], []
+    W_pos = W_net = L_td = R_tot = 0.0
+    t_total = 0.0
+    for sim in sims:
+        st = sim.stride(x, p)
+        starts = [st.start] + [e.state_after for e in st.events[:-1]]
+        t_prev = 0.0
+        for k, (phase, ev, xs) in enumerate(zip(sim.pattern.phases, st.events, starts)):
+            T = ev.time - t_prev
+            t_prev = ev.time
+            dampers += _damper_work(sim, k, np.append(xs, 0.0), p, T, power, nx, ts)
+            _, s_now = phase.flags(legs)
+            _, s_next = phase_after(sim.pattern, k).flags(legs)
+            Eb = _energy(cm, ev.state, p, s_now)
+            Em = _energy(cm, ev.state_after, p, s_now)
+            Ea = _energy(cm, ev.state_after, p, s_next)
+            t_ev = t_total + ev.time
+            if phase.end.kind == "touchdown":
+                L_td += Eb - Em
+                impacts.append({"event": ev.name, "time": t_ev, "loss": Eb - Em})
+            elif abs(Em - Eb) > 0:
+                R_tot += Em - Eb
+                resets.append({"event": ev.name, "time": t_ev, "energy": Em - Eb})
+            W = Ea - Em
+            if any(a != b for a, b in zip(s_now, s_next)):
+                W_net += W
+                W_pos += max(W, 0.0)
+                switches.append({"event": ev.name, "time": t_ev, "work": W})
+                changed = [leg for leg, a, b in zip(legs, s_now, s_next) if a != b]
+                names = sorted({c for leg in changed for c in controls[leg]})
+                key = ",".join(names) if names else "thrust"
+                control_work[key] = control_work.get(key, 0.0) + W
+        t_total += st.period
+        x = st.end
+    E_end = _energy(cm, x, p, [0.0] * len(legs))
+    D = float(np.sum(dampers))
+    distance = float(x[ix] - np.asarray(x0, float)[ix]) if ix is not None else 0.0
+    in_place = abs(distance) <= 1e-9 * L
+    cot = None if in_place else W_pos / (m_tot * g * abs(distance))
+    residual = (E_end - E_start) - (W_net + R_tot - L_td - D)
+    return {
+        "stride_time": t_total,
+        "energy_start": E_start, "energy_end": E_end,
+        "control_work": control_work,
+        "positive_control_work": W_pos,
+        "net_control_work": W_net,
+        "switches": switches,
+        "touchdown_loss": L_td, "touchdowns": impacts,
+        "reset_energy": R_tot,
+        "damper_dissipation": {d.name: float(v) for d, v in zip(m.dampers, dampers)},
+        "dissipated": D,
+        "mean_power": W_net / t_total,
+        "distance": distance,
+        "speed": distance / t_total,
+        "m_tot": m_tot, "g": g,
+        "cost_of_transport": cot,
+        "balance_residual": residual,
+    }
+
+
+def orbit_energetics(cm: CompiledModel, pattern: HybridPattern, orbit, tol: float = 1e-12) -> dict:
+    """stride_energetics at an orbit's apex state and parameters."""
+    return stride_energetics(cm, pattern, orbit.apex_vector(cm.model),
+                             orbit.param_vector(cm.model), tol)
+
+
+def format_energetics(e: dict) -> str:
+    """Two lines for `solve`."""
+    cw = " ".join(f"{k} {v:.6g}" for k, v in e["control_work"].items()) or "none"
+    dd = " ".join(f"{k} {v:.6g}" for k, v in e["damper_dissipation"].items()) or "none"
+    cot = "- (in place)" if e["cost_of_transport"] is None else f"{e['cost_of_transport']:.6g}"
+    return (f"  energetics per stride: control work {cw}; touchdown loss "
+            f"{e['touchdown_loss']:.6g}; dampers {dd}\n"
+            f"  mean power {e['mean_power']:.6g}, distance {e['distance']:.6g}, cost of "
+            f"transport {cot}; ledger residual {e['balance_residual']:.2g}")
