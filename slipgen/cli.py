@@ -457,6 +457,131 @@ def atlas(name, gait, out_dir, depth, y_min, y_max, max_points, branch_points, d
 
 
 @cli.command()
+@click.argument("name")
+@click.option("--gait", required=True)
+@click.option("--minimize", "minimize", default=None, metavar="QUANTITY",
+              help="quantity to minimise (e.g. cost_of_transport)")
+@click.option("--maximize", "maximize", default=None, metavar="QUANTITY",
+              help="quantity to maximise (e.g. dx)")
+@click.option("--free", multiple=True, help="design parameters, e.g. k_l,b_l (controls are "
+              "always free)")
+@click.option("--fix", multiple=True, help="as solve's --fix (a section state, control, free "
+              "parameter or energy); a list of values, a;b;c, gives one orbit each")
+@click.option("--bound", multiple=True, help="bounds of free names, e.g. k_l=5:20 (default: "
+              "the declared bounds)")
+@click.option("--constraint", multiple=True, help="e.g. l_thrust<=0.5 or "
+              "peak_contact_force<=3")
+@click.option("--set", "set_", multiple=True, help="fixed parameters, e.g. b_l=0.5")
+@click.option("--seed", "seed_file", type=click.Path(), help="start near this orbit file")
+@click.option("--hessian", type=click.Choice(["limited-memory", "exact"]),
+              default="limited-memory", show_default=True)
+@click.option("--max-iter", default=500, show_default=True, type=click.IntRange(1, 100000))
+@click.option("--out", type=click.Path(), help="orbit file of the optimum (with multipliers)")
+@json_opt
+@models_opt
+def optimize(name, gait, minimize, maximize, free, fix, bound, constraint, set_, seed_file,
+             hessian, max_iter, out, as_json, models_dir):
+    """Optimal gait or design: IPOPT on the shooting system with physical constraints."""
+    from .io import read_json, write_json
+    from .optimize import optimize_gait, parse_bounds, parse_constraint
+    from .orbit import Orbit
+
+    if (minimize is None) == (maximize is None):
+        raise ModelError("give exactly one of --minimize QUANTITY or --maximize QUANTITY")
+    if out:
+        _check_writable(out)
+    m = _load(name, models_dir)
+    objective, sense = (minimize, "minimize") if minimize else (maximize, "maximize")
+    free_names = [f.strip() for chunk in free for f in chunk.split(",") if f.strip()]
+    fix_sets = _fix_sets(fix)
+    bounds = parse_bounds(bound)
+    constraints = [parse_constraint(c) for c in constraint]
+    params = parse_pairs(set_, "--set")
+    seed = Orbit.from_dict(read_json(seed_file)) if seed_file else None
+    if seed is not None and seed.model != m.name:
+        raise ModelError(f"seed orbit is of model {seed.model}, not {m.name}")
+    cm = _compiled(m)
+    results = optimize_gait(cm, gait, objective, sense, free_names, fix_sets, bounds,
+                            constraints, params, seed, hessian, max_iter)
+    data = results[0] if len(results) == 1 else {"schema": "slipgen.optimum/1",
+                                                 "orbits": results}
+    if out:
+        write_json(out, data)
+    opt = results[0]["optimization"]
+    lines = [f"{m.name} {gait}: {sense} {objective} = {opt['program_value']:.10g} "
+             f"({opt['status']}, {opt['iterations']} IPOPT iterations, "
+             f"{opt['time_s'] * 1e3:.0f} ms, {opt['stride_evaluations']} stride evaluations, "
+             f"{opt['hessian']} Hessian)",
+             f"  KKT residual {opt['kkt_residual']:.2g} (stationarity "
+             f"{opt['stationarity']:.2g}, infeasibility {opt['primal_infeasibility']:.2g}, "
+             f"complementarity {opt['complementarity']:.2g})"]
+    if opt["free"]:
+        lines.append("  free: " + " ".join(f"{k}={v:.10g}" for k, v in opt["free"].items()))
+    for r in results:
+        o = r["optimization"]
+        lines.append(f"  orbit " + " ".join(f"{k}={v:.6g}" for k, v in o["fixes"].items()) +
+                     f": {objective} {o['value']:.10g}; controls " +
+                     " ".join(f"{k}={v:.8g}" for k, v in r["controls"].items()) +
+                     f"; apex y={r['apex'].get('y', float('nan')):.6g}"
+                     f" dx={r['apex'].get('dx', float('nan')):.6g}")
+        for b, info in o["bounds"].items():
+            if info["active"]:
+                lines.append(f"    bound on {b} active at {info['value']:.6g} (multiplier "
+                             f"{info['multiplier']:.3g})")
+        for c in o["multipliers"]["user"]:
+            if c["active"]:
+                lines.append(f"    constraint {c['constraint']} active (multiplier "
+                             f"{c['multiplier']:.3g})")
+        act = o["multipliers"]["path_active"]
+        if act:
+            lines.append(f"    {len(act)} physical conditions active, e.g. "
+                         f"{act[0]['condition']} (multiplier {act[0]['multiplier']:.3g})")
+        if r.get("multipliers") is not None:
+            lines.append("    multipliers: " + _fmt_mus(r["multipliers"],
+                                                       r["multiplier_labels"]) +
+                         f" ({'stable' if r['stable'] else 'unstable'})")
+        if r.get("energetics"):
+            from .energetics import format_energetics
+
+            lines.append(format_energetics(r["energetics"]).replace("\n", "\n  "))
+    if out:
+        lines.append(f"  wrote {out}")
+    emit(data, as_json, "\n".join(lines))
+
+
+def _fix_sets(fix: tuple[str, ...]) -> list[dict[str, float]]:
+    """--fix y=1.5 --fix dx=1;2;3 -> one fix set per listed value (one list at most)."""
+    base: dict[str, float] = {}
+    listed = None
+    for chunk in fix:
+        for item in chunk.split(","):
+            if ";" in item:
+                if listed is not None:
+                    raise ModelError("--fix: only one quantity may take a list of values")
+                k, _, vals = item.partition("=")
+                listed = (k.strip(), [parse_pairs((f"{k}={v}",), "--fix")[k.strip()]
+                                      for v in vals.split(";") if v.strip()])
+            elif item.strip():
+                base.update(parse_pairs((item,), "--fix"))
+    if listed is None:
+        return [base]
+    k, vals = listed
+    return [{**base, k: v} for v in vals]
+
+
+def _check_writable(path: str) -> None:
+    """Refuse an output path that cannot be written before any work is done."""
+    import os
+
+    parent = Path(path).resolve().parent
+    probe = parent
+    while not probe.exists():
+        probe = probe.parent
+    if not probe.is_dir() or not os.access(probe, os.W_OK):
+        raise ModelError(f"cannot write {path}: {probe} is not a writable directory")
+
+
+@cli.command()
 @click.argument("leg", type=click.Choice(["pantograph"]))
 @click.option("--evaluate", "evaluate_file", type=click.Path(),
               help="evaluate this parameter set (JSON) instead of optimising")

@@ -190,8 +190,9 @@ class ShootingProblem:
                                tuple(self.free_idx))
         return [(steps[mode].mapaccum(N), N) for mode, N in zip(modes, self.disc.steps)]
 
-    def _path_margins(self, phase, X, p, last_segment):
-        """Physical margins along the RK states X (nx x N) of one segment; < 0 is a violation.
+    def path_conditions(self, phase, X, p, last_segment):
+        """Physical margins at the RK states X (nx x N) of one segment, one row vector per
+        condition (name, values); < 0 is a violation.
 
         stance legs: length > 1% of the rest length (a fully compressed spring; polar
         coordinates are singular at l = 0), vertical contact force >= 0 (liftoff end excluded);
@@ -204,17 +205,21 @@ class ShootingProblem:
         inner = X[:, :-1] if last_segment and X.shape[1] > 1 else X
         for i, leg in enumerate(self.legs):
             if leg in phase.contact:
-                out.append(("leg length " + leg, ca.mmin(legs[NF * i + 4, :]) /
+                out.append(("leg length " + leg, legs[NF * i + 4, :] /
                             self.scales["length"] - FULLY_COMPRESSED))
                 if inner.shape[1]:
                     lam = self.cm.mode("contact_force", c).map(inner.shape[1])(inner, p, s)
                     out.append(("contact force " + leg,
-                                ca.mmin(lam[2 * i + 1, :]) / self.scales["force"]))
+                                lam[2 * i + 1, :] / self.scales["force"]))
             elif len(self.legs) == 1 and inner.shape[1]:
                 lg = self.cm.functions["legs"].map(inner.shape[1])(inner, p)
-                out.append(("foot height " + leg, ca.mmin(lg[NF * i + 1, :]) /
+                out.append(("foot height " + leg, lg[NF * i + 1, :] /
                             self.scales["length"]))
         return out
+
+    def _path_margins(self, phase, X, p, last_segment):
+        """The smallest margin of each path condition over one segment."""
+        return [(n, ca.mmin(v)) for n, v in self.path_conditions(phase, X, p, last_segment)]
 
     @cached_property
     def _events(self) -> Simulator:
@@ -235,6 +240,7 @@ class ShootingProblem:
         x = self.start_state(z, p)
         x0 = x
         cont, guards, ends, margins = [], [], [], []
+        segments, afters = [], []
         seg = 0
         for k, phase in enumerate(self.pattern.phases):
             F, N = self._segment_funcs[k]
@@ -242,6 +248,7 @@ class ShootingProblem:
             u = ca.vertcat(T[k] / (mk * N), w[self.i_u])        # (h, free parameters)
             for j in range(mk):
                 Xs = F(x, ca.repmat(u, 1, N), ca.repmat(r, 1, N))
+                segments.append((k, j, x, Xs))
                 xe = Xs[:, -1]
                 last_in_phase = j == mk - 1
                 for name, val in self._path_margins(phase, Xs, p, last_in_phase):
@@ -252,6 +259,7 @@ class ShootingProblem:
                     ends.append(xe)
                     after = sim._phase_after(k)
                     xe = sim.reset_expr(phase.end, after, xe, p)
+                    afters.append(xe)
                 seg += 1
                 if seg < self.S:
                     nxt = nodes[:, seg - 1]
@@ -267,7 +275,20 @@ class ShootingProblem:
         energy = ca.sum1(self.cm.functions["energy"](x0, p, [0.0] * len(self.legs)))  # raw units
         return dict(w=w, pf=pf, p=p, x0=x0, internal=internal, periodic=periodic,
                     guards=ca.vertcat(*guards), section_end=section_end, energy=energy,
-                    ends=ends, margins=margins)
+                    ends=ends, margins=margins, segments=segments, afters=afters,
+                    x_final=x_final)
+
+    def expressions(self) -> dict:
+        """The system's CasADi expressions of the unknowns w and fixed parameters pf, for
+        building on it (optimisation): p (full parameters), x0 (apex state), internal,
+        periodic and guard rows, ends / afters (states before / after each phase's reset),
+        segments ((phase, segment, start state, RK states nx x N) per shooting segment),
+        x_final (state at the end of the pattern) and margins (name, smallest margin)."""
+        return self._graph
+
+    def residual_expr(self, fixes: list[str]):
+        """(v, R): the shooting residual with one row per fix, v the fix values."""
+        return self._residual(fixes)
 
     def fix_expr(self, name: str):
         """The quantity a --fix NAME=V pins, as an expression of the unknowns."""

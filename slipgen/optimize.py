@@ -1,0 +1,599 @@
+"""Optimal gaits and designs: a nonlinear program over the shooting system, solved by IPOPT.
+
+    min_{w, theta}  s f(w, theta)                      s = +1 (minimise) or -1 (maximise)
+    subject to      R(w, theta) = 0                    the shooting residual (shooting.py)
+                    q_k(w) - v_k = 0                   the fixes (--fix)
+                    c(w, theta) >= 0                   physical conditions at every RK node:
+                                                       contact force >= 0 in stance, stance leg
+                                                       longer than the fully compressed margin,
+                                                       feet above ground in flight (one leg)
+                    h_j(w, theta) <= V_j               the user's constraints (--constraint)
+                    T_k >= T_min,  lo <= theta <= hi   durations, bounds of the free names
+
+theta are the free parameters and the controls (the controls are always unknowns of a gait).
+The quantities f, q, h are CasADi expressions of the unknowns: section states, controls and
+parameters, the period, the apex energy, the energetics of the stride (energetics.py: control
+work from the rest-length switches at the event states, touchdown losses from the impulse map,
+damper dissipation from the ledger, cost of transport) and the peak vertical contact force over
+the RK nodes (an epigraph variable tau >= lambda_y at every stance node when minimised).
+Derivatives are exact: the compiled steps carry their variational Jacobians. IPOPT (CasADi's
+nlpsol) solves it with a limited-memory Hessian (the compiled steps have no second derivatives;
+--hessian exact uses uncompiled SX steps, differentiated twice by CasADi).
+The optimum is then re-solved by Newton as an ordinary orbit (its free names fixed), so the
+result is an orbit file like solve's, with the multipliers and the KKT residual beside it.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+import re
+import time
+
+import casadi as ca
+import numpy as np
+
+from .codegen import CompiledModel
+from .errors import ModelError, SolveError
+from .orbit import Orbit, orbit_solver, solve_gait
+from .shooting import Discretisation, ShootingProblem
+
+ENERGETIC = ("cost_of_transport", "positive_control_work", "net_control_work",
+             "touchdown_loss", "dissipated", "mean_power", "distance", "speed", "stride_time")
+OTHER = ("period", "energy", "peak_contact_force")
+T_MIN = 1e-3              # shortest phase, in units of the time scale
+
+
+@dataclasses.dataclass
+class Constraint:
+    quantity: str
+    op: str        # "<=" or ">="
+    value: float
+
+    @property
+    def text(self) -> str:
+        return f"{self.quantity}{self.op}{self.value:g}"
+
+
+def parse_constraint(text: str) -> Constraint:
+    m = re.match(r"^\s*([A-Za-z_][A-Za-z0-9_]*)\s*(<=|>=)\s*([^\s]+)\s*$", text)
+    if not m:
+        raise ModelError(f"--constraint {text!r}: expected QUANTITY<=V or QUANTITY>=V")
+    try:
+        v = float(m.group(3))
+    except ValueError:
+        raise ModelError(f"--constraint {text!r}: {m.group(3)!r} is not a number") from None
+    if not math.isfinite(v):
+        raise ModelError(f"--constraint {text!r}: the bound must be finite")
+    return Constraint(m.group(1), m.group(2), v)
+
+
+def parse_bounds(items: tuple[str, ...]) -> dict[str, tuple[float, float]]:
+    """'k_l=5:20' (repeatable, comma-separated) -> {'k_l': (5, 20)}; an empty side is open."""
+    out = {}
+    for chunk in items:
+        for item in chunk.split(","):
+            item = item.strip()
+            if not item:
+                continue
+            m = re.match(r"^([A-Za-z_][A-Za-z0-9_]*)=([^:]*):([^:]*)$", item)
+            if not m:
+                raise ModelError(f"--bound: expected NAME=LO:HI, got {item!r}")
+            try:
+                lo = float(m.group(2)) if m.group(2).strip() else -np.inf
+                hi = float(m.group(3)) if m.group(3).strip() else np.inf
+            except ValueError:
+                raise ModelError(f"--bound {item!r}: not a number") from None
+            if math.isnan(lo) or math.isnan(hi):
+                raise ModelError(f"--bound {item!r}: not a number")
+            if lo > hi:
+                raise ModelError(f"--bound {item!r}: infeasible (lower {lo:g} > upper {hi:g})")
+            out[m.group(1)] = (lo, hi)
+    return out
+
+
+# -- quantities as expressions of the unknowns ------------------------------------------------
+
+def _mass_and_gravity(cm: CompiledModel, p):
+    """(m_tot, g) as expressions of the parameter vector p (from the model's declarations)."""
+    import sympy as sp
+
+    from .codegen import to_casadi
+
+    m = cm.model
+    table = {sp.Symbol(n, real=True): p[i] for i, n in enumerate(m.param_names)}
+    mass = sum((pm.mass for pm in m.point_masses), sp.Integer(0)) + \
+        sum((b.mass for b in m.rigid_bodies), sp.Integer(0))
+    cache: dict = {}
+    return to_casadi(mass, table, cache), to_casadi(m.gravity, table, cache)
+
+
+def stride_expressions(prob: ShootingProblem) -> dict:
+    """The energetics of one full stride (energetics.py) as expressions of (w, pf)."""
+    from .flow import phase_after
+
+    G = prob.expressions()
+    cm, m = prob.cm, prob.model
+    p, legs = G["p"], prob.legs
+    f = 2.0 if prob.pattern.symmetry == "swap" else 1.0   # a half stride and its mirror
+    E = lambda x, s: ca.sum1(cm.functions["energy"](x, p, s))   # noqa: E731
+    W_pos = W_net = L = R = 0
+    for k, phase in enumerate(prob.pattern.phases):
+        _, s_now = phase.flags(legs)
+        _, s_next = phase_after(prob.pattern, k).flags(legs)
+        xe, xr = G["ends"][k], G["afters"][k]
+        jump = E(xr, s_now) - E(xe, s_now)
+        if phase.end.kind == "touchdown":
+            L = L - jump
+        else:
+            R = R + jump
+        if s_now != s_next:
+            W = E(xr, s_next) - E(xr, s_now)
+            W_net = W_net + W
+            W_pos = W_pos + ca.fmax(W, 0)
+    zero = [0.0] * len(legs)
+    dE = E(G["x_final"], zero) - E(G["x0"], zero)
+    T = ca.sum1(G["w"][prob.i_T]) * f
+    ix = m.q.index(m.forward)
+    dist = (G["x_final"][ix] - G["x0"][ix]) * f
+    m_tot, g = _mass_and_gravity(cm, p)
+    W_pos, W_net, L, R = W_pos * f, W_net * f, L * f, R * f
+    return {"positive_control_work": W_pos, "net_control_work": W_net, "touchdown_loss": L,
+            "dissipated": W_net + R - L - dE * f, "mean_power": W_net / T, "distance": dist,
+            "speed": dist / T, "stride_time": T,
+            "cost_of_transport": W_pos / (m_tot * g * dist)}
+
+
+def contact_forces(prob: ShootingProblem) -> list:
+    """Vertical contact forces at every stance RK node (liftoff ends excluded), raw units."""
+    G = prob.expressions()
+    out = []
+    for k, j, _, Xs in G["segments"]:
+        phase = prob.pattern.phases[k]
+        last = j == prob.disc.segments[k] - 1
+        for name, v in prob.path_conditions(phase, Xs, G["p"], last):
+            if name.startswith("contact force"):
+                out.append(v.T * prob.scales["force"])
+    return out
+
+
+def path_conditions(prob: ShootingProblem) -> tuple[list[str], ca.MX]:
+    """All physical margins at every RK node (>= 0), with a name per row."""
+    G = prob.expressions()
+    names, vals = [], []
+    for k, j, _, Xs in G["segments"]:
+        phase = prob.pattern.phases[k]
+        last = j == prob.disc.segments[k] - 1
+        for name, v in prob.path_conditions(phase, Xs, G["p"], last):
+            n = v.numel()
+            names += [f"{name} in phase {k + 1}, segment {j + 1}, node {i + 1}" for i in range(n)]
+            vals.append(v.T)
+    return names, (ca.vertcat(*vals) if vals else ca.MX(0, 1))
+
+
+def quantity_expr(prob: ShootingProblem, name: str, energetics: dict | None = None):
+    """A scalar quantity by name as an expression of (w, pf)."""
+    G = prob.expressions()
+    m = prob.model
+    if name in ENERGETIC:
+        return (energetics or stride_expressions(prob))[name]
+    if name == "period":
+        return ca.sum1(G["w"][prob.i_T])
+    if name == "energy":
+        return G["energy"]
+    if name in prob.z_names:
+        return G["w"][prob.i_z][prob.z_names.index(name)]
+    if name in prob.free:
+        return G["w"][prob.i_u][prob.free.index(name)]
+    if name in m.param_names:
+        raise ModelError(f"{name} is a fixed parameter here: free it with --free {name}")
+    if name in m.state_names:
+        raise ModelError(f"state {name} is not free on the apex section "
+                         f"(section: {', '.join(prob.z_names)})")
+    raise ModelError(f"unknown quantity {name!r}; use a section state "
+                     f"({', '.join(prob.z_names)}), a control or free parameter, "
+                     f"{', '.join(OTHER)} or {', '.join(ENERGETIC)}")
+
+
+def check_quantity(model, name: str, free: list[str]) -> None:
+    """Refuse an unknown quantity before any work."""
+    if name in ENERGETIC or name in OTHER or name in model.control_names or name in free:
+        return
+    if name in model.state_names:
+        return                      # checked against the section once the problem exists
+    if name in model.param_names:
+        raise ModelError(f"{name} is a fixed parameter here: free it with --free {name}")
+    raise ModelError(f"unknown quantity {name!r}; use a section state, a control or free "
+                     f"parameter, {', '.join(OTHER)} or {', '.join(ENERGETIC)}")
+
+
+# -- the program ------------------------------------------------------------------------------
+
+@dataclasses.dataclass
+class Block:
+    """One orbit of the program: its shooting problem, fixes and place in the unknowns."""
+
+    prob: ShootingProblem
+    fixes: dict[str, float]
+    w0: np.ndarray
+    pf: np.ndarray
+    offset: int = 0
+
+
+class GaitNLP:
+    """The program of one or several orbits of a gait sharing the free names (a design)."""
+
+    def __init__(self, cm: CompiledModel, gait: str, objective: str, sense: str,
+                 free: list[str], fixes: list[dict[str, float]], bounds: dict,
+                 constraints: list[Constraint], params: dict[str, float] | None = None,
+                 seed: Orbit | None = None, hessian: str = "limited-memory",
+                 max_iter: int = 500, tol: float = 1e-10):
+        m = self.model = cm.model
+        self.cm, self.gait = cm, gait
+        if sense not in ("minimize", "maximize"):
+            raise ModelError(f"sense must be minimize or maximize, not {sense!r}")
+        if hessian not in ("limited-memory", "exact"):
+            raise ModelError(f"--hessian must be limited-memory or exact, not {hessian!r}")
+        self.objective, self.sense, self.hessian = objective, sense, hessian
+        self.max_iter, self.tol = max_iter, tol
+        if gait not in m.gaits:
+            raise ModelError(f"unknown gait {gait!r} for model {m.name}; known: "
+                             f"{', '.join(m.gaits) or 'none'}")
+        for name in free:
+            if name in m.state_names:
+                raise ModelError(f"--free {name}: a state is not a design variable (free "
+                                 f"names are parameters and controls)")
+            if name not in m.param_names:
+                raise ModelError(f"--free {name}: unknown parameter; parameters of {m.name}: "
+                                 f"{', '.join(m.param_names)}")
+        self.free_params = tuple(n for n in free if n not in m.control_names)
+        self.free = list(m.control_names) + list(self.free_params)
+        self.params = dict(params or {})
+        for k in self.params:
+            m.param(k)
+            if k in self.free_params:
+                raise ModelError(f"{k} is free: give a start with --bound, not --set")
+        self.bounds = self._bounds(bounds)
+        for name in [objective] + [c.quantity for c in constraints]:
+            check_quantity(m, name, self.free)
+        if objective == "peak_contact_force" and sense == "maximize":
+            raise ModelError("maximising the peak contact force is not a smooth program; "
+                             "minimise it or bound it with --constraint")
+        for c in constraints:
+            if c.quantity == "peak_contact_force" and c.op == ">=":
+                raise ModelError("peak_contact_force>=V is not a smooth constraint; use <=")
+        self.constraints = constraints
+        for fx in fixes:
+            for k, v in fx.items():
+                if not math.isfinite(v):
+                    raise ModelError(f"--fix {k}={v}: not a finite number")
+                if k in self.bounds:
+                    lo, hi = self.bounds[k]
+                    if not lo <= v <= hi:
+                        raise ModelError(f"--fix {k}={v:g} is outside its bound [{lo:g}, {hi:g}]"
+                                         ": infeasible")
+        self.blocks = [self._block(fx, seed) for fx in fixes]
+        self.stats: dict = {}
+
+    def _bounds(self, given: dict) -> dict[str, tuple[float, float]]:
+        m = self.model
+        out = {}
+        for name, (lo, hi) in given.items():
+            if name not in self.free:
+                raise ModelError(f"--bound {name}: not a free name (free: "
+                                 f"{', '.join(self.free)})")
+            par = m.param(name)
+            if par.lower is not None and hi < par.lower or par.upper is not None and \
+                    lo > par.upper:
+                raise ModelError(f"--bound {name}={lo:g}:{hi:g} is infeasible: {name} is "
+                                 f"declared within [{par.lower}, {par.upper}]")
+            lo = max(lo, par.lower) if par.lower is not None else lo
+            hi = min(hi, par.upper) if par.upper is not None else hi
+            out[name] = (lo, hi)
+        for name in self.free_params:
+            if name not in out:
+                par = m.param(name)
+                out[name] = (-np.inf if par.lower is None else par.lower,
+                             np.inf if par.upper is None else par.upper)
+        return out
+
+    def _block(self, fixes: dict[str, float], seed: Orbit | None) -> Block:
+        """A starting orbit (Newton, with the free names at their start values) and its
+        unknowns in the layout with the free parameters."""
+        m = self.model
+        start_params = dict(self.params)
+        for name in self.free_params:
+            lo, hi = self.bounds[name]
+            v = m.param(name).default if seed is None else \
+                {**seed.params, **seed.controls}.get(name, m.param(name).default)
+            start_params[name] = float(np.clip(v, lo, hi))
+        need_fix = {k: v for k, v in fixes.items() if k not in self.free_params}
+        spec = m.gaits[self.gait]["seed"].get("fix", {})
+        try:
+            start = solve_gait(self.cm, self.gait, need_fix, start_params, seed)
+        except (SolveError, ModelError):
+            # the fixes need not make the system square: start from the gait's own fix
+            try:
+                start = solve_gait(self.cm, self.gait, dict(spec), start_params, seed)
+            except SolveError as e:
+                raise SolveError(f"no starting orbit of {m.name} {self.gait}: {e}") from None
+        solver = orbit_solver(self.cm, self.gait, free_params=self.free_params)
+        prob = solver.problem(Discretisation(**start.discretisation))
+        w0 = np.concatenate([np.asarray(start.unknowns, float),
+                             [start_params[n] for n in self.free_params]])
+        pf = start.param_vector(m)
+        for name in list(fixes):
+            if name in m.state_names and name not in prob.z_names:
+                prob.fix_expr(name)              # raises: not free on the section
+        return Block(prob, dict(fixes), w0, pf)
+
+    # -- assembly -----------------------------------------------------------------------------
+    def build(self):
+        """The NLP: x = (w of every block, shared free parameters, tau); returns the pieces."""
+        nb = len(self.blocks)
+        nfp = len(self.free_params)
+        sizes = [b.prob.nw - nfp for b in self.blocks]
+        offsets = np.cumsum([0] + sizes)
+        epigraph = self.objective == "peak_contact_force"
+        nx = int(offsets[-1]) + nfp + (1 if epigraph else 0)
+        X = ca.MX.sym("x", nx)
+        theta = X[int(offsets[-1]):int(offsets[-1]) + nfp]
+        tau = X[-1] if epigraph else None
+        lbx, ubx = np.full(nx, -np.inf), np.full(nx, np.inf)
+        x0 = np.zeros(nx)
+        g, lbg, ubg, gnames, kinds = [], [], [], [], []
+
+        def add(expr, lo, hi, names, kind):
+            g.append(expr)
+            lbg.append(np.broadcast_to(lo, expr.shape[0]).astype(float))
+            ubg.append(np.broadcast_to(hi, expr.shape[0]).astype(float))
+            gnames.extend(names)
+            kinds.extend([kind] * expr.shape[0])
+
+        f_terms = []
+        self._quantities = []
+        for bi, b in enumerate(self.blocks):
+            prob = b.prob
+            b.offset = int(offsets[bi])
+            n_own = sizes[bi]
+            w = ca.vertcat(X[b.offset:b.offset + n_own], theta)
+            x0[b.offset:b.offset + n_own] = b.w0[:n_own]
+            x0[int(offsets[-1]):int(offsets[-1]) + nfp] = b.w0[n_own:]
+            lbx[b.offset + prob.i_T.start:b.offset + prob.i_T.stop] = \
+                T_MIN * prob.scales["length"] / prob.scales["velocity"]
+            for k, name in enumerate(prob.free):
+                if name in self.bounds and k < len(prob.controls):
+                    lo, hi = self.bounds[name]
+                    lbx[b.offset + prob.i_u.start + k] = lo
+                    ubx[b.offset + prob.i_u.start + k] = hi
+            G = prob.expressions()
+            wsym, psym = G["w"], G["pf"]
+            tag = f"orbit {bi + 1}: " if nb > 1 else ""
+            fix_names = list(b.fixes)
+            v, R = prob.residual_expr(fix_names)
+            Rf = ca.Function("R", [wsym, psym, v], [R])
+            add(Rf(w, b.pf, [b.fixes[n] for n in fix_names]), 0.0, 0.0,
+                [tag + n for n in prob.equation_names(fix_names)], "equality")
+            pn, pv = path_conditions(prob)
+            add(ca.Function("c", [wsym, psym], [pv])(w, b.pf), 0.0, np.inf,
+                [tag + n for n in pn], "path")
+            en = stride_expressions(prob)
+            quantities = {}
+            for name in {self.objective, *(c.quantity for c in self.constraints)}:
+                if name == "peak_contact_force":
+                    continue
+                expr = quantity_expr(prob, name, en)
+                quantities[name] = ca.Function("q", [wsym, psym], [expr])(w, b.pf)
+            if "peak_contact_force" in {self.objective, *(c.quantity for c in self.constraints)}:
+                lam = ca.vertcat(*contact_forces(prob))
+                if lam.shape[0] == 0:
+                    raise ModelError("this gait has no stance phase: no contact force")
+                quantities["peak_contact_force"] = ca.Function("lam", [wsym, psym], [lam])(
+                    w, b.pf)
+            self._quantities.append(quantities)
+            for c in self.constraints:
+                q = quantities[c.quantity]
+                lo, hi = (-np.inf, c.value) if c.op == "<=" else (c.value, np.inf)
+                n = q.shape[0]
+                add(q, lo, hi, [tag + c.text + (f" (node {i + 1})" if n > 1 else "")
+                                for i in range(n)], "user")
+            if epigraph:
+                lam = quantities["peak_contact_force"]
+                add(lam - tau, -np.inf, 0.0,
+                    [f"{tag}peak contact force >= node {i + 1}" for i in range(lam.shape[0])],
+                    "epigraph")
+            else:
+                f_terms.append(quantities[self.objective])
+        for k, name in enumerate(self.free_params):
+            lo, hi = self.bounds[name]
+            lbx[int(offsets[-1]) + k], ubx[int(offsets[-1]) + k] = lo, hi
+        if epigraph:
+            # tau starts above every node force
+            f0 = ca.Function("f0", [X], [ca.vertcat(*[q["peak_contact_force"]
+                                                      for q in self._quantities])])
+            x0[-1] = float(np.max(np.asarray(f0(x0)))) * 1.01
+            f = tau
+        else:
+            f = sum(f_terms[1:], f_terms[0]) / nb           # the mean over the orbits
+        sign = 1.0 if self.sense == "minimize" else -1.0
+        x0 = np.clip(x0, lbx, ubx)
+        self.layout = dict(offsets=offsets, sizes=sizes, nx=nx, epigraph=epigraph)
+        return dict(X=X, f=sign * f, value=f, g=ca.vertcat(*g), lbg=np.concatenate(lbg),
+                    ubg=np.concatenate(ubg), lbx=lbx, ubx=ubx, x0=x0, names=gnames,
+                    kinds=kinds)
+
+    def solve(self) -> dict:
+        t0 = time.perf_counter()
+        N = self.build()
+        t_build = time.perf_counter() - t0
+        opts = {"print_time": False, "ipopt.print_level": 0, "ipopt.sb": "yes",
+                "ipopt.tol": self.tol, "ipopt.constr_viol_tol": 1e-10,
+                "ipopt.max_iter": self.max_iter,
+                "ipopt.hessian_approximation": self.hessian}
+        if self.hessian == "exact":
+            opts["ipopt.hessian_approximation"] = "exact"
+        nlp = {"x": N["X"], "f": N["f"], "g": N["g"]}
+        try:
+            S = ca.nlpsol("optimize", "ipopt", nlp, opts)
+        except RuntimeError as e:
+            raise SolveError(f"cannot build the program: {str(e).splitlines()[-1]}") from None
+        t1 = time.perf_counter()
+        try:
+            sol = S(x0=N["x0"], lbx=N["lbx"], ubx=N["ubx"], lbg=N["lbg"], ubg=N["ubg"])
+        except RuntimeError as e:
+            raise SolveError(f"IPOPT failed: {str(e).splitlines()[-1]}") from None
+        t_solve = time.perf_counter() - t1
+        st = S.stats()
+        status = st.get("return_status", "unknown")
+        x = np.asarray(sol["x"]).ravel()
+        lam_g = np.asarray(sol["lam_g"]).ravel()
+        lam_x = np.asarray(sol["lam_x"]).ravel()
+        kkt = self.kkt(N, x, lam_g, lam_x)
+        evals = {k: int(st.get(f"n_call_{k}", 0)) for k in
+                 ("nlp_f", "nlp_g", "nlp_grad_f", "nlp_jac_g", "nlp_hess_l")}
+        self.stats = {"status": status, "iterations": int(st.get("iter_count", -1)),
+                      "success": bool(st.get("success", False)), "time_s": t_solve,
+                      "build_s": t_build, "evaluations": evals,
+                      "stride_evaluations": evals["nlp_g"] + evals["nlp_jac_g"]
+                      + evals["nlp_f"] + evals["nlp_grad_f"] + evals["nlp_hess_l"],
+                      "hessian": self.hessian, **kkt}
+        if status not in ("Solve_Succeeded", "Solved_To_Acceptable_Level") or \
+                not self.stats["success"]:
+            raise SolveError(f"IPOPT did not converge: status {status} after "
+                             f"{self.stats['iterations']} iterations (KKT residual "
+                             f"{kkt['kkt_residual']:.3g}, infeasibility "
+                             f"{kkt['primal_infeasibility']:.3g})", self.stats)
+        value = float(ca.Function("v", [N["X"]], [N["value"]])(x))
+        return dict(x=x, lam_g=lam_g, lam_x=lam_x, N=N, value=value)
+
+    @staticmethod
+    def kkt(N, x, lam_g, lam_x) -> dict:
+        """First-order optimality of L = f + lam_g' g + lam_x' x (CasADi's signs): the largest
+        stationarity, primal infeasibility and complementarity residuals."""
+        X = N["X"]
+        F = ca.Function("kkt", [X], [N["g"], ca.gradient(N["f"], X), ca.jacobian(N["g"], X)])
+        gv, grad, J = (np.asarray(a) for a in F(x))
+        gv, grad = gv.ravel(), grad.ravel()
+        stat = grad + (J.T @ lam_g if J.size else 0) + lam_x
+        lbg, ubg, lbx, ubx = N["lbg"], N["ubg"], N["lbx"], N["ubx"]
+        inf = np.concatenate([np.maximum(lbg - gv, 0), np.maximum(gv - ubg, 0),
+                              np.maximum(lbx - x, 0), np.maximum(x - ubx, 0), [0.0]])
+
+        def comp(val, lam, lo, hi):
+            slack_lo = np.where(np.isfinite(lo), val - lo, np.inf)
+            slack_hi = np.where(np.isfinite(hi), hi - val, np.inf)
+            eq = np.isfinite(lo) & (lo == hi)
+            c = np.where(lam < 0, np.minimum(slack_lo, 1e300) * -lam,
+                         np.minimum(slack_hi, 1e300) * lam)
+            return np.where(eq, 0.0, np.abs(c))
+
+        comp_all = np.concatenate([comp(gv, lam_g, lbg, ubg), comp(x, lam_x, lbx, ubx), [0.0]])
+        s = float(np.max(np.abs(stat))) if stat.size else 0.0
+        return {"stationarity": s, "primal_infeasibility": float(np.max(inf)),
+                "complementarity": float(np.max(comp_all)),
+                "kkt_residual": max(s, float(np.max(inf)), float(np.max(comp_all)))}
+
+    # -- results -------------------------------------------------------------------------------
+    def results(self, sol: dict, floquet: bool = True, check: bool = True,
+                energetics: bool = True) -> list[dict]:
+        """One orbit record per block, each re-solved by Newton with the free names fixed at
+        the optimum, with the program's multipliers and KKT figures."""
+        from .energetics import orbit_energetics
+
+        x, lam_g, lam_x, N = sol["x"], sol["lam_g"], sol["lam_x"], sol["N"]
+        L = self.layout
+        nfp = len(self.free_params)
+        theta = x[int(L["offsets"][-1]):int(L["offsets"][-1]) + nfp]
+        m = self.model
+        out = []
+        names, kinds = N["names"], N["kinds"]
+        std = orbit_solver(self.cm, self.gait)
+        for bi, b in enumerate(self.blocks):
+            n_own = L["sizes"][bi]
+            w = np.concatenate([x[b.offset:b.offset + n_own], theta])
+            p = b.prob.full_params(w, b.pf)
+            prob_std = std.problem(b.prob.disc)
+            fixes = {k: v for k, v in b.fixes.items() if k not in self.free_params}
+            need = prob_std.nw - prob_std.n_eq_base
+            if len(fixes) != need:
+                G = b.prob.expressions()
+                spec = list(m.gaits[self.gait]["seed"].get("fix", {})) or ["energy"]
+                fixes = {}
+                for name in spec[:need]:
+                    val = ca.Function("q", [G["w"], G["pf"]],
+                                      [b.prob.fix_expr(name)])(w, b.pf)
+                    fixes[name] = float(val) * (b.prob.scales["energy"] if name == "energy"
+                                                else 1.0)
+            try:
+                orbit = std.solve(w[:prob_std.nw], prob_std, p, fixes)
+            except SolveError as e:
+                raise SolveError(f"the optimum does not re-solve as an orbit: {e}") from None
+            if floquet:
+                from .floquet import attach, floquet as floquet_of
+
+                attach(orbit, floquet_of(std, orbit, "exact"))
+            if check:
+                orbit.resimulation_residual = std.resimulate(orbit)
+            if energetics:
+                orbit.energetics = orbit_energetics(self.cm, std.pattern, orbit)
+            d = orbit.to_dict()
+            tag = f"orbit {bi + 1}: " if len(self.blocks) > 1 else ""
+            mult = {"equality": {}, "user": [], "path_active": []}
+            gv = np.asarray(ca.Function("g", [N["X"]], [N["g"]])(x)).ravel()
+            for i, (n, k) in enumerate(zip(names, kinds)):
+                if len(self.blocks) > 1 and not n.startswith(tag):
+                    continue
+                if k == "equality" and n[len(tag):].startswith("fix "):
+                    mult["equality"][n[len(tag):]] = float(lam_g[i])
+                elif k == "user":
+                    mult["user"].append({"constraint": n[len(tag):], "value": float(gv[i]),
+                                         "multiplier": float(lam_g[i]),
+                                         "active": bool(abs(lam_g[i]) > 1e-8)})
+                elif k in ("path", "epigraph") and abs(lam_g[i]) > 1e-8:
+                    mult["path_active"].append({"condition": n[len(tag):],
+                                                "value": float(gv[i]),
+                                                "multiplier": float(lam_g[i])})
+            bnd = {}
+            for k, name in enumerate(self.free_params):
+                j = int(L["offsets"][-1]) + k
+                bnd[name] = {"value": float(x[j]), "lower": _finite(N["lbx"][j]),
+                             "upper": _finite(N["ubx"][j]), "multiplier": float(lam_x[j]),
+                             "active": bool(abs(lam_x[j]) > 1e-8)}
+            for k, name in enumerate(b.prob.controls):
+                j = b.offset + b.prob.i_u.start + k
+                bnd[name] = {"value": float(x[j]), "lower": _finite(N["lbx"][j]),
+                             "upper": _finite(N["ubx"][j]), "multiplier": float(lam_x[j]),
+                             "active": bool(abs(lam_x[j]) > 1e-8)}
+            q = self._quantities[bi][self.objective] if not L["epigraph"] else None
+            own = float(ca.Function("q", [N["X"]], [q])(x)) if q is not None else sol["value"]
+            d["optimization"] = {
+                "objective": self.objective, "sense": self.sense, "value": own,
+                "program_value": sol["value"], "free": {n: float(v) for n, v in
+                                                         zip(self.free_params, theta)},
+                "fixes": dict(b.fixes), "bounds": bnd,
+                "constraints": [c.text for c in self.constraints],
+                "multipliers": mult, **self.stats,
+                "unknowns": int(L["nx"]), "equations": int(len(N["names"])),
+            }
+            out.append(d)
+        return out
+
+
+def _finite(v):
+    return float(v) if np.isfinite(v) else None
+
+
+def optimize_gait(cm: CompiledModel, gait: str, objective: str, sense: str = "minimize",
+                  free: list[str] | tuple = (), fixes: dict | list[dict] | None = None,
+                  bounds: dict | None = None, constraints: list[Constraint] | None = None,
+                  params: dict | None = None, seed: Orbit | None = None,
+                  hessian: str = "limited-memory", max_iter: int = 500,
+                  floquet: bool = True) -> list[dict]:
+    """Optimise a gait (one orbit, or several sharing the free names when `fixes` is a list
+    of fix sets); returns one orbit record with an "optimization" entry per orbit."""
+    fx = [dict(fixes or {})] if not isinstance(fixes, list) else [dict(f) for f in fixes]
+    if not fx:
+        raise ModelError("no orbit to optimise")
+    nlp = GaitNLP(cm, gait, objective, sense, list(free), fx, dict(bounds or {}),
+                  list(constraints or []), params, seed, hessian, max_iter)
+    sol = nlp.solve()
+    return nlp.results(sol, floquet=floquet)
