@@ -33,7 +33,7 @@ import casadi as ca
 import numpy as np
 
 from .codegen import CompiledModel
-from .errors import ModelError, SolveError
+from .errors import ModelError, SimulationError, SolveError
 from .orbit import Orbit, orbit_solver, solve_gait
 from .shooting import Discretisation, ShootingProblem
 
@@ -226,7 +226,7 @@ class GaitNLP:
                  free: list[str], fixes: list[dict[str, float]], bounds: dict,
                  constraints: list[Constraint], params: dict[str, float] | None = None,
                  seed: Orbit | None = None, hessian: str = "limited-memory",
-                 max_iter: int = 500, tol: float = 1e-10):
+                 max_iter: int = 500, tol: float = 1e-10, physical: bool = True):
         m = self.model = cm.model
         self.cm, self.gait = cm, gait
         if sense not in ("minimize", "maximize"):
@@ -235,6 +235,7 @@ class GaitNLP:
             raise ModelError(f"--hessian must be limited-memory or exact, not {hessian!r}")
         self.objective, self.sense, self.hessian = objective, sense, hessian
         self.max_iter, self.tol = max_iter, tol
+        self.physical = physical         # False: no path conditions (to show they matter)
         if gait not in m.gaits:
             raise ModelError(f"unknown gait {gait!r} for model {m.name}; known: "
                              f"{', '.join(m.gaits) or 'none'}")
@@ -249,9 +250,7 @@ class GaitNLP:
         self.free = list(m.control_names) + list(self.free_params)
         self.params = dict(params or {})
         for k in self.params:
-            m.param(k)
-            if k in self.free_params:
-                raise ModelError(f"{k} is free: give a start with --bound, not --set")
+            m.param(k)              # a free name given here is its start value
         self.bounds = self._bounds(bounds)
         for name in [objective] + [c.quantity for c in constraints]:
             check_quantity(m, name, self.free)
@@ -305,17 +304,22 @@ class GaitNLP:
             lo, hi = self.bounds[name]
             v = m.param(name).default if seed is None else \
                 {**seed.params, **seed.controls}.get(name, m.param(name).default)
-            start_params[name] = float(np.clip(v, lo, hi))
+            start_params[name] = float(np.clip(self.params.get(name, v), lo, hi))
         need_fix = {k: v for k, v in fixes.items() if k not in self.free_params}
         spec = m.gaits[self.gait]["seed"].get("fix", {})
-        try:
-            start = solve_gait(self.cm, self.gait, need_fix, start_params, seed)
-        except (SolveError, ModelError):
-            # the fixes need not make the system square: start from the gait's own fix
+        # the fixes need not make the system square: then start from the seed's or the
+        # gait's own fix
+        candidates = [need_fix] + ([dict(seed.fixes)] if seed is not None and seed.fixes
+                                   else []) + [dict(spec)]
+        start, err = None, None
+        for fx in candidates:
             try:
-                start = solve_gait(self.cm, self.gait, dict(spec), start_params, seed)
-            except SolveError as e:
-                raise SolveError(f"no starting orbit of {m.name} {self.gait}: {e}") from None
+                start = solve_gait(self.cm, self.gait, fx, start_params, seed)
+                break
+            except (SolveError, ModelError) as e:
+                err = e
+        if start is None:
+            raise SolveError(f"no starting orbit of {m.name} {self.gait}: {err}")
         solver = orbit_solver(self.cm, self.gait, free_params=self.free_params)
         prob = solver.problem(Discretisation(**start.discretisation))
         w0 = np.concatenate([np.asarray(start.unknowns, float),
@@ -374,6 +378,8 @@ class GaitNLP:
             add(Rf(w, b.pf, [b.fixes[n] for n in fix_names]), 0.0, 0.0,
                 [tag + n for n in prob.equation_names(fix_names)], "equality")
             pn, pv = path_conditions(prob)
+            if not self.physical:
+                pn, pv = [], ca.MX(0, 1)
             add(ca.Function("c", [wsym, psym], [pv])(w, b.pf), 0.0, np.inf,
                 [tag + n for n in pn], "path")
             en = stride_expressions(prob)
@@ -479,11 +485,14 @@ class GaitNLP:
                               np.maximum(lbx - x, 0), np.maximum(x - ubx, 0), [0.0]])
 
         def comp(val, lam, lo, hi):
-            slack_lo = np.where(np.isfinite(lo), val - lo, np.inf)
-            slack_hi = np.where(np.isfinite(hi), hi - val, np.inf)
+            # lam < 0 pairs with the lower bound, lam > 0 with the upper; a multiplier on an
+            # infinite bound counts in full
+            lo_part = np.where(np.isfinite(lo), (val - np.where(np.isfinite(lo), lo, 0)) * -lam,
+                               -lam)
+            hi_part = np.where(np.isfinite(hi), (np.where(np.isfinite(hi), hi, 0) - val) * lam,
+                               lam)
+            c = np.where(lam < 0, lo_part, hi_part)
             eq = np.isfinite(lo) & (lo == hi)
-            c = np.where(lam < 0, np.minimum(slack_lo, 1e300) * -lam,
-                         np.minimum(slack_hi, 1e300) * lam)
             return np.where(eq, 0.0, np.abs(c))
 
         comp_all = np.concatenate([comp(gv, lam_g, lbg, ubg), comp(x, lam_x, lbx, ubx), [0.0]])
@@ -531,10 +540,15 @@ class GaitNLP:
                 from .floquet import attach, floquet as floquet_of
 
                 attach(orbit, floquet_of(std, orbit, "exact"))
-            if check:
-                orbit.resimulation_residual = std.resimulate(orbit)
-            if energetics:
-                orbit.energetics = orbit_energetics(self.cm, std.pattern, orbit)
+            try:
+                if check:
+                    orbit.resimulation_residual = std.resimulate(orbit)
+                if energetics:
+                    orbit.energetics = orbit_energetics(self.cm, std.pattern, orbit)
+            except SimulationError as e:
+                raise SolveError(f"the optimum ({self.objective} = {sol['value']:.8g}) lies on a "
+                                 f"physical boundary where the event-based re-simulation fails "
+                                 f"({e}); not reported as an orbit", self.stats) from None
             d = orbit.to_dict()
             tag = f"orbit {bi + 1}: " if len(self.blocks) > 1 else ""
             mult = {"equality": {}, "user": [], "path_active": []}
@@ -587,13 +601,13 @@ def optimize_gait(cm: CompiledModel, gait: str, objective: str, sense: str = "mi
                   bounds: dict | None = None, constraints: list[Constraint] | None = None,
                   params: dict | None = None, seed: Orbit | None = None,
                   hessian: str = "limited-memory", max_iter: int = 500,
-                  floquet: bool = True) -> list[dict]:
+                  floquet: bool = True, physical: bool = True) -> list[dict]:
     """Optimise a gait (one orbit, or several sharing the free names when `fixes` is a list
     of fix sets); returns one orbit record with an "optimization" entry per orbit."""
     fx = [dict(fixes or {})] if not isinstance(fixes, list) else [dict(f) for f in fixes]
     if not fx:
         raise ModelError("no orbit to optimise")
     nlp = GaitNLP(cm, gait, objective, sense, list(free), fx, dict(bounds or {}),
-                  list(constraints or []), params, seed, hessian, max_iter)
+                  list(constraints or []), params, seed, hessian, max_iter, physical=physical)
     sol = nlp.solve()
     return nlp.results(sol, floquet=floquet)
