@@ -18,7 +18,8 @@ damper dissipation from the ledger, cost of transport) and the peak vertical con
 the RK nodes (an epigraph variable tau >= lambda_y at every stance node when minimised).
 Derivatives are exact: the compiled steps carry their variational Jacobians. IPOPT (CasADi's
 nlpsol) solves it with a limited-memory Hessian (the compiled steps have no second derivatives;
---hessian exact uses uncompiled SX steps, differentiated twice by CasADi).
+--hessian exact builds the same graph on uncompiled SX functions, which CasADi differentiates
+twice).
 The optimum is then re-solved by Newton as an ordinary orbit (its free names fixed), so the
 result is an orbit file like solve's, with the multipliers and the KKT residual beside it.
 """
@@ -41,6 +42,8 @@ ENERGETIC = ("cost_of_transport", "positive_control_work", "net_control_work",
              "touchdown_loss", "dissipated", "mean_power", "distance", "speed", "stride_time")
 OTHER = ("period", "energy", "peak_contact_force")
 T_MIN = 1e-3              # shortest phase, in units of the time scale
+RESIMULATION_TOL = 1e-6   # an optimum whose event-based re-simulation is further off is refused
+REMESH = 3                # at most this many re-solves on a mesh fitted to the optimum
 
 
 @dataclasses.dataclass
@@ -206,6 +209,35 @@ def check_quantity(model, name: str, free: list[str]) -> None:
                      f"parameter, {', '.join(OTHER)} or {', '.join(ENERGETIC)}")
 
 
+# -- uncompiled functions, for the exact Hessian ------------------------------------------------
+
+class SymbolicModel:
+    """A compiled model's stand-in whose functions are CasADi SX (differentiable to any
+    order): the shooting graph on it has an exact Hessian (compiled code has first
+    derivatives only)."""
+
+    def __init__(self, cm: CompiledModel):
+        self.compiled = cm
+        self.model = cm.model
+        self.key = cm.key + "+sx"
+        self.symbolic = cm.symbolic
+        self.functions = cm.symbolic.functions
+
+    def mode(self, name: str, c):
+        return self.symbolic.mode(name, c)
+
+    def call(self, name: str, *args):
+        return self.compiled.call(name, *args)
+
+
+def symbolic_steps(cm, modes, method: str, free: tuple[int, ...]) -> dict:
+    """{(c, s): the SX one-step map} (steps.step_functions), uncompiled."""
+    from .steps import step_functions
+
+    return {(tuple(c), tuple(s)): step_functions(cm, list(c), list(s), method, free)[0]
+            for c, s in modes}
+
+
 # -- the program ------------------------------------------------------------------------------
 
 @dataclasses.dataclass
@@ -236,6 +268,10 @@ class GaitNLP:
         self.objective, self.sense, self.hessian = objective, sense, hessian
         self.max_iter, self.tol = max_iter, tol
         self.physical = physical         # False: no path conditions (to show they matter)
+        # IPOPT's initial barrier: its default for the limited-memory Hessian; with the exact
+        # Hessian a large barrier was measured to carry the iterates off to another KKT point
+        # (G2, CoT over alpha_0: 41 iterations to CoT 1.01 against 6 to 0.6895 with 1e-4)
+        self.mu_init = 1e-1 if hessian == "limited-memory" else 1e-4
         if gait not in m.gaits:
             raise ModelError(f"unknown gait {gait!r} for model {m.name}; known: "
                              f"{', '.join(m.gaits) or 'none'}")
@@ -320,8 +356,7 @@ class GaitNLP:
                 err = e
         if start is None:
             raise SolveError(f"no starting orbit of {m.name} {self.gait}: {err}")
-        solver = orbit_solver(self.cm, self.gait, free_params=self.free_params)
-        prob = solver.problem(Discretisation(**start.discretisation))
+        prob = self._problem(Discretisation(**start.discretisation))
         w0 = np.concatenate([np.asarray(start.unknowns, float),
                              [start_params[n] for n in self.free_params]])
         pf = start.param_vector(m)
@@ -329,6 +364,34 @@ class GaitNLP:
             if name in m.state_names and name not in prob.z_names:
                 prob.fix_expr(name)              # raises: not free on the section
         return Block(prob, dict(fixes), w0, pf)
+
+    def _problem(self, disc: Discretisation) -> ShootingProblem:
+        solver = orbit_solver(self.cm, self.gait, free_params=self.free_params)
+        if self.hessian == "exact":
+            return ShootingProblem(SymbolicModel(self.cm), solver.pattern, disc,
+                                   self.free_params, step_builder=symbolic_steps)
+        return solver.problem(disc)
+
+    def remesh(self, x: np.ndarray) -> bool:
+        """Give every block the mesh its optimum's phase durations call for (the start
+        orbit's mesh may be too coarse for a distant optimum): from an event-based stride at
+        the optimum's apex state, as a solve does. True if any mesh changed."""
+        L = self.layout
+        nfp = len(self.free_params)
+        theta = x[int(L["offsets"][-1]):int(L["offsets"][-1]) + nfp]
+        solver = orbit_solver(self.cm, self.gait, free_params=self.free_params)
+        changed = False
+        for bi, b in enumerate(self.blocks):
+            w = np.concatenate([x[b.offset:b.offset + L["sizes"][bi]], theta])
+            p = b.prob.full_params(w, b.pf)
+            x0 = np.asarray(b.prob.start_state(w[b.prob.i_z], p), float)
+            try:
+                prob2, w2 = solver.from_state(x0, p)
+            except SolveError:
+                continue
+            if prob2.disc.key() != b.prob.disc.key():
+                b.prob, b.w0, b.pf, changed = self._problem(prob2.disc), w2, p, True
+        return changed
 
     # -- assembly -----------------------------------------------------------------------------
     def build(self):
@@ -431,9 +494,10 @@ class GaitNLP:
         t0 = time.perf_counter()
         N = self.build()
         t_build = time.perf_counter() - t0
-        opts = {"print_time": False, "ipopt.print_level": 0, "ipopt.sb": "yes",
+        opts = {"print_time": False, "show_eval_warnings": False,
+                "ipopt.print_level": 0, "ipopt.sb": "yes",
                 "ipopt.tol": self.tol, "ipopt.constr_viol_tol": 1e-10,
-                "ipopt.max_iter": self.max_iter,
+                "ipopt.max_iter": self.max_iter, "ipopt.mu_init": self.mu_init,
                 "ipopt.hessian_approximation": self.hessian}
         if self.hessian == "exact":
             opts["ipopt.hessian_approximation"] = "exact"
@@ -543,6 +607,13 @@ class GaitNLP:
             try:
                 if check:
                     orbit.resimulation_residual = std.resimulate(orbit)
+                    if not orbit.resimulation_residual <= RESIMULATION_TOL:
+                        raise SolveError(
+                            f"the optimum ({self.objective} = {sol['value']:.8g}) does not "
+                            f"re-simulate periodic (residual {orbit.resimulation_residual:.3g}"
+                            f" > {RESIMULATION_TOL:g}): the shooting mesh is too coarse for it"
+                            + (f"; {self.stats['remesh']}" if "remesh" in self.stats else ""),
+                            self.stats)
                 if energetics:
                     orbit.energetics = orbit_energetics(self.cm, std.pattern, orbit)
             except SimulationError as e:
@@ -610,4 +681,20 @@ def optimize_gait(cm: CompiledModel, gait: str, objective: str, sense: str = "mi
     nlp = GaitNLP(cm, gait, objective, sense, list(free), fx, dict(bounds or {}),
                   list(constraints or []), params, seed, hessian, max_iter, physical=physical)
     sol = nlp.solve()
+    for _ in range(REMESH):                   # until the mesh suits the optimum
+        saved = ([dataclasses.replace(b) for b in nlp.blocks], dict(nlp.stats), nlp.layout,
+                 nlp._quantities)
+        if not nlp.remesh(sol["x"]):
+            break
+        try:
+            sol2 = nlp.solve()
+        except SolveError as e:
+            # keep the optimum on the start's mesh; its re-simulation residual says how good
+            nlp.blocks, nlp.stats, nlp.layout, nlp._quantities = saved
+            nlp.stats["remesh"] = f"the re-solve on a fitted mesh failed ({e})"
+            break
+        nlp.stats["iterations"] += saved[1]["iterations"]
+        nlp.stats["stride_evaluations"] += saved[1]["stride_evaluations"]
+        nlp.stats["remeshed"] = saved[1].get("remeshed", 0) + 1
+        sol = sol2
     return nlp.results(sol, floquet=floquet)

@@ -61,8 +61,11 @@ class ShootingProblem:
     """The shooting system of one model and pattern, with its unknown layout."""
 
     def __init__(self, cm: CompiledModel, pattern: HybridPattern, disc: Discretisation,
-                 free_params: tuple[str, ...] = ()):
+                 free_params: tuple[str, ...] = (), step_builder=None):
+        """step_builder(cm, modes, method, free) -> {mode: RK step function}; by default the
+        compiled steps (steps.compiled_steps)."""
         self.cm = cm
+        self.step_builder = step_builder or compiled_steps
         self.model = m = cm.model
         self.pattern = pattern
         self.disc = disc
@@ -186,8 +189,8 @@ class ShootingProblem:
     def _segment_funcs(self):
         """Per phase: N compiled RK steps (steps.py) folded into one map, and N."""
         modes = [tuple(tuple(v) for v in ph.flags(self.legs)) for ph in self.pattern.phases]
-        steps = compiled_steps(self.cm, sorted(set(modes)), self.disc.method,
-                               tuple(self.free_idx))
+        steps = self.step_builder(self.cm, sorted(set(modes)), self.disc.method,
+                                  tuple(self.free_idx))
         return [(steps[mode].mapaccum(N), N) for mode, N in zip(modes, self.disc.steps)]
 
     def path_conditions(self, phase, X, p, last_segment):

@@ -121,26 +121,28 @@ def test_three_starts_reach_the_same_optimum(compiled):
 
 
 def test_contact_force_condition_binds_where_the_free_optimum_is_unphysical(compiled):
-    """Maximising forward speed along G2: the optimum sits where the stance contact force
-    reaches zero (its condition active, with a multiplier); without the physical conditions
-    the program goes past it to an orbit with negative contact force."""
+    """The stiffest hip spring for nc_hopper's G2 at dx = 2: the optimum sits where the stance
+    contact force reaches zero (that condition active, with a multiplier), well inside the
+    bound; without the physical conditions the program runs to the bound, to an orbit with
+    negative contact force (at the family's fold in k_alpha)."""
+    from slipgen.optimize import GaitNLP
+
     cm = compiled("nc_hopper")
-    r = optimize_gait(cm, "G2", "dx", "maximize", floquet=False)[0]
+    r = optimize_gait(cm, "G2", "k_alpha", "maximize", ["k_alpha"], FIX,
+                      bounds={"k_alpha": (0.0, 3.5)}, floquet=False)[0]
     opt = r["optimization"]
     active = opt["multipliers"]["path_active"]
-    assert any(a["condition"].startswith("contact force") for a in active)
-    assert all(abs(a["value"]) < 1e-8 for a in active)
-    assert opt["kkt_residual"] < 1e-8 and r["apex"]["dx"] > 10
-    from slipgen.optimize import GaitNLP
-    from slipgen.orbit import Orbit
-    free = GaitNLP(cm, "G2", "dx", "maximize", [], [{}], {},
-                   [Constraint("dx", "<=", r["apex"]["dx"] + 1.0)], seed=Orbit.from_dict(r),
-                   physical=False)
+    assert active and all(a["condition"].startswith("contact force") for a in active)
+    assert all(abs(a["value"]) < 1e-8 and a["multiplier"] < 0 for a in active)
+    assert opt["kkt_residual"] < 1e-8 and 2.5 < opt["free"]["k_alpha"] < 3.0
+    assert not opt["bounds"]["k_alpha"]["active"]
+    assert r["resimulation_residual"] < 1e-6
+    free = GaitNLP(cm, "G2", "k_alpha", "maximize", ["k_alpha"], [FIX],
+                   {"k_alpha": (0.0, 3.5)}, [], physical=False)
     sol = free.solve()
     b = free.blocks[0]
-    w = sol["x"][:b.prob.nw]
-    assert sol["value"] == pytest.approx(r["apex"]["dx"] + 1.0)
-    bad = b.prob.violations(w, b.pf)
+    assert sol["value"] > opt["free"]["k_alpha"] + 0.1
+    bad = b.prob.violations(sol["x"], b.pf)
     assert bad and any(n.startswith("contact force") for n, _ in bad)
 
 
