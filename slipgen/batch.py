@@ -6,7 +6,7 @@ Job file:
     timeout = 600              # seconds per job
 
     [[jobs]]
-    command = "solve"          # solve | continue | atlas | design
+    command = "solve"          # solve | continue | atlas | design | optimize
     model = "nc_hopper"
     gait = "HP"
     fix = { y = 2.0 }          # as --fix;  set = {...} as --set;  control = {...} as --control
@@ -16,6 +16,9 @@ Job file:
     continue: from = { y = 1.1 }, to = { y = 3.0 }, max_points, ds_max, switch
     atlas:    depth, y_max, max_points, branch_points, ds_max
     design:   seed, generations, popsize  (model = "pantograph")
+    optimize: minimize = "cost_of_transport" (or maximize), free = ["alpha_0"],
+              bound = { alpha_0 = [-0.1, 0.1] }, constraint = ["l_thrust<=0.5"], max_iter;
+              a sweep over a fix gives optimum-versus-speed curves
 
 Everything is validated before anything runs; an error names the job and the field. Each
 expanded job has a content hash; its result goes to DIR/jobs/<index>-<name>-<hash>.json (an
@@ -45,13 +48,15 @@ from typing import Any
 
 from .errors import ModelError, SlipgenError
 
-COMMANDS = ("solve", "continue", "atlas", "design")
+COMMANDS = ("solve", "continue", "atlas", "design", "optimize")
 COMMON = {"command", "model", "gait", "fix", "set", "control", "sweep", "timeout", "name"}
 EXTRA = {"solve": set(),
          "continue": {"from", "to", "max_points", "ds", "ds_max", "switch"},
          "atlas": {"depth", "y_min", "y_max", "max_points", "branch_points", "ds_max"},
-         "design": {"seed", "generations", "popsize"}}
-INT_FIELDS = {"max_points", "depth", "branch_points", "seed", "generations", "popsize"}
+         "design": {"seed", "generations", "popsize"},
+         "optimize": {"minimize", "maximize", "free", "bound", "constraint", "max_iter"}}
+INT_FIELDS = {"max_points", "depth", "branch_points", "seed", "generations", "popsize",
+              "max_iter"}
 FLOAT_FIELDS = {"ds", "ds_max", "y_min", "y_max", "timeout"}
 
 
@@ -202,12 +207,51 @@ def _validate(n: int, s: dict) -> None:
             fail(k, f"must be a positive number, got {s[k]!r}")
     if "switch" in s and not isinstance(s["switch"], bool):
         fail("switch", "must be true or false")
+    if cmd == "optimize":
+        _validate_optimize(s, m, fail)
     for k in ("set", "control"):
         for name, val in (s.get(k) or {}).items():
             try:
                 m.param_vector({name: val})
             except ModelError as e:
                 fail(f"{k}.{name}", str(e))
+
+
+def _validate_optimize(s: dict, m, fail) -> None:
+    """An optimize job: minimize or maximize = "QUANTITY", free = [names], bound = { NAME =
+    [lo, hi] }, constraint = ["QUANTITY<=V", ...], as the command's options."""
+    from .optimize import check_quantity, parse_constraint
+
+    if ("minimize" in s) == ("maximize" in s):
+        fail("minimize", "give exactly one of minimize or maximize")
+    free = s.get("free", [])
+    if not isinstance(free, list) or not all(isinstance(f, str) for f in free):
+        fail("free", "must be a list of parameter names")
+    for f in free:
+        if f not in m.param_names:
+            fail(f"free.{f}", f"not a parameter of {m.name}")
+    for k in ("minimize", "maximize"):
+        if k in s:
+            if not isinstance(s[k], str):
+                fail(k, "must be a quantity name")
+            try:
+                check_quantity(m, s[k], list(m.control_names) + free)
+            except ModelError as e:
+                fail(k, str(e))
+    for name, b in (s.get("bound") or {}).items():
+        if not (isinstance(b, list) and len(b) == 2 and all(
+                isinstance(v, (int, float)) and not isinstance(v, bool) for v in b)):
+            fail(f"bound.{name}", "must be [lo, hi]")
+        if b[0] > b[1]:
+            fail(f"bound.{name}", f"infeasible (lower {b[0]} > upper {b[1]})")
+    cons = s.get("constraint", [])
+    if not isinstance(cons, list):
+        fail("constraint", "must be a list of strings like \"l_thrust<=0.5\"")
+    for c in cons:
+        try:
+            parse_constraint(str(c))
+        except ModelError as e:
+            fail("constraint", str(e))
 
 
 # -- running one job ------------------------------------------------------------------------------
@@ -261,6 +305,16 @@ def _execute(spec: dict, result_path: Path) -> dict:
             return brs[0].to_dict()     # a branch file, as `slipgen continue --out`
         return {"schema": "slipgen.branches/1", "model": m.name, "gait": spec["gait"],
                 "parameter": q, "branches": [b.to_dict() for b in brs]}
+    if cmd == "optimize":
+        from .optimize import optimize_gait, parse_constraint
+
+        sense = "minimize" if "minimize" in spec else "maximize"
+        res = optimize_gait(cm, spec["gait"], spec[sense], sense, spec.get("free", []),
+                            spec.get("fix") or {}, {k: tuple(v) for k, v in
+                                                    (spec.get("bound") or {}).items()},
+                            [parse_constraint(c) for c in spec.get("constraint", [])],
+                            params, max_iter=spec.get("max_iter", 500))
+        return res[0]                   # an orbit file with its "optimization" entry
     out_dir = result_path.with_suffix("")
     tmp = out_dir.with_name(out_dir.name + ".partial")
     import shutil

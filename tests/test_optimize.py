@@ -201,3 +201,58 @@ def test_cli_writes_an_orbit_file_with_multipliers(tmp_path, capsys):
                  "--set", f"alpha_0={d['params']['alpha_0']}", "--json"])
     again = json.loads(capsys.readouterr().out)
     assert code == 0 and again["stats"]["iterations"] <= 1
+
+
+def test_a_design_shared_by_several_orbits(compiled):
+    """One alpha_0 for G2 at dx = 1.5, 2, 2.5 (one shooting block per orbit): the mean cost
+    of transport, from the orbits' own event-based ledgers at neighbouring alpha_0, is least
+    at the program's optimum."""
+    cm = compiled("nc_hopper")
+    speeds = [1.5, 2.0, 2.5]
+    res = optimize_gait(cm, "G2", "cost_of_transport", "minimize", ["alpha_0"],
+                        [{"dx": v} for v in speeds], floquet=False)
+    assert len(res) == 3 and res[0]["optimization"]["kkt_residual"] < 1e-8
+    a = res[0]["optimization"]["free"]["alpha_0"]
+    assert all(r["params"]["alpha_0"] == a for r in res)
+    assert [r["apex"]["dx"] for r in res] == pytest.approx(speeds, abs=1e-9)
+    pattern = orbit_solver(cm, "G2").pattern
+    seeds = {v: solve_gait(cm, "G2", {"dx": v}) for v in speeds}
+
+    def mean_cot(alpha):
+        return np.mean([orbit_energetics(cm, pattern, solve_gait(
+            cm, "G2", {"dx": v}, {"alpha_0": alpha}, seeds[v]))["cost_of_transport"]
+            for v in speeds])
+
+    best = mean_cot(a)
+    assert best == pytest.approx(res[0]["optimization"]["program_value"], abs=1e-8)
+    assert best < mean_cot(a - 2e-3) and best < mean_cot(a + 2e-3)
+
+
+def test_optimize_batch_job_sweeps_the_speed(tmp_path, capsys):
+    jobs = tmp_path / "jobs.toml"
+    jobs.write_text('''
+[[jobs]]
+command = "optimize"
+model = "nc_hopper"
+gait = "G2"
+minimize = "cost_of_transport"
+free = ["alpha_0"]
+bound = { alpha_0 = [-0.1, 0.1] }
+[jobs.sweep]
+"fix.dx" = [1.5, 2.0]
+''')
+    code = main(["batch", str(jobs), "--out", str(tmp_path / "runs"), "--workers", "1",
+                 "--json"])
+    summary = json.loads(capsys.readouterr().out)
+    assert code == 0 and summary["counts"]["done"] == 2
+    files = sorted((tmp_path / "runs" / "jobs").glob("*.json"))
+    res = [json.loads(f.read_text()) for f in files]
+    cots = sorted((r["apex"]["dx"], r["optimization"]["value"]) for r in res)
+    assert cots[0][0] == pytest.approx(1.5) and cots[1][0] == pytest.approx(2.0)
+    assert all(r["optimization"]["kkt_residual"] < 1e-8 for r in res)
+    bad = tmp_path / "bad.toml"
+    bad.write_text(jobs.read_text().replace('minimize = "cost_of_transport"',
+                                            'minimize = "speeed"'))
+    code = main(["batch", str(bad), "--out", str(tmp_path / "r2")])
+    err = capsys.readouterr().err
+    assert code == 2 and "unknown quantity 'speeed'" in err
