@@ -6,7 +6,8 @@
                     c(w, theta) >= 0                   physical conditions at every RK node:
                                                        contact force >= 0 in stance, stance leg
                                                        longer than the fully compressed margin,
-                                                       feet above ground in flight (one leg)
+                                                       feet above ground in flight (one leg),
+                                                       each phase's guard > 0 before its event
                     h_j(w, theta) <= V_j               the user's constraints (--constraint)
                     T_k >= T_min,  lo <= theta <= hi   durations, bounds of the free names
 
@@ -35,15 +36,22 @@ import numpy as np
 
 from .codegen import CompiledModel
 from .errors import ModelError, SimulationError, SolveError
-from .orbit import Orbit, orbit_solver, solve_gait
+from .orbit import DEFAULT_STEP, Orbit, orbit_solver, solve_gait
 from .shooting import Discretisation, ShootingProblem
 
 ENERGETIC = ("cost_of_transport", "positive_control_work", "net_control_work",
              "touchdown_loss", "dissipated", "mean_power", "distance", "speed", "stride_time")
 OTHER = ("period", "energy", "peak_contact_force")
+GUARD_MARGIN = 1e-2       # a guard before its event stays this far (scaled) from zero at the
+#                           nodes, so that it does not touch zero between them either
 T_MIN = 1e-3              # shortest phase, in units of the time scale
 RESIMULATION_TOL = 1e-6   # an optimum whose event-based re-simulation is further off is refused
+REFINE = 3                # at most this many halvings of the RK step for the re-simulation
 REMESH = 3                # at most this many re-solves on a mesh fitted to the optimum
+
+
+class CoarseMesh(SolveError):
+    """The optimum does not re-simulate periodic on its mesh."""
 
 
 @dataclasses.dataclass
@@ -159,17 +167,42 @@ def contact_forces(prob: ShootingProblem) -> list:
     return out
 
 
+def guard_conditions(prob: ShootingProblem, k: int, Xs, p, last: bool) -> list:
+    """The phase's guard kept positive at the RK nodes before its event (a timing-based phase
+    may otherwise pass an earlier zero of its guard, e.g. a second apex in flight): apex and
+    thrust guards, and touchdown guards of models with several legs (one leg: the foot height
+    condition already holds it); the liftoff guard is the stance contact force condition."""
+    from .flow import guard_expression
+
+    phase = prob.pattern.phases[k]
+    ev = phase.end
+    if ev.kind == "liftoff" or (ev.kind == "touchdown" and len(prob.legs) == 1):
+        return []
+    m = prob.model
+    n_nodes = Xs.shape[1] - (1 if last else 0)
+    if n_nodes <= 0:
+        return []
+    iy = m.q.index(m.vertical)
+    vals = [guard_expression(prob.cm, prob.legs, iy, m.nq, ev, phase, Xs[:, i], p)
+            for i in range(n_nodes)]
+    return [(f"guard {ev.name} before its event",
+             ca.horzcat(*vals) / prob.guard_scale(ev) - GUARD_MARGIN)]
+
+
 def path_conditions(prob: ShootingProblem) -> tuple[list[str], ca.MX]:
-    """All physical margins at every RK node (>= 0), with a name per row."""
+    """All physical margins at every RK node (>= 0), with a name per row: the shooting
+    problem's path conditions and each phase's guard before its event."""
     G = prob.expressions()
     names, vals = [], []
     for k, j, _, Xs in G["segments"]:
         phase = prob.pattern.phases[k]
         last = j == prob.disc.segments[k] - 1
-        for name, v in prob.path_conditions(phase, Xs, G["p"], last):
+        conds = prob.path_conditions(phase, Xs, G["p"], last) + \
+            guard_conditions(prob, k, Xs, G["p"], last)
+        for name, v in conds:
             n = v.numel()
             names += [f"{name} in phase {k + 1}, segment {j + 1}, node {i + 1}" for i in range(n)]
-            vals.append(v.T)
+            vals.append(ca.reshape(v, n, 1))
     return names, (ca.vertcat(*vals) if vals else ca.MX(0, 1))
 
 
@@ -268,6 +301,7 @@ class GaitNLP:
         self.objective, self.sense, self.hessian = objective, sense, hessian
         self.max_iter, self.tol = max_iter, tol
         self.physical = physical         # False: no path conditions (to show they matter)
+        self.step = DEFAULT_STEP         # RK step of a re-mesh, in time scales
         # IPOPT's initial barrier: its default for the limited-memory Hessian; with the exact
         # Hessian a large barrier was measured to carry the iterates off to another KKT point
         # (G2, CoT over alpha_0: 41 iterations to CoT 1.01 against 6 to 0.6895 with 1e-4)
@@ -372,25 +406,34 @@ class GaitNLP:
                                    self.free_params, step_builder=symbolic_steps)
         return solver.problem(disc)
 
-    def remesh(self, x: np.ndarray) -> bool:
+    def remesh(self, x: np.ndarray, force: bool = False) -> bool:
         """Give every block the mesh its optimum's phase durations call for (the start
-        orbit's mesh may be too coarse for a distant optimum): from an event-based stride at
-        the optimum's apex state, as a solve does. True if any mesh changed."""
+        orbit's mesh is too coarse for a distant optimum; conditions hold only at its nodes):
+        the solve's rule for the durations, and unknowns from a timing-based integration of
+        the optimum's apex state over its durations. True if any mesh changed."""
         L = self.layout
         nfp = len(self.free_params)
         theta = x[int(L["offsets"][-1]):int(L["offsets"][-1]) + nfp]
         solver = orbit_solver(self.cm, self.gait, free_params=self.free_params)
+        if self.step != DEFAULT_STEP:
+            solver = orbit_solver(self.cm, self.gait, free_params=self.free_params,
+                                  step=self.step)
         changed = False
         for bi, b in enumerate(self.blocks):
             w = np.concatenate([x[b.offset:b.offset + L["sizes"][bi]], theta])
             p = b.prob.full_params(w, b.pf)
-            x0 = np.asarray(b.prob.start_state(w[b.prob.i_z], p), float)
-            try:
-                prob2, w2 = solver.from_state(x0, p)
-            except SolveError:
+            T = w[b.prob.i_T]
+            disc = solver.discretisation_for(T, p)
+            if disc.key() == b.prob.disc.key():
                 continue
-            if prob2.disc.key() != b.prob.disc.key():
-                b.prob, b.w0, b.pf, changed = self._problem(prob2.disc), w2, p, True
+            x0 = np.asarray(b.prob.start_state(w[b.prob.i_z], p), float)
+            prob = self._problem(disc)
+            events = [_Time(float(t)) for t in np.cumsum(T)]
+            try:
+                w2 = prob.guess_from_stride(_Timed(x0, events), p)
+            except SimulationError:
+                continue
+            b.prob, b.w0, b.pf, changed = prob, w2, p, True
         return changed
 
     # -- assembly -----------------------------------------------------------------------------
@@ -608,10 +651,11 @@ class GaitNLP:
                 if check:
                     orbit.resimulation_residual = std.resimulate(orbit)
                     if not orbit.resimulation_residual <= RESIMULATION_TOL:
-                        raise SolveError(
+                        raise CoarseMesh(
                             f"the optimum ({self.objective} = {sol['value']:.8g}) does not "
                             f"re-simulate periodic (residual {orbit.resimulation_residual:.3g}"
-                            f" > {RESIMULATION_TOL:g}): the shooting mesh is too coarse for it"
+                            f" > {RESIMULATION_TOL:g}) with RK steps of {self.step:g} time "
+                            f"scales: the shooting mesh is too coarse for it"
                             + (f"; {self.stats['remesh']}" if "remesh" in self.stats else ""),
                             self.stats)
                 if energetics:
@@ -663,6 +707,19 @@ class GaitNLP:
         return out
 
 
+@dataclasses.dataclass
+class _Time:
+    time: float
+
+
+@dataclasses.dataclass
+class _Timed:
+    """What ShootingProblem.guess_from_stride reads of a stride: the start and event times."""
+
+    start: np.ndarray
+    events: list
+
+
 def _finite(v):
     return float(v) if np.isfinite(v) else None
 
@@ -680,8 +737,30 @@ def optimize_gait(cm: CompiledModel, gait: str, objective: str, sense: str = "mi
         raise ModelError("no orbit to optimise")
     nlp = GaitNLP(cm, gait, objective, sense, list(free), fx, dict(bounds or {}),
                   list(constraints or []), params, seed, hessian, max_iter, physical=physical)
+    sol = _solve_meshed(nlp)
+    for attempt in range(REFINE + 1):
+        try:
+            return nlp.results(sol, floquet=floquet)
+        except CoarseMesh:
+            # accuracy by target: halve the RK step until the optimum re-simulates
+            if attempt == REFINE:
+                raise
+            nlp.step /= 2
+            if not nlp.remesh(sol["x"]):
+                raise
+            sol = _solve_meshed(nlp, dict(nlp.stats))
+            nlp.stats["step"] = nlp.step
+    raise AssertionError("unreachable")
+
+
+def _solve_meshed(nlp: GaitNLP, before: dict | None = None) -> dict:
+    """Solve, then re-mesh for the optimum's durations and re-solve until the mesh stays;
+    `before`: statistics of earlier solves, added to this one's."""
     sol = nlp.solve()
-    for _ in range(REMESH):                   # until the mesh suits the optimum
+    if before:
+        for k in ("iterations", "stride_evaluations"):
+            nlp.stats[k] += before[k]
+    for _ in range(REMESH):
         saved = ([dataclasses.replace(b) for b in nlp.blocks], dict(nlp.stats), nlp.layout,
                  nlp._quantities)
         if not nlp.remesh(sol["x"]):
@@ -689,7 +768,7 @@ def optimize_gait(cm: CompiledModel, gait: str, objective: str, sense: str = "mi
         try:
             sol2 = nlp.solve()
         except SolveError as e:
-            # keep the optimum on the start's mesh; its re-simulation residual says how good
+            # keep the optimum on the previous mesh; its re-simulation decides
             nlp.blocks, nlp.stats, nlp.layout, nlp._quantities = saved
             nlp.stats["remesh"] = f"the re-solve on a fitted mesh failed ({e})"
             break
@@ -697,4 +776,4 @@ def optimize_gait(cm: CompiledModel, gait: str, objective: str, sense: str = "mi
         nlp.stats["stride_evaluations"] += saved[1]["stride_evaluations"]
         nlp.stats["remeshed"] = saved[1].get("remeshed", 0) + 1
         sol = sol2
-    return nlp.results(sol, floquet=floquet)
+    return sol
