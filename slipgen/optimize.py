@@ -43,10 +43,13 @@ ENERGETIC = ("cost_of_transport", "positive_control_work", "net_control_work",
              "touchdown_loss", "dissipated", "mean_power", "distance", "speed", "stride_time")
 OTHER = ("period", "energy", "peak_contact_force")
 GUARD_MARGIN = 1e-2       # a guard before its event stays this far (scaled) from zero at the
-#                           nodes, so that it does not touch zero between them either
+#                           nodes, so that it does not touch zero between them either (for
+#                           touchdown: a foot clearance of 1% of l_0 in flight)
+START_MARGIN = 1e-6       # ... and is positive where the phase starts (one point: no dip)
 T_MIN = 1e-3              # shortest phase, in units of the time scale
 RESIMULATION_TOL = 1e-6   # an optimum whose event-based re-simulation is further off is refused
 REFINE = 3                # at most this many halvings of the RK step for the re-simulation
+COARSE = 1.25             # re-mesh when a phase needs this many times its RK steps
 REMESH = 3                # at most this many re-solves on a mesh fitted to the optimum
 
 
@@ -167,26 +170,31 @@ def contact_forces(prob: ShootingProblem) -> list:
     return out
 
 
-def guard_conditions(prob: ShootingProblem, k: int, Xs, p, last: bool) -> list:
-    """The phase's guard kept positive at the RK nodes before its event (a timing-based phase
-    may otherwise pass an earlier zero of its guard, e.g. a second apex in flight): apex and
-    thrust guards, and touchdown guards of models with several legs (one leg: the foot height
-    condition already holds it); the liftoff guard is the stance contact force condition."""
+def guard_conditions(prob: ShootingProblem, k: int, j: int, x_start, Xs, p,
+                     last: bool) -> list:
+    """The phase's guard kept positive, with a margin, from the phase's start to the RK node
+    before its event (a timing-based phase may otherwise start on the wrong side of its guard
+    or pass an earlier zero of it, e.g. a second apex in flight, or a foot grazing the
+    ground between nodes): apex, thrust and touchdown guards at every node (the touchdown
+    margin is a foot clearance of GUARD_MARGIN l_0 in flight); the liftoff guard is the stance
+    contact force condition."""
     from .flow import guard_expression
 
     phase = prob.pattern.phases[k]
     ev = phase.end
-    if ev.kind == "liftoff" or (ev.kind == "touchdown" and len(prob.legs) == 1):
+    if ev.kind == "liftoff":
+        return []
+    cols = ([x_start] if j == 0 else []) + \
+        [Xs[:, i] for i in range(Xs.shape[1] - (1 if last else 0))]
+    if not cols:
         return []
     m = prob.model
-    n_nodes = Xs.shape[1] - (1 if last else 0)
-    if n_nodes <= 0:
-        return []
     iy = m.q.index(m.vertical)
-    vals = [guard_expression(prob.cm, prob.legs, iy, m.nq, ev, phase, Xs[:, i], p)
-            for i in range(n_nodes)]
+    vals = [guard_expression(prob.cm, prob.legs, iy, m.nq, ev, phase, x, p) for x in cols]
+    margin = [START_MARGIN if j == 0 and i == 0 and ev.kind != "touchdown" else GUARD_MARGIN
+              for i in range(len(cols))]
     return [(f"guard {ev.name} before its event",
-             ca.horzcat(*vals) / prob.guard_scale(ev) - GUARD_MARGIN)]
+             ca.horzcat(*vals) / prob.guard_scale(ev) - ca.DM(margin).T)]
 
 
 def path_conditions(prob: ShootingProblem) -> tuple[list[str], ca.MX]:
@@ -194,11 +202,11 @@ def path_conditions(prob: ShootingProblem) -> tuple[list[str], ca.MX]:
     problem's path conditions and each phase's guard before its event."""
     G = prob.expressions()
     names, vals = [], []
-    for k, j, _, Xs in G["segments"]:
+    for k, j, x_start, Xs in G["segments"]:
         phase = prob.pattern.phases[k]
         last = j == prob.disc.segments[k] - 1
         conds = prob.path_conditions(phase, Xs, G["p"], last) + \
-            guard_conditions(prob, k, Xs, G["p"], last)
+            guard_conditions(prob, k, j, x_start, Xs, G["p"], last)
         for name, v in conds:
             n = v.numel()
             names += [f"{name} in phase {k + 1}, segment {j + 1}, node {i + 1}" for i in range(n)]
@@ -410,7 +418,9 @@ class GaitNLP:
         """Give every block the mesh its optimum's phase durations call for (the start
         orbit's mesh is too coarse for a distant optimum; conditions hold only at its nodes):
         the solve's rule for the durations, and unknowns from a timing-based integration of
-        the optimum's apex state over its durations. True if any mesh changed."""
+        the optimum's apex state over its durations; only where that rule asks for more than
+        COARSE times the RK steps of a phase (or always, with `force`). True if any mesh
+        changed."""
         L = self.layout
         nfp = len(self.free_params)
         theta = x[int(L["offsets"][-1]):int(L["offsets"][-1]) + nfp]
@@ -424,7 +434,10 @@ class GaitNLP:
             p = b.prob.full_params(w, b.pf)
             T = w[b.prob.i_T]
             disc = solver.discretisation_for(T, p)
-            if disc.key() == b.prob.disc.key():
+            old = b.prob.disc
+            finer = any(m2 * n2 > COARSE * m1 * n1 for m1, n1, m2, n2 in
+                        zip(old.segments, old.steps, disc.segments, disc.steps))
+            if disc.key() == old.key() or not (finer or force):
                 continue
             x0 = np.asarray(b.prob.start_state(w[b.prob.i_z], p), float)
             prob = self._problem(disc)
@@ -746,7 +759,7 @@ def optimize_gait(cm: CompiledModel, gait: str, objective: str, sense: str = "mi
             if attempt == REFINE:
                 raise
             nlp.step /= 2
-            if not nlp.remesh(sol["x"]):
+            if not nlp.remesh(sol["x"], force=True):
                 raise
             sol = _solve_meshed(nlp, dict(nlp.stats))
             nlp.stats["step"] = nlp.step
