@@ -379,8 +379,68 @@ def batch_section(quick: bool):
             f"Goal: >= 1.8x on 2 cores.")
 
 
+def optimize_section(quick: bool):
+    """One-parameter optimum (nc_hopper G2 at dx = 2, least cost of transport over alpha_0):
+    IPOPT on the shooting system against CMA-ES on Newton solves and the event-based ledger."""
+    import cma
+
+    from slipgen.energetics import orbit_energetics
+    from slipgen.optimize import optimize_gait
+
+    cm = compile_model(load_model("nc_hopper"))
+    fix = {"dx": 2.0}
+    optimize_gait(cm, "G2", "cost_of_transport", "minimize", ["alpha_0"], fix, floquet=False)
+    rows = []
+    lm = None
+    for hessian in (["limited-memory"] if quick else ["limited-memory", "exact"]):
+        res = {}
+
+        def run():
+            res["r"] = optimize_gait(cm, "G2", "cost_of_transport", "minimize", ["alpha_0"],
+                                     fix, hessian=hessian, floquet=False)[0]["optimization"]
+
+        t = best(run, 3 if hessian == "limited-memory" and not quick else 1)
+        o = res["r"]
+        lm = lm or o
+        rows.append([f"IPOPT, {hessian} Hessian", f"{t:.3f}", o["iterations"],
+                     o["stride_evaluations"], f"{o['value']:.12f}",
+                     f"{o['free']['alpha_0']:.9f}", f"{o['kkt_residual']:.1e}",
+                     f"{o['stride_evaluations'] / lm['stride_evaluations']:.2g}x"])
+    if not quick:
+        pattern = gait_pattern(cm.model, "G2")
+        seed = solve_gait(cm, "G2", fix)
+        count = {"strides": 0}
+
+        def cot(a):
+            o = solve_gait(cm, "G2", fix, {"alpha_0": float(a[0])}, seed)
+            count["strides"] += len(o.stats["residual_history"]) + \
+                o.stats["jacobian_evaluations"]
+            return orbit_energetics(cm, pattern, o)["cost_of_transport"]
+
+        t0 = time.perf_counter()
+        es = cma.CMAEvolutionStrategy([0.02], 0.01, {"verbose": -9, "seed": 3, "tolfun": 1e-13,
+                                                     "tolx": 1e-8, "maxfevals": 400})
+        es.optimize(cot)
+        t = time.perf_counter() - t0
+        rows.append(["CMA-ES (pycma), Newton solve + event-based ledger per evaluation",
+                     f"{t:.3f}", es.result.iterations, count["strides"],
+                     f"{es.result.fbest:.12f}", f"{es.result.xbest[0]:.9f}", "-",
+                     f"{count['strides'] / lm['stride_evaluations']:.0f}x"])
+    return ("One-parameter optimum (nc_hopper G2 at dx = 2: least cost of transport over "
+            "alpha_0)", ["method", "time s", "iterations", "stride-map evaluations",
+                         "cost of transport", "alpha_0", "KKT residual",
+                         "stride evaluations / IPOPT's"], rows,
+            "IPOPT: slipgen optimize's program (starting solve, re-mesh check, re-solve as an "
+            "orbit, no Floquet), best of 3; stride-map evaluations are the program's "
+            "constraint, Jacobian, objective and gradient evaluations. CMA-ES: sigma 0.01 from "
+            "alpha_0 = 0.02, each evaluation a Newton solve from a neighbour (its residual and "
+            "Jacobian evaluations counted) and the event-based ledger. Goal: under 0.5 s, and "
+            ">= 10x fewer stride-map evaluations than CMA-ES.")
+
+
 def run_all(quick: bool, figures: Path):
     out = [codegen_section(quick), optlevel_section(quick), rhs_section(quick),
            stride_section(quick), solve_section(quick), monodromy_section(quick, figures),
-           continuation_section(quick), scaling_section(quick), batch_section(quick)]
+           continuation_section(quick), scaling_section(quick), batch_section(quick),
+           optimize_section(quick)]
     return out
