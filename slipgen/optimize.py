@@ -541,6 +541,14 @@ class GaitNLP:
             f = sum(f_terms[1:], f_terms[0]) / nb           # the mean over the orbits
         sign = 1.0 if self.sense == "minimize" else -1.0
         x0 = np.clip(x0, lbx, ubx)
+        for q in self._quantities:
+            for name, expr in q.items():
+                val = np.asarray(ca.Function("q0", [X], [expr])(x0)).ravel()
+                if not np.all(np.isfinite(val)):
+                    why = " (a gait in place has no distance)" if name in (
+                        "cost_of_transport",) else ""
+                    raise ModelError(f"{name} is not defined at the starting orbit of "
+                                     f"{self.model.name} {self.gait}{why}")
         self.layout = dict(offsets=offsets, sizes=sizes, nx=nx, epigraph=epigraph)
         return dict(X=X, f=sign * f, value=f, g=ca.vertcat(*g), lbg=np.concatenate(lbg),
                     ubg=np.concatenate(ubg), lbx=lbx, ubx=ubx, x0=x0, names=gnames,
