@@ -158,15 +158,24 @@ def stride_expressions(prob: ShootingProblem) -> dict:
 
 
 def contact_forces(prob: ShootingProblem) -> list:
-    """Vertical contact forces at every stance RK node (liftoff ends excluded), raw units."""
+    """Vertical contact forces of the stance legs, raw units, at every stance RK node and at
+    the start of every stance phase (a thrust switch makes the force jump there); the
+    liftoff ends, where the force is zero, excluded."""
     G = prob.expressions()
     out = []
-    for k, j, _, Xs in G["segments"]:
+    for k, j, x_start, Xs in G["segments"]:
         phase = prob.pattern.phases[k]
+        if not phase.contact:
+            continue
         last = j == prob.disc.segments[k] - 1
-        for name, v in prob.path_conditions(phase, Xs, G["p"], last):
-            if name.startswith("contact force"):
-                out.append(v.T * prob.scales["force"])
+        c, s = phase.flags(prob.legs)
+        cols = Xs[:, :-1] if last and Xs.shape[1] > 1 and phase.end.kind == "liftoff" else Xs
+        if j == 0:
+            cols = ca.horzcat(x_start, cols)
+        lam = prob.cm.mode("contact_force", c).map(cols.shape[1])(cols, G["p"], s)
+        for i, leg in enumerate(prob.legs):
+            if leg in phase.contact:
+                out.append(lam[2 * i + 1, :].T)
     return out
 
 

@@ -256,3 +256,32 @@ bound = { alpha_0 = [-0.1, 0.1] }
     code = main(["batch", str(bad), "--out", str(tmp_path / "r2")])
     err = capsys.readouterr().err
     assert code == 2 and "unknown quantity 'speeed'" in err
+
+
+def test_peak_contact_force_constraint_binds(compiled):
+    """Cheapest G2 at dx = 2 over the leg stiffness with the peak vertical contact force at
+    most 7 m g: the cost falls with k_l, the force rises, so the optimum sits on the force
+    bound, inside k_l's box; a dense event-based stride confirms the peak."""
+    from slipgen.simulate import simulate_strides
+
+    cm = compiled("nc_hopper")
+    r = optimize_gait(cm, "G2", "cost_of_transport", "minimize", ["k_l"], FIX,
+                      bounds={"k_l": (5.0, 40.0)},
+                      constraints=[Constraint("peak_contact_force", "<=", 7.0)],
+                      floquet=False)[0]
+    opt = r["optimization"]
+    assert opt["kkt_residual"] < 1e-8 and 5.5 < opt["free"]["k_l"] < 39.0
+    assert any(c["active"] and c["multiplier"] > 0 for c in opt["multipliers"]["user"])
+    m = cm.model
+    orbit_p = np.array([{**r["params"], **r["controls"]}[n] for n in m.param_names])
+    x0 = np.array([r["apex"][n] for n in m.state_names])
+    pattern = orbit_solver(cm, "G2").pattern
+    st = simulate_strides(cm, pattern, x0, orbit_p, 1, max_step=r["period"] / 4000)[0]
+    peak = 0.0
+    for x, k in zip(st.states, st.modes):
+        ph = pattern.phases[k]
+        if ph.contact:
+            c, s = ph.flags(m.leg_names)
+            lam = cm.call("contact_force_" + "".join("1" if v else "0" for v in c), x, orbit_p, s)
+            peak = max(peak, float(lam[1]))
+    assert abs(peak - 7.0) < 7e-3
