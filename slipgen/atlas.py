@@ -197,4 +197,9 @@ def write_atlas(entries: list[AtlasEntry], out: Path, model_name: str) -> dict:
     write_json(out / "summary.json", {"schema": "slipgen.atlas/1", "model": model_name,
                                       "branches": rows})
     plot_branches([e.branch for e in entries], out / "atlas.png", f"{model_name}: gait atlas")
-    return {"branches": rows, "directory": str(out)}
+    from .plot import plot_cost_of_transport
+
+    cot = plot_cost_of_transport([(e.name, e.branch) for e in entries],
+                                 out / "cost_of_transport.png", model_name)
+    return {"branches": rows, "directory": str(out),
+            "cost_of_transport_figure": str(cot) if cot else None}

@@ -37,6 +37,7 @@ import numpy as np
 
 from . import __version__
 from .calls import NumericFunction
+from .energetics import shooting_energetics
 from .errors import SolveError
 from .floquet import classify, implicit_monodromy, monodromy_exact
 from .orbit import Orbit, OrbitSolver
@@ -235,6 +236,7 @@ class Continuation:
         orbit = self.solver.make_orbit(prob, w, self.p, list(self.fixes),
                                        [self.fixes[k] for k in self.fixes],
                                        {"converged": True})
+        orbit.energetics = shooting_energetics(prob, w, self.p)
         point_J = J
         if self.opt.floquet:
             try:

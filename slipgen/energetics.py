@@ -204,6 +204,83 @@ def orbit_energetics(cm: CompiledModel, pattern: HybridPattern, orbit, tol: floa
                              orbit.param_vector(cm.model), tol)
 
 
+def _mass_and_gravity(cm: CompiledModel, p):
+    """(m_tot, g) as expressions of the parameter vector p (from the model's declarations)."""
+    import sympy as sp
+
+    from .codegen import to_casadi
+
+    m = cm.model
+    table = {sp.Symbol(n, real=True): p[i] for i, n in enumerate(m.param_names)}
+    mass = sum((pm.mass for pm in m.point_masses), sp.Integer(0)) + \
+        sum((b.mass for b in m.rigid_bodies), sp.Integer(0))
+    cache: dict = {}
+    return to_casadi(mass, table, cache), to_casadi(m.gravity, table, cache)
+
+
+def stride_expressions(prob) -> dict:
+    """The ledger's figures (all but the per-damper split) as CasADi expressions of the
+    shooting unknowns (w, pf) of a ShootingProblem: switch work E(x+, s+) - E(x+, s-) and
+    touchdown losses at the graph's event states, dissipation by the ledger's balance."""
+    from .flow import phase_after
+
+    G = prob.expressions()
+    cm, m = prob.cm, prob.model
+    p, legs = G["p"], prob.legs
+    f = 2.0 if prob.pattern.symmetry == "swap" else 1.0   # a half stride and its mirror
+    E = lambda x, s: ca.sum1(cm.functions["energy"](x, p, s))   # noqa: E731
+    W_pos = W_net = L = R = 0
+    for k, phase in enumerate(prob.pattern.phases):
+        _, s_now = phase.flags(legs)
+        _, s_next = phase_after(prob.pattern, k).flags(legs)
+        xe, xr = G["ends"][k], G["afters"][k]
+        jump = E(xr, s_now) - E(xe, s_now)
+        if phase.end.kind == "touchdown":
+            L = L - jump
+        else:
+            R = R + jump
+        if s_now != s_next:
+            W = E(xr, s_next) - E(xr, s_now)
+            W_net = W_net + W
+            W_pos = W_pos + ca.fmax(W, 0)
+    zero = [0.0] * len(legs)
+    dE = E(G["x_final"], zero) - E(G["x0"], zero)
+    T = ca.sum1(G["w"][prob.i_T]) * f
+    ix = m.q.index(m.forward)
+    dist = (G["x_final"][ix] - G["x0"][ix]) * f
+    m_tot, g = _mass_and_gravity(cm, p)
+    W_pos, W_net, L, R = W_pos * f, W_net * f, L * f, R * f
+    return {"positive_control_work": W_pos, "net_control_work": W_net, "touchdown_loss": L,
+            "dissipated": W_net + R - L - dE * f, "mean_power": W_net / T, "distance": dist,
+            "speed": dist / T, "stride_time": T,
+            "cost_of_transport": W_pos / (m_tot * g * dist)}
+
+
+ORBIT_FIGURES = ("positive_control_work", "net_control_work", "touchdown_loss", "dissipated",
+                 "mean_power", "distance", "speed", "stride_time", "cost_of_transport")
+_SHOOTING: dict = {}
+
+
+def shooting_energetics(prob, w, pf) -> dict:
+    """stride_expressions evaluated at a shooting solution (one graph evaluation: cheap enough
+    for every point of a branch); cost of transport null in place."""
+    key = id(prob)
+    entry = _SHOOTING.get(key)
+    if entry is None or entry[0] is not prob:
+        G = prob.expressions()
+        ex = stride_expressions(prob)
+        F = NumericFunction(ca.Function("energetics", [G["w"], G["pf"]],
+                                        [ca.vertcat(*[ex[n] for n in ORBIT_FIGURES])]))
+        entry = _SHOOTING[key] = (prob, F)
+    vals = np.atleast_1d(entry[1](w, pf))
+    out = {n: float(v) for n, v in zip(ORBIT_FIGURES, vals)}
+    L = prob.scales["length"]
+    if not abs(out["distance"]) > 1e-9 * L or not np.isfinite(out["cost_of_transport"]):
+        out["cost_of_transport"] = None
+    out["source"] = "shooting"
+    return out
+
+
 def format_energetics(e: dict) -> str:
     """Two lines for `solve`."""
     cw = " ".join(f"{k} {v:.6g}" for k, v in e["control_work"].items()) or "none"

@@ -36,6 +36,7 @@ import numpy as np
 
 from .codegen import CompiledModel
 from .errors import ModelError, SimulationError, SolveError
+from .energetics import stride_expressions
 from .orbit import DEFAULT_STEP, Orbit, orbit_solver, solve_gait
 from .shooting import Discretisation, ShootingProblem
 
@@ -106,56 +107,6 @@ def parse_bounds(items: tuple[str, ...]) -> dict[str, tuple[float, float]]:
 
 
 # -- quantities as expressions of the unknowns ------------------------------------------------
-
-def _mass_and_gravity(cm: CompiledModel, p):
-    """(m_tot, g) as expressions of the parameter vector p (from the model's declarations)."""
-    import sympy as sp
-
-    from .codegen import to_casadi
-
-    m = cm.model
-    table = {sp.Symbol(n, real=True): p[i] for i, n in enumerate(m.param_names)}
-    mass = sum((pm.mass for pm in m.point_masses), sp.Integer(0)) + \
-        sum((b.mass for b in m.rigid_bodies), sp.Integer(0))
-    cache: dict = {}
-    return to_casadi(mass, table, cache), to_casadi(m.gravity, table, cache)
-
-
-def stride_expressions(prob: ShootingProblem) -> dict:
-    """The energetics of one full stride (energetics.py) as expressions of (w, pf)."""
-    from .flow import phase_after
-
-    G = prob.expressions()
-    cm, m = prob.cm, prob.model
-    p, legs = G["p"], prob.legs
-    f = 2.0 if prob.pattern.symmetry == "swap" else 1.0   # a half stride and its mirror
-    E = lambda x, s: ca.sum1(cm.functions["energy"](x, p, s))   # noqa: E731
-    W_pos = W_net = L = R = 0
-    for k, phase in enumerate(prob.pattern.phases):
-        _, s_now = phase.flags(legs)
-        _, s_next = phase_after(prob.pattern, k).flags(legs)
-        xe, xr = G["ends"][k], G["afters"][k]
-        jump = E(xr, s_now) - E(xe, s_now)
-        if phase.end.kind == "touchdown":
-            L = L - jump
-        else:
-            R = R + jump
-        if s_now != s_next:
-            W = E(xr, s_next) - E(xr, s_now)
-            W_net = W_net + W
-            W_pos = W_pos + ca.fmax(W, 0)
-    zero = [0.0] * len(legs)
-    dE = E(G["x_final"], zero) - E(G["x0"], zero)
-    T = ca.sum1(G["w"][prob.i_T]) * f
-    ix = m.q.index(m.forward)
-    dist = (G["x_final"][ix] - G["x0"][ix]) * f
-    m_tot, g = _mass_and_gravity(cm, p)
-    W_pos, W_net, L, R = W_pos * f, W_net * f, L * f, R * f
-    return {"positive_control_work": W_pos, "net_control_work": W_net, "touchdown_loss": L,
-            "dissipated": W_net + R - L - dE * f, "mean_power": W_net / T, "distance": dist,
-            "speed": dist / T, "stride_time": T,
-            "cost_of_transport": W_pos / (m_tot * g * dist)}
-
 
 def contact_forces(prob: ShootingProblem) -> list:
     """Vertical contact forces of the stance legs, raw units, at every stance RK node and at

@@ -164,3 +164,37 @@ def plot_branches(branches, path: str | Path, title: str = "") -> Path:
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
+
+
+def plot_cost_of_transport(named_branches, path: str | Path, title: str = "") -> Path | None:
+    """Cost of transport against mean forward speed (distance / stride time), one curve per
+    family (solid: stable, dashed: unstable), from the points' shooting ledgers; None when
+    no family moves forward."""
+    fig, ax = plt.subplots(figsize=(6.4, 4.2))
+    colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    drawn = 0
+    for k, (name, br) in enumerate(named_branches):
+        pts = [o for o in br.points if o.energetics and o.energetics.get("cost_of_transport")]
+        if len(pts) < 2:
+            continue
+        col = colors[drawn % len(colors)]
+        v = np.array([o.energetics["speed"] for o in pts])
+        c = np.array([o.energetics["cost_of_transport"] for o in pts])
+        stab = np.array([bool(o.stable) for o in pts])
+        ax.semilogy(np.where(stab, v, np.nan), np.where(stab, c, np.nan), "-", color=col)
+        ax.semilogy(np.where(~stab, v, np.nan), np.where(~stab, c, np.nan), "--", color=col)
+        ax.plot([], [], "-", color=col, label=name)
+        drawn += 1
+    if not drawn:
+        plt.close(fig)
+        return None
+    ax.set_xlabel("mean forward speed (distance / stride time)")
+    ax.set_ylabel("cost of transport  W+ / (m g d)")
+    ax.set_title((title + ": " if title else "") + "cost of transport", fontsize=10)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    path = Path(path)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path

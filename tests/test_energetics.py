@@ -91,3 +91,40 @@ def test_solve_prints_and_stores_energetics(tmp_path, capsys):
     d = json.loads(out.read_text())
     assert d["energetics"]["cost_of_transport"] > 0
     assert set(d["energetics"]["damper_dissipation"]) == {"leg_damper", "hip_damper"}
+
+
+def test_branch_points_carry_the_shooting_ledger(compiled):
+    """Continuation points store the ledger evaluated on the shooting graph; it equals the
+    event-based ledger of the same orbit to the mesh's accuracy."""
+    from slipgen.continuation import continue_gait
+    from slipgen.orbit import Orbit
+
+    cm = compiled("nc_hopper")
+    br = continue_gait(cm, "G2", "dx", 2.0, 2.3, max_points=4)[0]
+    pattern = orbit_solver(cm, "G2").pattern
+    for o in br.points:
+        e = o.energetics
+        assert e["source"] == "shooting"
+        ref = orbit_energetics(cm, pattern, o)
+        for k in ("positive_control_work", "touchdown_loss", "dissipated", "distance",
+                  "cost_of_transport", "stride_time"):
+            assert abs(e[k] - ref[k]) < 1e-7 * max(1.0, abs(ref[k])), k
+    d = br.to_dict()["points"][0]["energetics"]
+    assert d["cost_of_transport"] > 0
+    assert Orbit.from_dict({**br.to_dict()["points"][0], "schema": "slipgen.orbit/1"})
+
+
+def test_atlas_writes_cost_of_transport_against_speed(compiled, tmp_path):
+    from slipgen.atlas import build_atlas, write_atlas
+
+    cm = compiled("nc_hopper")
+    entries = build_atlas(cm, "HP", (1.1, 1.6), depth=1, max_points=30, branch_points=20,
+                          ds_max=0.1)
+    info = write_atlas(entries, tmp_path / "atlas", "nc_hopper")
+    assert info["cost_of_transport_figure"]
+    assert (tmp_path / "atlas" / "cost_of_transport.png").stat().st_size > 10000
+    g2 = json.loads((tmp_path / "atlas" / "G2.json").read_text())
+    cots = [p["energetics"]["cost_of_transport"] for p in g2["points"]]
+    assert all(c is None or c > 0 for c in cots) and any(c for c in cots)
+    hp = json.loads((tmp_path / "atlas" / "HP.json").read_text())
+    assert all(p["energetics"]["cost_of_transport"] is None for p in hp["points"])
