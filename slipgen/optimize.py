@@ -301,6 +301,10 @@ class GaitNLP:
         self.constraints = constraints
         for fx in fixes:
             for k, v in fx.items():
+                if k not in m.state_names and k not in self.free and k != "energy":
+                    hint = f" (free it with --free {k})" if k in m.param_names else ""
+                    raise ModelError(f"cannot fix {k!r}: not a state, a control, a free "
+                                     f"parameter or 'energy'{hint}")
                 if not math.isfinite(v):
                     raise ModelError(f"--fix {k}={v}: not a finite number")
                 if k in self.bounds:

@@ -171,6 +171,10 @@ def test_user_constraint_and_bound_multipliers(compiled):
     (["--minimize", "k_l"], "free it with --free k_l"),
     (["--minimize", "dx", "--maximize", "dx"], "exactly one of"),
     (["--minimize", "dx", "--constraint", "dx<3x"], "expected QUANTITY<=V"),
+    (["--minimize", "dx", "--fix", "q=1"], "cannot fix 'q'"),
+    (["--minimize", "dx", "--fix", "k_l=1"], "free it with --free k_l"),
+    (["--minimize", "dx", "--fix", "y=nan"], "not a finite number"),
+    (["--minimize", "dx", "--out", "/etc/passwd/x.json"], "cannot write"),
 ])
 def test_bad_input_one_line_exit_2(args, needle, capsys):
     code = main(["optimize", "nc_hopper", "--gait", "G2", "--fix", "dx=2"] + args)
