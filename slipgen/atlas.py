@@ -206,4 +206,9 @@ def write_atlas(entries: list[AtlasEntry], out: Path, model_name: str,
                                       "branches": rows})
     plot_branches([e.branch for e in entries], out / "atlas.png", f"{model_name}: gait atlas",
                   forward, vertical)
-    return {"branches": rows, "directory": str(out)}
+    from .plot import plot_cost_of_transport
+
+    cot = plot_cost_of_transport([(e.name, e.branch) for e in entries],
+                                 out / "cost_of_transport.png", model_name)
+    return {"branches": rows, "directory": str(out),
+            "cost_of_transport_figure": str(cot) if cot else None}

@@ -6,18 +6,21 @@ Job file:
     timeout = 600              # seconds per job
 
     [[jobs]]
-    command = "solve"          # solve | continue | atlas | design
+    command = "solve"          # solve | continue | atlas | design | optimize
     model = "nc_hopper"
     gait = "HP"
     fix = { y = 2.0 }          # as --fix;  set = {...} as --set;  control = {...} as --control
     [jobs.sweep]               # optional: the cartesian product of these lists
     "fix.y" = [1.2, 1.5, 2.0]
 
-    solve:    floquet, check
+    solve:    floquet, check, energetics
     continue: from = { y = 1.1 }, to = { y = 3.0 }, max_points, ds, ds_max, switch, limits
     atlas:    depth, y_min, y_max, max_points, branch_points, ds_max, limits
-    design:   seed, generations, popsize, target_model, study, compare_gaits
-              (model = "pantograph")
+    design:   seed, generations, popsize, target_model, study, compare_gaits, swing_study,
+              units (model = "pantograph")
+    optimize: minimize = "cost_of_transport" (or maximize), free = ["alpha_0"],
+              bound = { alpha_0 = [-0.1, 0.1] }, constraint = ["l_thrust<=0.5"], max_iter,
+              hessian; a sweep over a fix gives optimum-versus-speed curves
 
 A job's optional fields and their defaults are those of its command's dataclass in jobs.py,
 shared with the command line: a job runs the same recipe as the equivalent command.
@@ -51,9 +54,11 @@ from typing import Any
 from .errors import ModelError, SlipgenError
 from . import jobs as recipes
 
-COMMANDS = ("solve", "continue", "atlas", "design")
+COMMANDS = ("solve", "continue", "atlas", "design", "optimize")
 COMMON = {"command", "model", "gait", "fix", "set", "control", "sweep", "timeout", "name"}
 EXTRA = {c: set(recipes.option_fields(c)) | ({"from", "to"} if c == "continue" else set())
+         | ({"minimize", "maximize", "free", "bound", "constraint"} if c == "optimize"
+            else set())
          for c in COMMANDS}
 TYPES = {k: t for c in COMMANDS for k, t in recipes.option_fields(c).items()}
 INT_FIELDS = {k for k, t in TYPES.items() if t == "int"}
@@ -213,12 +218,51 @@ def _validate(n: int, s: dict) -> None:
     for k in STR_FIELDS & set(s):
         if not isinstance(s[k], str):
             fail(k, f"must be a string, got {s[k]!r}")
+    if cmd == "optimize":
+        _validate_optimize(s, m, fail)
     for k in ("set", "control"):
         for name, val in (s.get(k) or {}).items():
             try:
                 m.param_vector({name: val})
             except ModelError as e:
                 fail(f"{k}.{name}", str(e))
+
+
+def _validate_optimize(s: dict, m, fail) -> None:
+    """An optimize job: minimize or maximize = "QUANTITY", free = [names], bound = { NAME =
+    [lo, hi] }, constraint = ["QUANTITY<=V", ...], as the command's options."""
+    from .optimize import check_quantity, parse_constraint
+
+    if ("minimize" in s) == ("maximize" in s):
+        fail("minimize", "give exactly one of minimize or maximize")
+    free = s.get("free", [])
+    if not isinstance(free, list) or not all(isinstance(f, str) for f in free):
+        fail("free", "must be a list of parameter names")
+    for f in free:
+        if f not in m.param_names:
+            fail(f"free.{f}", f"not a parameter of {m.name}")
+    for k in ("minimize", "maximize"):
+        if k in s:
+            if not isinstance(s[k], str):
+                fail(k, "must be a quantity name")
+            try:
+                check_quantity(m, s[k], list(m.control_names) + free)
+            except ModelError as e:
+                fail(k, str(e))
+    for name, b in (s.get("bound") or {}).items():
+        if not (isinstance(b, list) and len(b) == 2 and all(
+                isinstance(v, (int, float)) and not isinstance(v, bool) for v in b)):
+            fail(f"bound.{name}", "must be [lo, hi]")
+        if b[0] > b[1]:
+            fail(f"bound.{name}", f"infeasible (lower {b[0]} > upper {b[1]})")
+    cons = s.get("constraint", [])
+    if not isinstance(cons, list):
+        fail("constraint", "must be a list of strings like \"l_thrust<=0.5\"")
+    for c in cons:
+        try:
+            parse_constraint(str(c))
+        except ModelError as e:
+            fail("constraint", str(e))
 
 
 # -- running one job ------------------------------------------------------------------------------
@@ -261,6 +305,15 @@ def _execute(spec: dict, result_path: Path) -> dict:
         # a branch file (one branch) or a branches file, as `slipgen continue --out`
         return recipes.continue_(cm, spec["gait"], q, a, spec["to"][q], spec.get("fix") or {},
                                  params, opts=opts)[1]
+    if cmd == "optimize":
+        from .optimize import parse_constraint
+
+        sense = "minimize" if "minimize" in spec else "maximize"
+        return recipes.optimize(cm, spec["gait"], spec[sense], sense, spec.get("free", []),
+                                [spec.get("fix") or {}],
+                                {k: tuple(v) for k, v in (spec.get("bound") or {}).items()},
+                                [parse_constraint(c) for c in spec.get("constraint", [])],
+                                params, opts=opts)[0]  # an orbit file with "optimization"
     out_dir = result_path.with_suffix("")
     tmp = out_dir.with_name(out_dir.name + ".partial")
     import shutil

@@ -18,6 +18,7 @@ class SolveDefaults:
 
     floquet: bool = True
     check: bool = True
+    energetics: bool = True      # the stride's energy ledger (energetics.py)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -60,9 +61,18 @@ class DesignDefaults:
     units: str = "thesis"        # reading of k_lin, b_lin (design.pantograph: thesis or si)
 
 
-SOLVE, CONTINUE, ATLAS, DESIGN = SolveDefaults(), ContinueDefaults(), AtlasDefaults(), \
-    DesignDefaults()
-DEFAULTS = {"solve": SOLVE, "continue": CONTINUE, "atlas": ATLAS, "design": DESIGN}
+@dataclasses.dataclass(frozen=True)
+class OptimizeDefaults:
+    """`slipgen optimize` / an optimize job: IPOPT on the shooting system (optimize.py)."""
+
+    max_iter: int = 500
+    hessian: str = "limited-memory"     # or "exact"
+
+
+SOLVE, CONTINUE, ATLAS, DESIGN, OPTIMIZE = SolveDefaults(), ContinueDefaults(), \
+    AtlasDefaults(), DesignDefaults(), OptimizeDefaults()
+DEFAULTS = {"solve": SOLVE, "continue": CONTINUE, "atlas": ATLAS, "design": DESIGN,
+            "optimize": OPTIMIZE}
 
 
 def option_fields(command: str) -> dict[str, str]:
@@ -95,6 +105,10 @@ def solve(cm, gait: str, fixes: dict | None = None, params: dict | None = None, 
         attach(orbit, floquet(solver, orbit, "exact"))
     if opts.check:
         orbit.resimulation_residual = solver.resimulate(orbit)
+    if opts.energetics:
+        from .energetics import orbit_energetics
+
+        orbit.energetics = orbit_energetics(cm, solver.pattern, orbit)
     return orbit
 
 
@@ -161,3 +175,14 @@ def design(out_dir: Path, opts: DesignDefaults = DESIGN, progress: bool = False)
                                 units=opts.units)
         data["swing_study"] = write_swing_study(sw, out_dir)
     return data
+
+
+def optimize(cm, gait: str, objective: str, sense: str, free: list, fix_sets: list,
+             bounds: dict, constraints: list, params: dict | None = None, seed=None,
+             opts: OptimizeDefaults = OPTIMIZE) -> list[dict]:
+    """Optimal orbits (one per fix set, sharing the free design): orbit files with their
+    "optimization" entry (optimize.optimize_gait)."""
+    from .optimize import optimize_gait
+
+    return optimize_gait(cm, gait, objective, sense, free, fix_sets, bounds, constraints,
+                         params or {}, seed, opts.hessian, opts.max_iter)

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..energetics import shooting_energetics
 from ..floquet import classify, implicit_monodromy, monodromy_exact
 from .problem import Point, point_dict
 
@@ -45,6 +46,7 @@ class SpecialPoints:
         orbit = self.solver.make_orbit(prob, w, self.p, list(self.fixes),
                                        [self.fixes[k] for k in self.fixes],
                                        {"converged": True})
+        orbit.energetics = shooting_energetics(prob, w, self.p)
         point_J = J
         if self.opt.floquet:
             try:
