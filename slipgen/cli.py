@@ -249,7 +249,7 @@ def simulate(name, apex, set_, control, gait, orbit_file, strides, tol, plot, an
 def solve(name, gait, fix, set_, seed_file, passive_file, out, no_floquet, check, as_json,
           models_dir):
     """Solve for a periodic orbit of a gait (multiple shooting, exact Newton)."""
-    from .floquet import attach, floquet
+    from .floquet import attach, floquet, stability_lines
     from .io import read_json, write_json
     from .orbit import Orbit, orbit_solver, solve_gait
 
@@ -284,34 +284,14 @@ def solve(name, gait, fix, set_, seed_file, passive_file, out, no_floquet, check
             "\n  controls: " + (" ".join(f"{k}={v:.8g}" for k, v in orbit.controls.items()) or "-")
             + f"\n  period {orbit.period:.8g}, energy {orbit.energy:.8g}")
     if orbit.multipliers is not None:
-        text += "\n  multipliers: " + _fmt_mus(orbit.multipliers, orbit.multiplier_labels) + \
-            f"\n  {'stable' if orbit.stable else 'unstable'}"
+        text += "".join("\n  " + line for line in stability_lines(
+            orbit.multipliers, orbit.multiplier_labels, orbit.multiplier_symmetry, orbit.stable,
+            orbit.floquet_note or "", orbit.full_stride_multipliers))
     if orbit.resimulation_residual is not None:
         text += f"\n  re-simulated periodicity residual {orbit.resimulation_residual:.2g}"
     if out:
         text += f"\n  wrote {out}"
     emit(d, as_json, text)
-
-
-def _fmt_mu(mu, label):
-    re_, im = mu
-    if label and abs(complex(re_, im)) < 1e-12:       # a trivial zero, as computed
-        s = "~0"
-    else:
-        s = f"{re_:.6g}" + (f"{im:+.6g}i" if abs(im) > 1e-12 else "")
-    return s + (f" ({label})" if label else "")
-
-
-def _fmt_mus(mus, labels) -> str:
-    """Multipliers as text, repeats of the same entry written once with a count (x3)."""
-    out: list[list] = []
-    for mu, lab in zip(mus, labels):
-        s = _fmt_mu(mu, lab)
-        if out and out[-1][0] == s:
-            out[-1][1] += 1
-        else:
-            out.append([s, 1])
-    return ", ".join(s if k == 1 else f"{s} x{k}" for s, k in out)
 
 
 @cli.command("floquet")
@@ -323,7 +303,7 @@ def _fmt_mus(mus, labels) -> str:
 @models_opt
 def floquet_cmd(orbit_file, method, step, as_json, models_dir):
     """Monodromy matrix and Floquet multipliers of an orbit's stride map."""
-    from .floquet import floquet
+    from .floquet import floquet, stability_lines
     from .io import read_json
     from .orbit import Orbit, orbit_solver
 
@@ -338,9 +318,10 @@ def floquet_cmd(orbit_file, method, step, as_json, models_dir):
     fl = floquet(orbit_solver(cm, orbit.gait), orbit, method, step)
     d = fl.to_dict()
     d.update(model=m.name, gait=orbit.gait)
-    text = f"{m.name} {orbit.gait} ({method}, {fl.time * 1e3:.1f} ms): " + \
-        _fmt_mus(d["multipliers"], fl.labels) + \
-        f"\n  {'stable' if fl.stable else 'unstable'}"
+    text = f"{m.name} {orbit.gait} ({method}, {fl.time * 1e3:.1f} ms):" + "".join(
+        "\n  " + line for line in stability_lines(d["multipliers"], fl.labels, fl.symmetry,
+                                                   fl.stable, fl.note,
+                                                   d.get("full_stride_multipliers")))
     emit(d, as_json, text)
 
 

@@ -23,6 +23,8 @@ import numpy as np
 from .orbit import Orbit, OrbitSolver
 from .simulate import Simulator
 
+SYMMETRY_TOL = 1e-7      # relative commutator ||S M - M S|| / |M| of a symmetric monodromy
+
 
 @dataclasses.dataclass
 class FloquetResult:
@@ -30,15 +32,29 @@ class FloquetResult:
     monodromy: np.ndarray
     multipliers: np.ndarray
     labels: list[str]
-    stable: bool
+    stable: bool | None                        # None: undetermined (see note)
     states: list[str]
     time: float
+    symmetry: list[str] | None = None          # tied gaits: symmetric / antisymmetric
+    full_stride: np.ndarray | None = None      # swap gaits: the full-stride multipliers mu^2
+    note: str = ""                             # why part of the analysis is not given
 
     def to_dict(self) -> dict:
-        return {"method": self.method, "states": self.states,
-                "monodromy": self.monodromy.tolist(),
-                "multipliers": [[float(m.real), float(m.imag)] for m in self.multipliers],
-                "multiplier_labels": self.labels, "stable": self.stable, "time_s": self.time}
+        d = {"method": self.method, "states": self.states,
+             "monodromy": self.monodromy.tolist(),
+             "multipliers": pairs(self.multipliers),
+             "multiplier_labels": self.labels, "stable": self.stable, "time_s": self.time}
+        if self.symmetry is not None:
+            d["multiplier_symmetry"] = self.symmetry
+        if self.full_stride is not None:
+            d["full_stride_multipliers"] = pairs(self.full_stride)
+        if self.note:
+            d["floquet_note"] = self.note
+        return d
+
+
+def pairs(mu) -> list[list[float]]:
+    return [[float(m.real), float(m.imag)] for m in mu]
 
 
 def implicit_monodromy(prob, JG: np.ndarray, JZ: np.ndarray) -> np.ndarray:
@@ -89,17 +105,19 @@ def monodromy_fd(solver: OrbitSolver, orbit: Orbit, step: float = 1e-5,
     return central_differences(P, np.array(orbit.unknowns, float)[prob.i_z], step)
 
 
-def classify(model, prob, Mono: np.ndarray, energy_gradient: np.ndarray | None = None
-             ) -> tuple[np.ndarray, list[str], bool]:
+def classify(model, prob, Mono: np.ndarray, energy_gradient: np.ndarray | None = None,
+             scale: float | None = None) -> tuple[np.ndarray, list[str], bool]:
     """Multipliers sorted by modulus, their labels, and stability.
 
     Conservative models: E(P(z)) = E(z), so grad E is a left eigenvector of M with multiplier
     1 and ker(grad E^T) is invariant. The other multipliers are those of M restricted there
     (Q^T M Q, Q an orthonormal basis of the kernel); the energy multiplier is
     trace(M) - their sum (1 up to the integration error). Multipliers below 1e-8 |M| come from
-    resets that forget a direction and are labelled as such.
+    resets that forget a direction and are labelled as such (scale: |M| of the whole monodromy
+    when Mono is one block of it).
     """
-    scale = max(1.0, float(np.max(np.abs(Mono))))
+    if scale is None:
+        scale = max(1.0, float(np.max(np.abs(Mono))))
     if model.conservative and energy_gradient is not None and np.any(energy_gradient):
         g = energy_gradient / np.linalg.norm(energy_gradient)
         Q = np.linalg.svd(g[None, :])[2][1:].T
@@ -123,23 +141,97 @@ def classify(model, prob, Mono: np.ndarray, energy_gradient: np.ndarray | None =
 
 def floquet(solver: OrbitSolver, orbit: Orbit, method: str = "exact",
             step: float = 1e-5) -> FloquetResult:
+    """Multipliers in the full state: a tied gait's from the untied system at the orbit, split
+    into symmetric and antisymmetric ones (symmetry.py); a swap gait's half-stride multipliers
+    with their squares, the full-stride ones."""
     import time
 
+    if method not in ("exact", "fd"):
+        raise ValueError(f"unknown method {method!r} (exact or fd)")
     t0 = time.perf_counter()
+    prob = solver.problem_of(orbit)
+    if prob.pattern.symmetry == "tied":
+        return _floquet_tied(solver, orbit, prob, method, step, t0)
     if method == "exact":
         Mono = monodromy_exact(solver, orbit)
-    elif method == "fd":
-        Mono = monodromy_fd(solver, orbit, step)
     else:
-        raise ValueError(f"unknown method {method!r} (exact or fd)")
+        Mono = monodromy_fd(solver, orbit, step)
     dt = time.perf_counter() - t0
-    prob = solver.problem_of(orbit)
     mu, labels, stable = classify(solver.model, prob, Mono, energy_gradient(solver, orbit))
-    return FloquetResult(method, Mono, mu, labels, stable, prob.z_names, dt)
+    full = mu ** 2 if prob.pattern.symmetry == "swap" else None
+    return FloquetResult(method, Mono, mu, labels, stable, prob.z_names, dt, full_stride=full)
+
+
+def _floquet_tied(solver, orbit, prob, method, step, t0) -> FloquetResult:
+    """Full-state analysis of a tied orbit. Where the legs' split events do not commute to first
+    order (the untied stride map has a kink at the orbit: its one-sided Jacobians M_R and
+    S M_R S differ), antisymmetric multipliers do not exist; the symmetric (reduced) ones are
+    reported, stability only where they already decide it (unstable), with the reason."""
+    from .symmetry import (UntiedStrideMap, block_multipliers, commutator, section_swap)
+
+    U = solver.untied(prob)
+    p = orbit.param_vector(solver.model)
+    w = U.unknowns(orbit.unknowns, p)
+    _, _, JG, JZ = (np.array(a, float) for a in U.prob.stride_map_function(w, p))
+    M_full = implicit_monodromy(U.prob, JG, JZ)
+    S = section_swap(U.prob)
+    kink = commutator(M_full, S)
+    if kink > SYMMETRY_TOL:
+        Mono = monodromy_exact(solver, orbit) if method == "exact" else \
+            monodromy_fd(solver, orbit, step)
+        dt = time_since(t0)
+        mu, labels, stable = classify(solver.model, prob, Mono, energy_gradient(solver, orbit))
+        note = (f"untied stride map not differentiable at this orbit (the legs' split events "
+                f"do not commute: one-sided Jacobians differ by {kink:.2g} relative); "
+                f"antisymmetric multipliers undefined, symmetric ones shown")
+        return FloquetResult(method, Mono, mu, labels, False if not stable else None,
+                             prob.z_names, dt, symmetry=["symmetric"] * len(labels),
+                             note=note)
+    if method == "exact":
+        Mono = M_full
+    else:
+        P = UntiedStrideMap(solver.cm, prob.pattern, U.prob)
+        Mono = central_differences(lambda z: P(z, p), w[U.prob.i_z], step)
+    dt = time_since(t0)
+    g = U.prob.energy_gradient(w, p) if solver.model.conservative else None
+    mu, labels, tags = block_multipliers(Mono, S, g, solver.model)
+    nontrivial = [abs(m) for m, l in zip(mu, labels) if not l]
+    stable = bool(max(nontrivial, default=0.0) < 1.0)
+    return FloquetResult(method, Mono, mu, labels, stable, U.prob.z_names, dt, symmetry=tags)
+
+
+def time_since(t0: float) -> float:
+    import time
+
+    return time.perf_counter() - t0
 
 
 def attach(orbit: Orbit, fl: FloquetResult) -> Orbit:
-    orbit.multipliers = [[float(m.real), float(m.imag)] for m in fl.multipliers]
+    orbit.multipliers = pairs(fl.multipliers)
     orbit.multiplier_labels = fl.labels
+    orbit.multiplier_symmetry = fl.symmetry
+    orbit.full_stride_multipliers = None if fl.full_stride is None else pairs(fl.full_stride)
     orbit.stable = fl.stable
+    orbit.floquet_note = fl.note or None
     return orbit
+
+
+def stability_lines(multipliers, labels, symmetry=None, stable=None, note="",
+                    full_stride=None) -> list[str]:
+    """Text lines: the multipliers (antisymmetric ones marked), the full-stride ones of a swap
+    gait, and the stability verdict (or why there is none)."""
+    from .io import format_multipliers
+
+    tags = symmetry or [""] * len(labels)
+    marked = [", ".join(x for x in (lab, "antisymmetric" if tag == "antisymmetric" else "") if x)
+              for lab, tag in zip(labels, tags)]
+    lines = ["multipliers: " + format_multipliers(multipliers, marked)]
+    if full_stride is not None:
+        lines.append("full-stride multipliers: " + format_multipliers(full_stride, labels))
+    if stable is None:
+        lines.append("stability undetermined: " + (note or "no multipliers"))
+    else:
+        lines.append("stable" if stable else "unstable")
+        if note:
+            lines.append("note: " + note)
+    return lines

@@ -72,3 +72,24 @@ def read_json(path: str | Path) -> dict:
         raise ModelError(f"no such file: {path}") from None
     except json.JSONDecodeError as e:
         raise ModelError(f"{path} is not valid JSON (line {e.lineno}: {e.msg})") from None
+
+
+def _format_multiplier(mu, label):
+    re_, im = mu
+    if label and abs(complex(re_, im)) < 1e-12:       # a trivial zero, as computed
+        s = "~0"
+    else:
+        s = f"{re_:.6g}" + (f"{im:+.6g}i" if abs(im) > 1e-12 else "")
+    return s + (f" ({label})" if label else "")
+
+
+def format_multipliers(mus, labels) -> str:
+    """Multipliers as text, repeats of the same entry written once with a count (x3)."""
+    out: list[list] = []
+    for mu, lab in zip(mus, labels):
+        s = _format_multiplier(mu, lab)
+        if out and out[-1][0] == s:
+            out[-1][1] += 1
+        else:
+            out.append([s, 1])
+    return ", ".join(s if k == 1 else f"{s} x{k}" for s, k in out)

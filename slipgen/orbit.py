@@ -58,6 +58,9 @@ class Orbit:
     stable: bool | None = None
     multiplier_labels: list[str] | None = None
     resimulation_residual: float | None = None
+    multiplier_symmetry: list[str] | None = None          # tied gaits (full-state analysis)
+    full_stride_multipliers: list[list[float]] | None = None   # swap gaits: mu^2
+    floquet_note: str | None = None        # why part of the Floquet analysis is not given
 
     def to_dict(self) -> dict:
         """The orbit file's fields (a shallow view: nested values are the orbit's own)."""
@@ -257,6 +260,15 @@ class OrbitSolver:
 
     def problem_of(self, orbit: Orbit) -> ShootingProblem:
         return self.problem(Discretisation(**orbit.discretisation))
+
+    def untied(self, prob: ShootingProblem):
+        """The untied problem of a tied gait's problem (symmetry.Untied), once per mesh."""
+        from .symmetry import Untied
+
+        key = ("untied", prob.disc.key())
+        if key not in self._problems:
+            self._problems[key] = Untied(prob)
+        return self._problems[key]
 
     def resimulate(self, orbit: Orbit, tol: float = 1e-12) -> float:
         """Max abs periodicity residual of the orbit re-simulated event-based at tight tolerance."""

@@ -269,6 +269,24 @@ class ShootingProblem:
                     guards=ca.vertcat(*guards), section_end=section_end, energy=energy,
                     ends=ends, margins=margins)
 
+    @cached_property
+    def _phase_ends(self) -> NumericFunction:
+        G = self._graph
+        return NumericFunction(ca.Function("phase_ends", [G["w"], G["pf"]],
+                                           [ca.horzcat(*G["ends"])]))
+
+    def phase_end_states(self, w, p_fixed) -> np.ndarray:
+        """The state at the end of every phase, before its reset (P x nx)."""
+        return np.asarray(self._phase_ends(w, p_fixed), float).reshape(self.nx, self.P).T
+
+    def reset(self, k: int, x, p) -> np.ndarray:
+        """x+ = Delta_k(x-), the reset after phase k, at full parameters p."""
+        sim = self._events
+        after = self.pattern.phases[(k + 1) % self.P]
+        return np.asarray(sim.reset_expr(self.pattern.phases[k].end, after,
+                                         np.asarray(x, float), np.asarray(p, float)),
+                          float).ravel()
+
     def fix_expr(self, name: str):
         """The quantity a --fix NAME=V pins, as an expression of the unknowns."""
         G = self._graph
