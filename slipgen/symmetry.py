@@ -34,18 +34,19 @@ from .shooting import Discretisation, ShootingProblem
 
 @dataclasses.dataclass(frozen=True)
 class SplitPattern:
-    """A tied pattern's untied form: `pattern` and, per untied phase, the tied phase it comes
-    from and whether it was inserted (zero duration at the tied orbit)."""
+    """A pattern's events with every multi-leg event split: `tokens`, and per new phase the old
+    phase it comes from and whether it was inserted (zero duration at the old orbit)."""
 
-    pattern: HybridPattern
+    tokens: tuple[str, ...]
     source: tuple[int, ...]
     inserted: tuple[bool, ...]
+    pattern: HybridPattern
 
 
-def split_events(pattern: HybridPattern, orders: dict[int, tuple[str, ...]] | None = None
-                 ) -> SplitPattern:
+def split_events(pattern: HybridPattern, orders: dict[int, tuple[str, ...]] | None = None,
+                 symmetry: str | None = None) -> SplitPattern:
     """One event per leg for every event naming several legs, in `orders[k]` for event k
-    (default: the event's own leg order); no symmetry."""
+    (default: the event's own leg order), with the given symmetry (none, or 'swap')."""
     tokens, source, inserted = [], [], []
     for k, ev in enumerate(pattern.events):
         legs = (orders or {}).get(k, ev.legs) if len(ev.legs) > 1 else ev.legs
@@ -61,8 +62,8 @@ def split_events(pattern: HybridPattern, orders: dict[int, tuple[str, ...]] | No
             tokens.append(f"{short}_{leg}")
             source.append(k)
             inserted.append(j > 0)
-    untied = HybridPattern.from_events(pattern.model, pattern.name + "~untied", tokens, None)
-    return SplitPattern(untied, tuple(source), tuple(inserted))
+    untied = HybridPattern.from_events(pattern.model, pattern.name + "~untied", tokens, symmetry)
+    return SplitPattern(tuple(tokens), tuple(source), tuple(inserted), untied)
 
 
 def section_swap(prob: ShootingProblem) -> np.ndarray:
@@ -82,63 +83,134 @@ def symmetry_bases(S: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return vecs[:, vals > 0], vecs[:, vals < 0]
 
 
-class Untied:
-    """The untied shooting problem of a tied gait's problem, and the map of its unknowns."""
+@dataclasses.dataclass(frozen=True)
+class NewPhase:
+    """A phase of an embedding's pattern: from old phase `source` of repetition `copy` of the
+    old stride; `inserted`: a split event's later leg (zero duration at the old orbit)."""
 
-    def __init__(self, prob: ShootingProblem, split: SplitPattern | None = None):
-        if prob.pattern.symmetry != "tied":
-            raise ValueError("only tied patterns have an untied form")
-        self.tied = prob
-        self.split = split or split_events(prob.pattern)
-        segs, steps = [], []
-        for k, new in zip(self.split.source, self.split.inserted):
-            segs.append(1 if new else prob.disc.segments[k])
-            steps.append(1 if new else prob.disc.steps[k])
+    source: int
+    copy: int = 0
+    inserted: bool = False
+
+
+class Embedding:
+    """An orbit of one pattern written as an orbit of a related pattern, with the map of the
+    shooting unknowns. Repetition c of the old stride is the old trajectory moved by
+
+        C_c(x) = S^c x + c dx_fwd e_fwd      (S the leg swap for 'swap' patterns, else I)
+
+    (dx_fwd the distance travelled per old stride); a split event's later legs start after the
+    earlier legs' resets. Used for full-state analysis (untie) and branch switching (untie,
+    repeat)."""
+
+    def __init__(self, prob: ShootingProblem, tokens: list[str], symmetry: str | None,
+                 phases: list[NewPhase], name: str):
+        self.old = prob
+        self.phases = phases
+        m = prob.model
+        pattern = HybridPattern.from_events(m, name, tokens, symmetry)
+        segs = [1 if ph.inserted else prob.disc.segments[ph.source] for ph in phases]
+        steps = [1 if ph.inserted else prob.disc.steps[ph.source] for ph in phases]
         disc = Discretisation(segs, steps, prob.disc.method)
         free_params = tuple(f for f in prob.free if f not in prob.controls)
-        self.prob = ShootingProblem(prob.cm, self.split.pattern, disc, free_params)
+        self.prob = ShootingProblem(prob.cm, pattern, disc, free_params)
+
+    # -- constructors ---------------------------------------------------------------------------
+    @classmethod
+    def untie(cls, prob: ShootingProblem, orders=None, symmetry: str | None = None):
+        """A tied pattern untied: every multi-leg event split (symmetry none, or 'swap' for the
+        family born where an antisymmetric multiplier passes -1)."""
+        if prob.pattern.symmetry != "tied":
+            raise ValueError("only tied patterns have an untied form")
+        sp_ = split_events(prob.pattern, orders, symmetry)
+        phases = [NewPhase(k, 0, ins) for k, ins in zip(sp_.source, sp_.inserted)]
+        return cls(prob, list(sp_.tokens), symmetry, phases, sp_.pattern.name)
+
+    @classmethod
+    def repeat(cls, prob: ShootingProblem):
+        """Two old strides as one: a 'swap' half stride and its mirror image (the full stride,
+        no symmetry), or a stride twice (period doubling; a tied pattern stays tied)."""
+        from .simulate import mirrored
+
+        pat = prob.pattern
+        second = mirrored(pat) if pat.symmetry == "swap" else pat
+        tokens = [e.name for e in pat.events] + [e.name for e in second.events]
+        symmetry = None if pat.symmetry == "swap" else pat.symmetry
+        phases = [NewPhase(k, c) for c in (0, 1) for k in range(prob.P)]
+        name = pat.name + ("~full" if pat.symmetry == "swap" else "~doubled")
+        return cls(prob, tokens, symmetry, phases, name)
+
+    # -- the map of unknowns --------------------------------------------------------------------
+    def _copy(self, c: int, x: np.ndarray, shift: float) -> np.ndarray:
+        if c == 0:
+            return x
+        m = self.old.model
+        y = x[self.old.model.leg_swap()] if self.old.pattern.symmetry == "swap" else x.copy()
+        if m.forward is not None:
+            y[m.q.index(m.forward)] += c * shift
+        return y
 
     def unknowns(self, w, p_fixed) -> np.ndarray:
-        """Untied unknowns at the tied orbit w: the full section state, zero durations for the
-        inserted phases and, as their nodes, the states after the partial resets."""
-        t, u = self.tied, self.prob
+        """The new pattern's unknowns at the old orbit w."""
+        t, u = self.old, self.prob
         w = np.asarray(w, float)
         p = t.full_params(w, p_fixed)
         x0 = t.start_state(w[t.i_z], p)
         ends = t.phase_end_states(w, p_fixed)
+        x_end = t.reset(t.P - 1, ends[-1], p)
+        m = t.model
+        shift = float(x_end[m.q.index(m.forward)]) if m.forward is not None else 0.0
         nodes_t = w[t.i_nodes].reshape(t.S - 1, t.nx) if t.S > 1 else np.zeros((0, t.nx))
+        first = np.cumsum([0] + list(t.disc.segments))      # first segment of each old phase
         out = np.zeros(u.nw)
         out[u.i_z] = x0[u.free_section]
-        T_t = w[t.i_T]
-        out[u.i_T] = [0.0 if new else T_t[k] for k, new in zip(self.split.source,
-                                                                self.split.inserted)]
+        out[u.i_T] = [0.0 if ph.inserted else w[t.i_T][ph.source] for ph in self.phases]
         out[u.i_u] = w[t.i_u]
-        nodes, it = [], iter(nodes_t)
-        phases = u.pattern.phases
-        for j, (k, new) in enumerate(zip(self.split.source, self.split.inserted)):
-            if new:
-                continue
-            for _ in range(t.disc.segments[k] - 1):      # inside tied phase k
-                nodes.append(next(it))
-            if k == t.P - 1:
+        nodes = []
+        for j, ph in enumerate(self.phases):
+            k, c = ph.source, ph.copy
+            if not ph.inserted:
+                for i in range(t.disc.segments[k] - 1):
+                    nodes.append(self._copy(c, nodes_t[first[k] + i], shift))
+                x = self._copy(c, ends[k], shift)      # the chain of a split event's resets
+            if j == len(self.phases) - 1:
                 break
-            # the group of split events ending tied phase k: phases j, j+1, ..., then a node
-            x = ends[k]
-            group = [i for i in range(j, len(phases)) if self.split.source[i] == k]
-            for i in group[:-1]:
-                x = u.reset(i, x, p)
+            nxt = self.phases[j + 1]
+            if nxt.inserted:
+                x = u.reset(j, x, p)
                 nodes.append(x)
-            nodes.append(next(it))
+            elif nxt.copy == c:
+                nodes.append(self._copy(c, nodes_t[first[k + 1] - 1], shift))
+            else:
+                nodes.append(self._copy(c, x_end, shift))
         if nodes:
             out[u.i_nodes] = np.concatenate(nodes)
         return out
 
-    def check(self, w_untied, p_fixed) -> float:
-        """Largest residual of the untied internal and periodicity equations (0 at an orbit)."""
-        G, Z, _, _ = (np.asarray(a, float).ravel() if a.ndim < 2 else a
-                      for a in map(np.asarray, self.prob.stride_map_function(w_untied, p_fixed)))
-        z = np.asarray(w_untied)[self.prob.i_z]
-        return float(max(np.max(np.abs(G), initial=0.0), np.max(np.abs(Z.ravel() - z))))
+    def check(self, w_new, p_fixed) -> float:
+        """Largest residual of the new internal and periodicity equations (0 at an orbit)."""
+        G, Z = (np.asarray(a, float).ravel() for a in
+                self.prob.stride_map_function(w_new, p_fixed)[:2])
+        z = np.asarray(w_new)[self.prob.i_z]
+        return float(max(np.max(np.abs(G), initial=0.0), np.max(np.abs(Z - z))))
+
+    def direction(self, w_new, p_fixed, dz: np.ndarray) -> np.ndarray:
+        """The unknowns' first-order change for a change dz of the section state: the internal
+        equations G(z, v) = 0 linearised, dv = -G_v^-1 G_z dz; controls unchanged."""
+        u = self.prob
+        _, _, JG, _ = (np.array(a, float) for a in u.stride_map_function(w_new, p_fixed))
+        iz = np.arange(u.i_z.start, u.i_z.stop)
+        iv = np.r_[np.arange(u.i_T.start, u.i_T.stop),
+                   np.arange(u.i_nodes.start, u.i_nodes.stop)].astype(int)
+        d = np.zeros(u.nw)
+        d[iz] = dz
+        d[iv] = -np.linalg.solve(JG[:, iv], JG[:, iz] @ dz)
+        return d
+
+
+def Untied(prob: ShootingProblem) -> Embedding:
+    """The untied problem of a tied gait (split events in the legs' order, no symmetry)."""
+    return Embedding.untie(prob)
 
 
 def commutator(M: np.ndarray, S: np.ndarray) -> float:
@@ -192,7 +264,7 @@ class UntiedStrideMap:
         self.prob = prob
         self.variants = []
         for order in leg_orders(pattern):
-            split = split_events(pattern, order)
+            split = split_events(pattern, order, prob.pattern.symmetry)
             inserted = [i for i, new in enumerate(split.inserted) if new]
             self.variants.append((Simulator(cm, split.pattern, tol=tol), inserted))
 

@@ -48,7 +48,7 @@ def test_untied_unknowns_solve_the_untied_shooting_system(compiled):
     orbit = solve_gait(cm, "HP")
     prob = solver.problem_of(orbit)
     U = Untied(prob)
-    assert U.split.pattern.event_names == ["TD_R", "TD_L", "Thrust_R", "Thrust_L", "LO_R",
+    assert U.prob.pattern.event_names == ["TD_R", "TD_L", "Thrust_R", "Thrust_L", "LO_R",
                                            "LO_L", "Apex"]
     p = orbit.param_vector(cm.model)
     w = U.unknowns(orbit.unknowns, p)
