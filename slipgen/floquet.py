@@ -105,7 +105,7 @@ def monodromy_fd(solver: OrbitSolver, orbit: Orbit, step: float = 1e-5,
     return central_differences(P, np.array(orbit.unknowns, float)[prob.i_z], step)
 
 
-def classify(model, prob, Mono: np.ndarray, energy_gradient: np.ndarray | None = None,
+def classify(model, Mono: np.ndarray, energy_gradient: np.ndarray | None = None,
              scale: float | None = None) -> tuple[np.ndarray, list[str], bool]:
     """Multipliers sorted by modulus, their labels, and stability.
 
@@ -157,7 +157,7 @@ def floquet(solver: OrbitSolver, orbit: Orbit, method: str = "exact",
     else:
         Mono = monodromy_fd(solver, orbit, step)
     dt = time.perf_counter() - t0
-    mu, labels, stable = classify(solver.model, prob, Mono, energy_gradient(solver, orbit))
+    mu, labels, stable = classify(solver.model, Mono, energy_gradient(solver, orbit))
     full = mu ** 2 if prob.pattern.symmetry == "swap" else None
     return FloquetResult(method, Mono, mu, labels, stable, prob.z_names, dt, full_stride=full)
 
@@ -180,7 +180,7 @@ def _floquet_tied(solver, orbit, prob, method, step, t0) -> FloquetResult:
         Mono = monodromy_exact(solver, orbit) if method == "exact" else \
             monodromy_fd(solver, orbit, step)
         dt = time_since(t0)
-        mu, labels, stable = classify(solver.model, prob, Mono, energy_gradient(solver, orbit))
+        mu, labels, stable = classify(solver.model, Mono, energy_gradient(solver, orbit))
         note = (f"untied stride map not differentiable at this orbit (the legs' split events "
                 f"do not commute: one-sided Jacobians differ by {kink:.2g} relative); "
                 f"antisymmetric multipliers undefined, symmetric ones shown")

@@ -18,7 +18,8 @@ from .codegen import CompiledModel
 from .errors import ModelError, SimulationError, SolveError
 from .hybrid import HybridPattern, pattern_for
 from .model import Model
-from .shooting import Discretisation, ShootingProblem, newton
+from .newton import newton
+from .shooting import Discretisation, ShootingProblem
 from .simulate import Simulator
 
 SCHEMA = "slipgen.orbit/1"
@@ -107,12 +108,10 @@ class OrbitSolver:
         self._jacobians: dict = {}
         self.sim = Simulator(cm, self.pattern)
         self._checkers: dict[float, Simulator] = {}    # re-simulation at tight tolerances
+        self._guessers: dict = {}                       # per problem: nodes of initial guesses
 
     def timescale(self, p: np.ndarray) -> float:
-        names = self.model.param_names
-        g = p[names.index(str(self.model.gravity))] if str(self.model.gravity) in names else 1.0
-        L = p[names.index("l_0")] if "l_0" in names else 1.0
-        return float(np.sqrt(L / g))
+        return self.model.scales(p)["time"]
 
     def problem(self, disc: Discretisation) -> ShootingProblem:
         key = disc.key()
@@ -180,6 +179,18 @@ class OrbitSolver:
             rates.append(r)
         return np.array(rates)
 
+    def calibrate(self, stride, p: np.ndarray) -> None:
+        """Take the phases' stiffness rates (for the mesh's step sizes) from this stride."""
+        self._rates = self._phase_rates(stride, p)
+
+    def guess(self, prob: ShootingProblem, stride, p: np.ndarray) -> np.ndarray:
+        """The unknowns of `prob` from an event-based stride; its nodes come from timing-based
+        integration by a simulator kept per problem (its step sizes calibrate over calls)."""
+        key = prob.disc.key()
+        if key not in self._guessers:
+            self._guessers[key] = Simulator(self.cm, self.pattern)
+        return prob.guess_from_stride(stride, p, self._guessers[key])
+
     def from_state(self, x0: np.ndarray, p: np.ndarray):
         """Problem and unknowns from an apex state by one event-based stride."""
         try:
@@ -188,9 +199,9 @@ class OrbitSolver:
             raise SolveError(f"seed does not complete the {self.pattern.name} pattern: "
                              f"{e}") from None
         T = np.diff([0.0] + [e.time for e in stride.events])
-        self._rates = self._phase_rates(stride, p)
+        self.calibrate(stride, p)
         prob = self.problem(self.discretisation_for(T, p))
-        return prob, prob.guess_from_stride(stride, p)
+        return prob, self.guess(prob, stride, p)
 
     def solve(self, w0: np.ndarray, prob: ShootingProblem, p: np.ndarray,
               fixes: dict[str, float], tol: float = 1e-10, max_iter: int = 30) -> Orbit:
@@ -378,7 +389,8 @@ def transfer_from_passive(cm: CompiledModel, gait: str, passive: Orbit,
     shared = {k: v for k, v in passive.apex.items() if k in model.state_names}
     lengths = {str(leg.length) for leg in model.legs}
     lengths |= {"d" + n for n in lengths}
-    hold = hold or tuple(k for k in shared if k not in lengths and k not in ("x", "dy"))
+    hold = hold or tuple(k for k in shared if k not in lengths
+                         and k not in (model.role("forward"), model.role("vertical_rate")))
     x0 = apex_state(model, {k: shared[k] for k in hold}, p)
     prob, w0 = solver.from_state(x0, p)
     held = [h for h in hold if h in prob.z_names]
@@ -386,6 +398,7 @@ def transfer_from_passive(cm: CompiledModel, gait: str, passive: Orbit,
     r1 = newton(lambda w: F1(w, p, [shared[h] for h in held]), w0, tol=1e-12, max_iter=15,
                 feasible=lambda w: bool(np.all(w[prob.i_T] > 0)))
     stage1 = {"held": held, "residual": r1.residual, "iterations": r1.iterations}
-    fixes = dict(fixes) if fixes else {"y": shared.get("y", x0[1])}
+    vert = model.role("vertical")
+    fixes = dict(fixes) if fixes else {vert: shared.get(vert, x0[model.state_names.index(vert)])}
     orbit = solver.solve(r1.w, prob, p, fixes)
     return orbit, stage1

@@ -234,7 +234,7 @@ def block_multipliers(M: np.ndarray, S: np.ndarray, energy_gradient=None, model=
         if Q.shape[1] == 0:
             continue
         gb = None if g is None else Q.T @ g
-        mu, lab, _ = classify(model, None, Q.T @ M @ Q, gb, scale=scale)
+        mu, lab, _ = classify(model, Q.T @ M @ Q, gb, scale=scale)
         mus.append(mu)
         labels += lab
         tags += [tag] * len(lab)
@@ -279,11 +279,9 @@ class UntiedStrideMap:
             except SimulationError as e:
                 errors.append(str(e))
                 continue
-            phases = sim.pattern.phases
-            margin = min((float(np.asarray(sim.guard_expr(phases[i].end, phases[i],
-                                                          st.events[i - 1].state_after,
-                                                          p)).ravel()[0])
-                          for i in inserted), default=0.0)
+            margin = min((float(np.asarray(sim.pattern.guard(
+                sim.cm, i, st.events[i - 1].state_after, p)).ravel()[0]) for i in inserted),
+                default=0.0)
             if best is None or margin > best[0]:
                 best = (margin, st)
         if best is None:
