@@ -59,6 +59,8 @@ class HybridPattern:
     model: Model
     phases: list[Phase]
     symmetry: str | None = None
+    may_vanish: frozenset = frozenset()   # phases whose duration may be zero (a split event's
+                                          # later legs: written '=TD_L' in an event list)
 
     @property
     def events(self) -> list[Event]:
@@ -108,18 +110,35 @@ class HybridPattern:
             names = [n.split("_")[0] for n in names]
         return names
 
+    @property
+    def spec(self) -> str:
+        """The pattern as an event list, 'events:TD_R =TD_L LO_R =LO_L Apex swap', accepted
+        wherever a gait name is (a family found by the tool is solved and continued by it)."""
+        tokens = [("=" if k in self.may_vanish else "") + e.name
+                  for k, e in enumerate(self.events)]
+        return "events:" + " ".join(tokens + ([self.symmetry] if self.symmetry else []))
+
     @classmethod
     def from_events(cls, model: Model, name: str, events: list[str],
                     symmetry: str | None = None) -> "HybridPattern":
         """Build phases from event names like 'TD_R', 'Thrust_R', 'LO_RL', 'Apex'.
 
-        For a one-leg model the leg suffix may be left out ('TD', 'Thrust', 'LO').
+        For a one-leg model the leg suffix may be left out ('TD', 'Thrust', 'LO'). A token
+        '=TD_L' marks an event that may coincide with the one before (its phase may have zero
+        duration: the later leg of a split simultaneous event).
         """
         legs = model.leg_names
         contact: set = set()
         thrust: set = set()
         phases = []
-        for token in events:
+        vanish = set()
+        for k, token in enumerate(events):
+            if token.startswith("="):
+                if k == 0:
+                    raise ModelError(f"pattern {name}: the first event cannot coincide with "
+                                     "the one before")
+                vanish.add(k)
+                token = token[1:]
             ev = _parse_event(token, legs)
             phases.append(Phase(frozenset(contact), frozenset(thrust), ev))
             for leg in ev.legs:
@@ -147,7 +166,7 @@ class HybridPattern:
             raise ModelError(f"pattern {name}: unknown symmetry {symmetry!r}")
         if symmetry is not None:
             model.leg_swap()  # raises if the legs have no partners
-        return cls(name, model, phases, symmetry)
+        return cls(name, model, phases, symmetry, frozenset(vanish))
 
 
 def _parse_event(token: str, legs: list[str]) -> Event:

@@ -30,10 +30,14 @@ STABLE_RATE = 0.6         # largest rho * h for the explicit scheme (DOP853 is s
 
 
 def gait_pattern(model: Model, gait: str) -> HybridPattern:
-    if gait not in model.gaits:
-        raise ModelError(f"unknown gait {gait!r} for model {model.name}; known: "
-                         f"{', '.join(model.gaits) or 'none'}")
-    return pattern_for(model, model.gaits[gait]["pattern"])
+    """A shipped gait's pattern, or the pattern of an event list ('events:...', the gait name of
+    a family the tool found)."""
+    if gait in model.gaits:
+        return pattern_for(model, model.gaits[gait]["pattern"])
+    if gait.startswith("events:"):
+        return pattern_for(model, gait)
+    raise ModelError(f"unknown gait {gait!r} for model {model.name}; known: "
+                     f"{', '.join(model.gaits) or 'none'}")
 
 
 @dataclasses.dataclass
@@ -225,7 +229,7 @@ class OrbitSolver:
 
         res = newton(lambda w: F(w, p, v), w0, tol=tol, max_iter=max_iter,
                      names=prob.equation_names(names),
-                     feasible=lambda w: bool(np.all(w[prob.i_T] > 0)),
+                     feasible=prob.feasible,
                      fun_r=lambda w: Fr(w, p, v), J0=self._jacobians.get(jkey),
                      fun_last=residual_and_summary)
         if res.jacobian is not None:
@@ -239,8 +243,8 @@ class OrbitSolver:
             raise SolveError(f"solve did not converge: residual {res.residual:.3g} after "
                              f"{res.iterations} iterations ({res.message})", stats)
         w = res.w
-        T = w[prob.i_T]
-        if np.any(T <= 0):
+        if not prob.feasible(w):
+            T = w[prob.i_T] - prob.duration_floor
             k = int(np.argmin(T))
             raise SolveError(f"solve converged to a non-positive duration of phase {k + 1} "
                              f"(ending at {self.pattern.event_names[k]}) after {res.iterations} "
@@ -396,7 +400,7 @@ def transfer_from_passive(cm: CompiledModel, gait: str, passive: Orbit,
     held = [h for h in hold if h in prob.z_names]
     F1 = solver.residual(prob, held)
     r1 = newton(lambda w: F1(w, p, [shared[h] for h in held]), w0, tol=1e-12, max_iter=15,
-                feasible=lambda w: bool(np.all(w[prob.i_T] > 0)))
+                feasible=prob.feasible)
     stage1 = {"held": held, "residual": r1.residual, "iterations": r1.iterations}
     vert = model.role("vertical")
     fixes = dict(fixes) if fixes else {vert: shared.get(vert, x0[model.state_names.index(vert)])}

@@ -253,6 +253,17 @@ class ShootingProblem:
         return np.asarray(self.pattern.reset(self.cm, k, np.asarray(x, float),
                                              np.asarray(p, float)), float).ravel()
 
+    @cached_property
+    def duration_floor(self) -> np.ndarray:
+        """Smallest admissible duration per phase: > 0, or >= -1e-12 (round-off) for a phase
+        the pattern allows to vanish (a split event's later leg)."""
+        return np.array([-1e-12 if k in self.pattern.may_vanish else 0.0
+                         for k in range(self.P)])
+
+    def feasible(self, w) -> bool:
+        """Every phase duration above its floor (Newton keeps its steps inside)."""
+        return bool(np.all(np.asarray(w)[self.i_T] > self.duration_floor))
+
     def fix_expr(self, name: str):
         """The quantity a --fix NAME=V pins, as an expression of the unknowns."""
         G = self._graph

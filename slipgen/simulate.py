@@ -360,12 +360,13 @@ def mirrored(pattern: HybridPattern) -> HybridPattern:
     """The same pattern with legs R and L exchanged (second half of a symmetric stride)."""
     swap = {"R": "L", "L": "R"}
     tokens = []
-    for ev in pattern.events:
+    for k, ev in enumerate(pattern.events):
+        mark = "=" if k in pattern.may_vanish else ""
         if ev.kind == "apex":
             tokens.append("Apex")
         else:
             legs = "".join(swap.get(l, l) for l in ev.legs)
-            tokens.append(ev.name.split("_")[0] + "_" + legs)
+            tokens.append(mark + ev.name.split("_")[0] + "_" + legs)
     return HybridPattern.from_events(pattern.model, pattern.name + "_mirrored", tokens,
                                      pattern.symmetry)
 

@@ -59,7 +59,7 @@ def split_events(pattern: HybridPattern, orders: dict[int, tuple[str, ...]] | No
             continue
         short = ev.name.split("_")[0]
         for j, leg in enumerate(legs):
-            tokens.append(f"{short}_{leg}")
+            tokens.append(("=" if j > 0 else "") + f"{short}_{leg}")
             source.append(k)
             inserted.append(j > 0)
     untied = HybridPattern.from_events(pattern.model, pattern.name + "~untied", tokens, symmetry)
@@ -134,7 +134,8 @@ class Embedding:
 
         pat = prob.pattern
         second = mirrored(pat) if pat.symmetry == "swap" else pat
-        tokens = [e.name for e in pat.events] + [e.name for e in second.events]
+        tokens = [t for half in (pat, second) for t in half.spec[len("events:"):].split()
+                  if t not in ("swap", "tied")]
         symmetry = None if pat.symmetry == "swap" else pat.symmetry
         phases = [NewPhase(k, c) for c in (0, 1) for k in range(prob.P)]
         name = pat.name + ("~full" if pat.symmetry == "swap" else "~doubled")

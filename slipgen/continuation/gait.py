@@ -2,11 +2,13 @@
 branch leaving one of its branch points."""
 from __future__ import annotations
 
-from ..errors import SolveError
+import numpy as np
+
+from ..errors import SimulationError, SolveError
 from ..orbit import Orbit
 from ..shooting import Discretisation
 from .problem import Branch, ContinuationOptions
-from .switching import switch_parameter
+from .switching import SWITCHABLE, switch_parameter
 
 
 def continue_gait(cm, gait: str, parameter: str, start: float, end: float,
@@ -45,18 +47,15 @@ def continue_gait(cm, gait: str, parameter: str, start: float, end: float,
     branches = [main]
     if switch:
         for sp in main.special_points:
-            if sp["type"] != "branch_point":
+            if sp["type"] not in SWITCHABLE:
                 continue
-            prob = solver.problem(Discretisation(**sp["discretisation"]))
-            c2 = Continuation(solver, switch_parameter(model, parameter), fixes, p, opt)
-            for d, (w, t) in enumerate(cont.switch_directions(sp)):
-                try:
-                    br = c2.run_from(prob, w, t, (-1e3, 1e3),
-                                     label=f"from {sp['type']} at {parameter}="
-                                           f"{sp['value']:.6g} ({'+' if d == 0 else '-'})")
-                except SolveError:
-                    continue
-                branches.append(br)
+            label = f"from {sp['type']} at {parameter}={sp['value']:.6g}"
+            try:
+                found = cont.switch(sp, switch_parameter(model, parameter), label)
+            except (SolveError, SimulationError, np.linalg.LinAlgError) as e:
+                sp["switch_failed"] = str(e)
+                continue
+            branches.extend(found)
     if bar is not None:
         bar.close()
     return branches

@@ -41,7 +41,7 @@ class PredictorCorrector:
             return np.r_[R, t @ (w - w_pred)]
 
         res = newton(fun, w_pred, tol=self.opt.tol, max_iter=2 * self.opt.max_corrector,
-                     feasible=lambda w: bool(np.all(w[prob.i_T] > 0)), fun_r=fun_r,
+                     feasible=prob.feasible, fun_r=fun_r,
                      J0=None if J0 is None else np.vstack([J0, t]))
         self.n_newton += res.iterations
         return res
@@ -52,7 +52,7 @@ class PredictorCorrector:
         F = self.solver.residual(prob, list(fixes))
         v = [fixes[k] for k in fixes]
         res = newton(lambda w: F(w, self.p, v), w0, tol=self.opt.tol, max_iter=30,
-                     feasible=lambda w: bool(np.all(w[prob.i_T] > 0)))
+                     feasible=prob.feasible)
         self.n_newton += res.iterations
         return res
 

@@ -4,13 +4,21 @@ located by a bracketing secant (Illinois) in arclength until lambda is known to 
     fold            d(lambda)/ds                 (the tangent's parameter component)
     branch point    det [J; t^T]                 (J loses rank: another family crosses)
     mu = +1         prod_i (mu_i - 1)            over the non-trivial multipliers of P
-    mu = -1         prod_i (mu_i + 1)            (period doubling)
+    mu = -1         prod_i (mu_i + 1)            (period doubling; for a 'swap' pattern's
+                                                 half stride: symmetry breaking)
+    anti = +-1      prod_i (mu_i -+ 1)           over a tied gait's antisymmetric multipliers
+                                                 (symmetry breaking)
+
+Each special point records how a family leaving it is reached (`switch`): 'same' (a branch
+point of the pattern's own system), 'untie' (tied -> untied, an antisymmetric +1), 'untie_swap'
+(tied -> untied half stride, an antisymmetric -1), 'repeat' (period doubling, or a swap gait's
+half-stride -1: two strides as one).
 """
 from __future__ import annotations
 
 import numpy as np
 
-from ..floquet import classify, implicit_monodromy, monodromy_exact
+from ..floquet import SYMMETRY_TOL, classify, implicit_monodromy, monodromy_exact
 from .problem import Point, point_dict
 
 
@@ -54,13 +62,50 @@ class SpecialPoints:
                 return Point(w.copy(), t.copy(), lam, orbit, tests, prob, point_J)
             eg = prob.energy_gradient(w, self.p) if self.model.conservative else None
             mu, labels, stable = classify(self.model, M, eg)
+            nt = [m for m, l in zip(mu, labels) if not l]
+            tests["mu_plus_one"] = _product(nt, 1.0)
+            tests["mu_minus_one"] = _product(nt, -1.0)
+            tags = None
+            if prob.pattern.symmetry == "tied":
+                anti = self._antisymmetric(prob, w, M)
+                if anti is None:            # no antisymmetric multipliers (a kink)
+                    orbit.floquet_note = "untied stride map not differentiable (kink)"
+                    stable = False if not stable else None
+                    tags = ["symmetric"] * len(mu)
+                else:
+                    mu_a, lab_a = anti
+                    nt_a = [m for m, l in zip(mu_a, lab_a) if not l]
+                    tests["anti_plus_one"] = _product(nt_a, 1.0)
+                    tests["anti_minus_one"] = _product(nt_a, -1.0)
+                    stable = stable and all(abs(m) < 1 for m in nt_a)
+                    tags = ["symmetric"] * len(mu) + ["antisymmetric"] * len(mu_a)
+                    mu = np.r_[mu, mu_a]
+                    labels = labels + lab_a
+                    order = np.argsort(-np.abs(mu), kind="stable")
+                    mu, labels, tags = mu[order], [labels[i] for i in order], \
+                        [tags[i] for i in order]
             orbit.multipliers = [[float(m.real), float(m.imag)] for m in mu]
             orbit.multiplier_labels = labels
+            orbit.multiplier_symmetry = tags
             orbit.stable = stable
-            nt = [m for m, l in zip(mu, labels) if not l]
-            tests["mu_plus_one"] = float(np.real(np.prod([m - 1 for m in nt]))) if nt else 1.0
-            tests["mu_minus_one"] = float(np.real(np.prod([m + 1 for m in nt]))) if nt else 1.0
         return Point(w.copy(), t.copy(), lam, orbit, tests, prob, point_J)
+
+    def _antisymmetric(self, prob, w, M_sym):
+        """The antisymmetric block's (multipliers, labels) of a tied orbit, from the untied
+        system's monodromy; None where the untied map has a kink (no such multipliers)."""
+        from ..symmetry import commutator, section_swap, symmetry_bases
+
+        E = self.solver.untied(prob)
+        wu = E.unknowns(w, self.p)
+        _, _, JG, JZ = (np.array(a, float) for a in E.prob.stride_map_function(wu, self.p))
+        M = implicit_monodromy(E.prob, JG, JZ)
+        S = section_swap(E.prob)
+        if commutator(M, S) > SYMMETRY_TOL:
+            return None
+        _, Qa = symmetry_bases(S)
+        scale = max(1.0, float(np.max(np.abs(M))))
+        mu, labels, _ = classify(self.model, Qa.T @ M @ Qa, None, scale=scale)
+        return mu, labels
 
     def _monodromy(self, prob, w, J, orbit):
         """dP/dz from the residual Jacobian already at hand: its internal rows are G and, when
@@ -77,9 +122,14 @@ class SpecialPoints:
     def _specials(self, a: Point, b: Point, out: list[dict]) -> None:
         if a.prob.disc.key() != b.prob.disc.key():
             return
-        kinds = {"fold": "fold", "branch_point": "branch_point", "mu_plus_one": "mu=+1",
-                 "mu_minus_one": "mu=-1"}
-        for key, kind in kinds.items():
+        swap = a.prob.pattern.symmetry == "swap"
+        kinds = {"fold": ("fold", None), "branch_point": ("branch_point", "same"),
+                 "mu_plus_one": ("mu=+1", None),
+                 "mu_minus_one": ("symmetry_breaking", "repeat") if swap else
+                 ("period_doubling", "repeat"),
+                 "anti_plus_one": ("symmetry_breaking", "untie"),
+                 "anti_minus_one": ("symmetry_breaking", "untie_swap")}
+        for key, (kind, switch) in kinds.items():
             if key not in a.tests or key not in b.tests:
                 continue
             if np.sign(a.tests[key]) * np.sign(b.tests[key]) < 0:
@@ -89,7 +139,10 @@ class SpecialPoints:
                 # branch point the null space is 2-D, so an SVD tangent there is ambiguous)
                 sec = b.w - a.w
                 sec = sec / np.linalg.norm(sec) if np.linalg.norm(sec) > 0 else sp.t
-                out.append({"type": kind, "parameter": self.parameter, "value": sp.lam,
+                out.append({"type": kind, "switch": switch,
+                            "multiplier": {"mu_plus_one": 1, "anti_plus_one": 1}.get(
+                                key, -1 if "minus" in key else None),
+                            "parameter": self.parameter, "value": sp.lam,
                             "apex": o.apex, "controls": o.controls,
                             "multipliers": o.multipliers, "stable": o.stable,
                             "unknowns": [float(v) for v in sp.w],
@@ -128,3 +181,8 @@ class SpecialPoints:
                     f_lo /= 2
                 side = 1
         return hi_pt if abs(hi_pt.tests.get(key, 1)) < abs(lo_pt.tests.get(key, 1)) else lo_pt
+
+
+def _product(mu, at: float) -> float:
+    """prod_i (mu_i - at): changes sign where a real multiplier crosses `at` (1 for none)."""
+    return float(np.real(np.prod([m - at for m in mu]))) if len(mu) else 1.0
