@@ -1,0 +1,123 @@
+"""Gait discovery (issue 14): special points of every kind typed along a branch, and the
+families leaving them found by switching into the untied, half-stride and two-stride patterns.
+Model: Gan et al.'s extended_slip_biped (k = 20, w^2 = 5), hopping in place (HP, legs tied).
+"""
+import math
+
+import numpy as np
+import pytest
+
+from slipgen.continuation import continue_gait
+from slipgen.floquet import floquet
+from slipgen.orbit import OrbitSolver, orbit_solver, solve_gait
+from slipgen.simulate import Simulator
+from slipgen.symmetry import Embedding, UntiedStrideMap, section_swap, symmetry_bases
+from slipgen.floquet import central_differences
+
+Y_BRANCH = 1 + math.pi ** 2 / (8 * 5.0)   # flight time = half a swing period (w^2 = 5)
+
+
+@pytest.fixture(scope="module")
+def hp_branch(compiled):
+    cm = compiled("extended_slip_biped")
+    return cm, continue_gait(cm, "HP", "y", 1.05, 2.0, ds_max=0.05, max_points=300)[0]
+
+
+def _specials(branch, kind, switch=None):
+    return [sp for sp in branch.special_points
+            if sp["type"] == kind and (switch is None or sp["switch"] == switch)]
+
+
+def test_every_special_point_of_hp_below_y2_is_found_and_typed(hp_branch):
+    cm, br = hp_branch
+    bps = _specials(br, "branch_point")
+    assert abs(bps[0]["value"] - Y_BRANCH) < 1e-6          # closed form 1.2467401
+    kinds = {(sp["type"], sp["switch"]) for sp in br.special_points}
+    assert ("symmetry_breaking", "untie_swap") in kinds    # antisymmetric -1: legs alternate
+    assert ("symmetry_breaking", "untie") in kinds         # antisymmetric +1
+    assert ("period_doubling", "repeat") in kinds          # symmetric -1
+    assert len(bps) == 2 and all(sp["value"] < 2 for sp in br.special_points)
+
+
+def _untied_fd_multipliers(cm, y):
+    """Antisymmetric and symmetric multipliers of an untied orbit solved on its own (Newton on
+    the untied shooting system, started from the tied orbit written in it), by central
+    differences of the event-based untied stride map."""
+    tied = solve_gait(cm, "HP", fixes={"y": y})
+    prob = OrbitSolver(cm, "HP").problem_of(tied)
+    p = tied.param_vector(cm.model)
+    E = Embedding.untie(prob)
+    solver = orbit_solver(cm, E.prob.pattern.spec)
+    orbit = solver.solve(E.unknowns(tied.unknowns, p), solver.problem(E.prob.disc), p, {"y": y})
+    up = solver.problem_of(orbit)
+    P = UntiedStrideMap(cm, prob.pattern, up)
+    M = central_differences(lambda z: P(z, p), np.array(orbit.unknowns)[up.i_z], 1e-5)
+    Qs, Qa = symmetry_bases(section_swap(up))
+    return np.linalg.eigvals(Qs.T @ M @ Qs), np.linalg.eigvals(Qa.T @ M @ Qa)
+
+
+def _crosses(before, after, at):
+    """A real multiplier passes `at` between the two sets (nearest to `at` on either side)."""
+    def side(mu):
+        real = [m.real for m in mu if abs(m.imag) < 1e-9]
+        nearest = min(real, key=lambda m: abs(m - at))
+        return np.sign(abs(nearest) - 1)
+    return side(before) != side(after)
+
+
+@pytest.mark.parametrize("kind,switch,block,at", [
+    ("symmetry_breaking", "untie_swap", 1, -1.0),
+    ("symmetry_breaking", "untie", 1, 1.0),
+    ("period_doubling", "repeat", 0, -1.0)])
+def test_each_symmetry_point_is_bracketed_by_independent_fd_multipliers(
+        hp_branch, kind, switch, block, at):
+    cm, br = hp_branch
+    sp = [s for s in _specials(br, kind, switch) if abs(s["value"] - Y_BRANCH) > 1e-3][0]
+    v = sp["value"]
+    lo = _untied_fd_multipliers(cm, v - 5e-3)[block]
+    hi = _untied_fd_multipliers(cm, v + 5e-3)[block]
+    assert _crosses(lo, hi, at)
+
+
+def _switched(hp_branch, kind, switch, points=25):
+    from slipgen.continuation import Continuation, ContinuationOptions
+
+    cm, br = hp_branch
+    sp = [s for s in _specials(br, kind, switch) if abs(s["value"] - Y_BRANCH) > 1e-3][0]
+    solver = orbit_solver(cm, "HP")
+    p = br.points[0].param_vector(cm.model)
+    cont = Continuation(solver, "y", {}, p, ContinuationOptions(max_points=points, ds_max=0.05))
+    (new,) = cont.switch(sp, "dx", "test")
+    return cm, sp, new
+
+
+def test_period_doubled_family_repeats_after_two_strides_not_one(hp_branch):
+    cm, sp, new = _switched(hp_branch, "period_doubling", "repeat")
+    assert new.gait.startswith("events:") and new.gait.count("Apex") == 2
+    o = new.points[-1]
+    solver = orbit_solver(cm, new.gait)
+    assert solver.resimulate(o, tol=1e-12) < 1e-8          # two strides: periodic
+    m = cm.model
+    one = Simulator(cm, OrbitSolver(cm, "HP").pattern).stride(o.apex_vector(m),
+                                                               o.param_vector(m))
+    prob = solver.problem_of(o)
+    x0 = o.apex_vector(m)
+    assert np.max(np.abs(one.end[prob.section] - x0[prob.section])) > 1e-3   # one: not
+    assert abs(o.apex["y"] - sp["value"]) > 1e-3            # away from the doubling point
+
+
+def test_symmetry_broken_families_are_not_symmetric_but_periodic(hp_branch):
+    cm, sp, new = _switched(hp_branch, "symmetry_breaking", "untie")
+    o = new.points[-1]
+    assert abs(o.apex["alpha_R"] - o.apex["alpha_L"]) + abs(o.apex["dalpha_R"] -
+                                                            o.apex["dalpha_L"]) > 1e-3
+    assert orbit_solver(cm, new.gait).resimulate(o, tol=1e-12) < 1e-8
+    cm, sp, new = _switched(hp_branch, "symmetry_breaking", "untie_swap")
+    o = new.points[-1]
+    assert new.gait.endswith("swap")
+    m = cm.model
+    x = o.apex_vector(m)
+    S = m.leg_swap()
+    sec = orbit_solver(cm, new.gait).problem_of(o).free_section
+    assert np.max(np.abs(x[sec] - x[S][sec])) > 1e-3        # not tied ...
+    assert orbit_solver(cm, new.gait).resimulate(o, tol=1e-12) < 1e-8   # ... a half stride
