@@ -105,10 +105,21 @@ def animate_strides(cm: CompiledModel, strides, p, path: str | Path, fps: int = 
     return path
 
 
+SPECIAL_MARKERS = {"branch_point": "o", "symmetry_breaking": "s", "period_doubling": "d"}
+ROUND_OFF = 1e-9
+
+
+def _denoise(v: np.ndarray) -> np.ndarray:
+    """Values that are round-off about zero (|v| < 1e-9 throughout) as exact zeros."""
+    return np.zeros_like(v) if np.all(np.abs(v) < ROUND_OFF) else v
+
+
 def plot_branches(branches, path: str | Path, title: str = "", forward: str = "dx",
-                  vertical: str = "y") -> Path:
+                  vertical: str = "y", names: list[str] | None = None) -> Path:
     """Branches projected on (dx, y, dalpha) as thesis Figs. 3.8-3.11 (solid: stable, dashed:
-    unstable), thrust or energy along each, and the largest non-trivial |multiplier|."""
+    unstable), thrust or energy along each, and the largest non-trivial |multiplier|. Each
+    branch is labelled by its family name (`names`, else its label); an axis whose values are
+    round-off about zero on every branch is drawn as exactly zero."""
     from mpl_toolkits.mplot3d import Axes3D  # noqa: F401
 
     fig = plt.figure(figsize=(13, 4.5))
@@ -122,16 +133,19 @@ def plot_branches(branches, path: str | Path, title: str = "", forward: str = "d
         apex = pts[0].apex
         dxn = forward
         dan = next((n for n in ("dalpha", "dalpha_R", "dq1") if n in apex), None)
-        X = np.array([o.apex[dxn] for o in pts])
+        X = _denoise(np.array([o.apex[dxn] for o in pts]) if dxn in apex else
+                     np.zeros(len(pts)))
         Y = np.array([o.apex[vertical] for o in pts])
-        A = np.array([o.apex[dan] for o in pts]) if dan else np.zeros(len(pts))
+        A = _denoise(np.array([o.apex[dan] for o in pts])) if dan else np.zeros(len(pts))
         ctrl = next(iter(pts[0].controls), None)
         C = np.array([o.controls[ctrl] if ctrl else o.energy for o in pts])
         stab = np.array([bool(o.stable) for o in pts])
         mu = np.array([max((abs(complex(*m)) for m, lab in zip(o.multipliers or [],
                                                                   o.multiplier_labels or [])
                             if not lab), default=np.nan) for o in pts])
-        label = f"{br.gait} {br.provenance.get('label', '')} ({br.parameter})"
+        label = names[k] if names else (br.provenance.get("label") or br.gait)
+        if label in ("main", ""):
+            label = br.gait
         for seg_mask, ls in ((stab, "-"), (~stab, "--")):
             Xs, Ys, As, Cs, Ms = (np.where(seg_mask, v, np.nan) for v in (X, Y, A, C, mu))
             ax3.plot(Xs, Ys, As, ls, color=col)
@@ -139,8 +153,10 @@ def plot_branches(branches, path: str | Path, title: str = "", forward: str = "d
         ax2.plot([], [], "-", color=col, label=label)
         axm.semilogy(Y, mu, ".-", ms=3, color=col)
         for sp in br.special_points:
-            ax3.scatter([sp["apex"][dxn]], [sp["apex"][vertical]], [sp["apex"][dan] if dan else 0],
-                        color="k", marker="o" if sp["type"] == "branch_point" else "x", s=20)
+            ax3.scatter(_denoise(np.array([sp["apex"].get(dxn, 0.0)])),
+                        [sp["apex"][vertical]],
+                        _denoise(np.array([sp["apex"][dan] if dan else 0.0])),
+                        color="k", marker=SPECIAL_MARKERS.get(sp["type"], "x"), s=20)
     ax3.set_xlabel(forward)
     ax3.set_ylabel(vertical)
     ax3.set_zlabel(dan or "")
@@ -152,7 +168,8 @@ def plot_branches(branches, path: str | Path, title: str = "", forward: str = "d
     axm.set_xlabel(f"apex height {vertical}")
     axm.set_ylabel("max |non-trivial multiplier|")
     fig.suptitle((title + "\n" if title else "") + "solid: stable, dashed: unstable; "
-                 "o branch point, x other special point", fontsize=9)
+                 "o branch point, s symmetry breaking, d period doubling, x other",
+                 fontsize=9)
     fig.subplots_adjust(left=0.03, right=0.98, wspace=0.3, top=0.85, bottom=0.12)
     path = Path(path)
     fig.savefig(path, dpi=110)

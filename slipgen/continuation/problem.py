@@ -63,6 +63,17 @@ class Branch:
                 "special_points": self.special_points, "stop_reason": self.stop_reason,
                 "provenance": self.provenance, "stats": self.stats}
 
+    @classmethod
+    def from_dict(cls, d: dict) -> "Branch":
+        """A branch from its file (to_dict), its points as Orbits."""
+        from ..orbit import SCHEMA as ORBIT_SCHEMA
+
+        if d.get("schema") != SCHEMA:
+            raise ValueError(f"not a branch file (schema {d.get('schema')!r})")
+        pts = [Orbit.from_dict({**o, "schema": ORBIT_SCHEMA}) for o in d["points"]]
+        return cls(d["model"], d["gait"], d["parameter"], pts, d.get("special_points", []),
+                   d.get("stop_reason", ""), d.get("provenance", {}), d.get("stats", {}))
+
     def values(self, name: str) -> np.ndarray:
         return np.array([_quantity(o, name) for o in self.points])
 
