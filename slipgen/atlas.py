@@ -16,9 +16,12 @@ stride apart, or one after the other), forward or in place, swing oscillations (
 the leg-angle rate over the stride / 2) and retraction (the swing leg moving backward relative
 to the travel direction just before touchdown, Seyfarth et al. 2003). Names after Gan et al.
 2018b and the thesis: in place HP (legs together), GP (together, legs swinging in opposition),
-RP (alternating), SP (one after the other); forward H, R, S likewise, numbered 2n - 1 + r for n
-oscillations with r = 1 for retraction (the thesis's G1-G6 of the one-leg hopper; Gan et al.'s
-R1-R6, H1, H2); W for double support without flight; a suffix x2 for a period-doubled family.
+RP (alternating), SP (one after the other, touchdowns less than a quarter stride apart);
+forward H, R, S likewise, numbered 2n - 1 + r for n oscillations with r = 1 for retraction (the
+thesis's G1-G6 of the one-leg hopper; Gan et al.'s R1-R6, H1, H2); W for double support without
+flight; a suffix a for alternating footfalls with unequal halves (a broken half-stride
+symmetry), x2 for a period-doubled family. Names are the tool's reading of the footfalls and
+swing, not a claim that a family is the one Gan et al. gave that name.
 """
 from __future__ import annotations
 
@@ -49,7 +52,7 @@ class AtlasEntry:
     key: str = ""
 
 
-def classify_branch(cm, solver, br: Branch) -> dict:
+def classify_branch(cm, solver, br: Branch, bifurcation: dict | None = None) -> dict:
     """Footfalls, travel, swing oscillations per stride and retraction, from an orbit a quarter
     along the branch (near its bifurcation, where the family's character is set)."""
     from .simulate import Simulator
@@ -62,29 +65,26 @@ def classify_branch(cm, solver, br: Branch) -> dict:
     fwd = m.role("forward_rate")
     dx = float(o.apex.get(fwd, 0.0)) if fwd else 0.0
     out = {"pattern": pattern.spec, "dx_mid": dx, "y_mid": o.apex[m.role("vertical")],
-           "in_place": bool(max(abs(v) for v in br.values(fwd))) < IN_PLACE if fwd else True}
-    td = {}
-    for e in o.events:
-        if e["name"].startswith("TD"):
-            for leg in m.leg_names:
-                if e["name"].endswith("_" + leg) or e["name"].endswith(leg) and \
-                        len(e["name"]) > 3 and leg in e["name"][3:]:
-                    td.setdefault(leg, e["time"])
-    if len(m.legs) > 1 and len(td) == len(m.legs):
-        gap = abs(td[m.leg_names[0]] - td[m.leg_names[1]]) / o.period
-        if pattern.symmetry == "swap" and "~full" not in pattern.name:
-            footfall = "alternating"
-        elif gap < 1e-6:
-            footfall = "together"
-        else:
-            footfall = "sequential"
-        out["touchdown_gap"] = gap
-    else:
+           "in_place": bool(max(abs(v) for v in br.values(fwd)) < IN_PLACE) if fwd else True}
+    td: dict[str, float] = {}
+    for ev, rec in zip(pattern.events, o.events):
+        if ev.kind == "touchdown":
+            for leg in ev.legs:
+                td.setdefault(leg, rec["time"])
+    if len(m.legs) == 1:
         footfall = "one leg"
+    elif pattern.symmetry == "swap" and len(td) < len(m.legs):
+        footfall = "alternating"             # the other leg lands in the mirrored half
+    else:
+        times = [td.get(leg, np.inf) for leg in m.leg_names]
+        gap = (max(times) - min(times)) / o.period
+        gap = min(gap, 1 - gap)
+        footfall = "together" if gap < 1e-6 else "sequential" if gap < 0.25 else \
+            "alternating, unequal halves"
+        out["touchdown_gap"] = float(gap)
     out["footfall"] = footfall
     out["flight"] = any(not ph.contact for ph in pattern.phases)
-    out["doubled"] = pattern.spec.count("Apex") > 1 and pattern.symmetry != "swap" and \
-        "~full" not in pattern.name
+    out["doubled"] = bool(bifurcation and bifurcation.get("type") == "period_doubling")
     try:
         st = Simulator(cm, pattern, max_step=o.period / 400).stride(x0, p)  # dense samples
     except SimulationError as e:
@@ -101,7 +101,7 @@ def classify_branch(cm, solver, br: Branch) -> dict:
     first_td = next((e for e in st.events if e.name.startswith("TD")), None)
     before = first_td.state[ia] if first_td is not None else 0.0
     retraction = bool(before * dx < 0) if abs(dx) > IN_PLACE else False
-    if footfall == "together" and len(m.legs) > 1:
+    if footfall == "together" and len(m.legs) > 1 and pattern.symmetry != "tied":
         ib = names.index(str(m.legs[1].angle))
         i0 = names.index(str(leg.angle))
         amp = np.max(np.abs(st.states[:, i0]))
@@ -122,13 +122,15 @@ def gait_name(model, pattern_name: str, cls: dict) -> str:
         base = "W"
     elif foot == "one leg":
         base = "HP" if place else "G"
-    elif foot == "alternating":
+    elif foot.startswith("alternating"):
         base = "RP" if place else "R"
     elif foot == "together":
         base = ("GP" if cls.get("opposed") else "HP") if place else "H"
     else:
         base = "SP" if place else "S"
-    name = base if place and base != "G" else f"{base}{k}"
+    name = base if base in ("HP", "RP") and place else f"{base}{k}"
+    if foot == "alternating, unequal halves":
+        name += "a"
     return name + ("x2" if cls.get("doubled") else "")
 
 
@@ -215,7 +217,7 @@ def build_atlas(cm, gait: str | None = None, y_range: tuple[float, float] | None
             try:
                 br = _switch(cm, solver, parent.branch, sp, branch_points, ds_max, limits)
                 new_solver = _solver_of(cm, br)
-                cls = classify_branch(cm, new_solver, br)
+                cls = classify_branch(cm, new_solver, br, sp)
             except (SlipgenError, np.linalg.LinAlgError, ValueError) as e:
                 failures.append({"family": None, "from": parent.name, "type": sp["type"],
                                  "parameter": sp["parameter"], "value": sp["value"],

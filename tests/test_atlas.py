@@ -24,8 +24,58 @@ def test_nc_hopper_atlas_finds_and_names_g2(compiled, tmp_path):
     assert len(info["branches"]) == len(entries)
 
 
-@pytest.mark.parametrize("osc,retr,pattern,name", [
-    (1, False, "hop", "G1"), (1, True, "hop", "G2"), (2, False, "hop", "G3"),
-    (3, True, "hop", "G6"), (1, True, "single_stance", "R2")])
-def test_thesis_naming(osc, retr, pattern, name):
-    assert gait_name(None, pattern, {"swing_oscillations": osc, "retraction": retr}) == name
+@pytest.mark.parametrize("osc,retr,foot,name", [
+    (1, False, "one leg", "G1"), (1, True, "one leg", "G2"), (2, False, "one leg", "G3"),
+    (3, True, "one leg", "G6"), (1, True, "alternating", "R2"), (1, False, "together", "H1"),
+    (2, True, "sequential", "S4"), (1, True, "alternating, unequal halves", "R2a")])
+def test_thesis_and_gan_naming(osc, retr, foot, name):
+    cls = {"swing_oscillations": osc, "retraction": retr, "footfall": foot, "in_place": False}
+    assert gait_name(None, "", cls) == name
+    assert gait_name(None, "", {**cls, "doubled": True}) == name + "x2"
+
+
+def test_in_place_naming():
+    base = {"swing_oscillations": 2, "retraction": False, "in_place": True}
+    assert gait_name(None, "", {**base, "footfall": "together", "opposed": True}) == "GP3"
+    assert gait_name(None, "", {**base, "footfall": "together"}) == "HP"
+    assert gait_name(None, "", {**base, "footfall": "alternating"}) == "RP"
+    assert gait_name(None, "", {**base, "footfall": "sequential"}) == "SP3"
+    assert gait_name(None, "", {**base, "footfall": "together", "flight": False}) == "W3"
+
+
+def test_atlas_records_a_failing_branch_goes_on_and_resumes(compiled, tmp_path, monkeypatch):
+    """One family's switch fails (injected): it is recorded with its reason in summary.json and
+    summary.md, the others are written; a second run on the directory recomputes nothing."""
+    import slipgen.atlas as atlas
+    from slipgen.errors import SimulationError
+
+    cm = compiled("extended_slip_biped")
+    real = atlas._switch
+    calls = []
+
+    def flaky(cm_, solver, parent, sp, *a, **k):
+        calls.append(sp["value"])
+        if len(calls) == 2:
+            raise SimulationError("injected failure")
+        return real(cm_, solver, parent, sp, *a, **k)
+
+    monkeypatch.setattr(atlas, "_switch", flaky)
+    out = tmp_path / "atlas"
+    failures = []
+    entries = build_atlas(cm, "HP", (1.1, 1.3), depth=1, max_points=60, branch_points=15,
+                          ds_max=0.05, out=out, failures=failures)
+    write_atlas(entries, out, "extended_slip_biped", failures=failures)
+    summary = json.loads((out / "summary.json").read_text())
+    assert [f["error"] for f in summary["failures"]] == ["injected failure"]
+    assert "injected failure" in (out / "summary.md").read_text()
+    assert len(entries) >= 3 and all((out / f"{e.name}.json").exists() for e in entries)
+    kinds = {e.bifurcation["type"] for e in entries[1:]}
+    assert {"symmetry_breaking", "period_doubling"} <= kinds
+    # resume: finished branches are read back, only the failed one is tried again
+    n = len(calls)
+    again = build_atlas(cm, "HP", (1.1, 1.3), depth=1, max_points=60, branch_points=15,
+                        ds_max=0.05, out=out, failures=[])
+    assert len(calls) == n + 1
+    assert [e.name for e in again if e.key in {x.key for x in entries}] == \
+        [e.name for e in entries]
+
