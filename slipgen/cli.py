@@ -252,6 +252,7 @@ def simulate(name, apex, set_, control, gait, orbit_file, strides, tol, plot, an
 def solve(name, gait, fix, set_, seed_file, passive_file, out, no_floquet, check, energetics,
           as_json, models_dir):
     """Solve for a periodic orbit of a gait (multiple shooting, exact Newton)."""
+    from .floquet import stability_lines
     from .io import read_json, write_json
     from .orbit import Orbit
 
@@ -277,8 +278,9 @@ def solve(name, gait, fix, set_, seed_file, passive_file, out, no_floquet, check
             "\n  controls: " + (" ".join(f"{k}={v:.8g}" for k, v in orbit.controls.items()) or "-")
             + f"\n  period {orbit.period:.8g}, energy {orbit.energy:.8g}")
     if orbit.multipliers is not None:
-        text += "\n  multipliers: " + _fmt_mus(orbit.multipliers, orbit.multiplier_labels) + \
-            f"\n  {'stable' if orbit.stable else 'unstable'}"
+        text += "".join("\n  " + line for line in stability_lines(
+            orbit.multipliers, orbit.multiplier_labels, orbit.multiplier_symmetry, orbit.stable,
+            orbit.floquet_note or "", orbit.full_stride_multipliers))
     if orbit.resimulation_residual is not None:
         text += f"\n  re-simulated periodicity residual {orbit.resimulation_residual:.2g}"
     if orbit.energetics is not None:
@@ -290,27 +292,6 @@ def solve(name, gait, fix, set_, seed_file, passive_file, out, no_floquet, check
     emit(d, as_json, text)
 
 
-def _fmt_mu(mu, label):
-    re_, im = mu
-    if label and abs(complex(re_, im)) < 1e-12:       # a trivial zero, as computed
-        s = "~0"
-    else:
-        s = f"{re_:.6g}" + (f"{im:+.6g}i" if abs(im) > 1e-12 else "")
-    return s + (f" ({label})" if label else "")
-
-
-def _fmt_mus(mus, labels) -> str:
-    """Multipliers as text, repeats of the same entry written once with a count (x3)."""
-    out: list[list] = []
-    for mu, lab in zip(mus, labels):
-        s = _fmt_mu(mu, lab)
-        if out and out[-1][0] == s:
-            out[-1][1] += 1
-        else:
-            out.append([s, 1])
-    return ", ".join(s if k == 1 else f"{s} x{k}" for s, k in out)
-
-
 @cli.command("floquet")
 @click.argument("orbit_file", type=click.Path())
 @click.option("--method", type=click.Choice(["exact", "fd"]), default="exact", show_default=True)
@@ -320,7 +301,7 @@ def _fmt_mus(mus, labels) -> str:
 @models_opt
 def floquet_cmd(orbit_file, method, step, as_json, models_dir):
     """Monodromy matrix and Floquet multipliers of an orbit's stride map."""
-    from .floquet import floquet
+    from .floquet import floquet, stability_lines
     from .io import read_json
     from .orbit import Orbit, orbit_solver
 
@@ -335,9 +316,10 @@ def floquet_cmd(orbit_file, method, step, as_json, models_dir):
     fl = floquet(orbit_solver(cm, orbit.gait), orbit, method, step)
     d = fl.to_dict()
     d.update(model=m.name, gait=orbit.gait)
-    text = f"{m.name} {orbit.gait} ({method}, {fl.time * 1e3:.1f} ms): " + \
-        _fmt_mus(d["multipliers"], fl.labels) + \
-        f"\n  {'stable' if fl.stable else 'unstable'}"
+    text = f"{m.name} {orbit.gait} ({method}, {fl.time * 1e3:.1f} ms):" + "".join(
+        "\n  " + line for line in stability_lines(d["multipliers"], fl.labels, fl.symmetry,
+                                                   fl.stable, fl.note,
+                                                   d.get("full_stride_multipliers")))
     emit(d, as_json, text)
 
 
@@ -519,8 +501,10 @@ def optimize(name, gait, minimize, maximize, free, fix, bound, constraint, set_,
             lines.append(f"    {len(act)} physical conditions active, e.g. "
                          f"{act[0]['condition']} (multiplier {act[0]['multiplier']:.3g})")
         if r.get("multipliers") is not None:
-            lines.append("    multipliers: " + _fmt_mus(r["multipliers"],
-                                                       r["multiplier_labels"]) +
+            from .io import format_multipliers
+
+            lines.append("    multipliers: " + format_multipliers(r["multipliers"],
+                                                                 r["multiplier_labels"]) +
                          f" ({'stable' if r['stable'] else 'unstable'})")
         if r.get("energetics"):
             from .energetics import format_energetics

@@ -138,11 +138,12 @@ def atlas(cm, gait: str | None, out_dir: Path, opts: AtlasDefaults = ATLAS,
     from .atlas import build_atlas, write_atlas
 
     m = cm.model
+    failures: list = []
     entries = build_atlas(cm, gait, (opts.y_min, opts.y_max), opts.depth, opts.max_points,
                           opts.branch_points, opts.ds_max, progress=progress,
-                          limits=opts.limits)
+                          limits=opts.limits, out=Path(out_dir), failures=failures)
     return write_atlas(entries, Path(out_dir), m.name, m.role("forward_rate"),
-                       m.role("vertical"))
+                       m.role("vertical"), failures)
 
 
 def design(out_dir: Path, opts: DesignDefaults = DESIGN, progress: bool = False) -> dict:

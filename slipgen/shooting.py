@@ -262,6 +262,32 @@ class ShootingProblem:
         """(v, R): the shooting residual with one row per fix, v the fix values."""
         return self._residual(fixes)
 
+    @cached_property
+    def _phase_ends(self) -> NumericFunction:
+        G = self._graph
+        return NumericFunction(ca.Function("phase_ends", [G["w"], G["pf"]],
+                                           [ca.horzcat(*G["ends"])]))
+
+    def phase_end_states(self, w, p_fixed) -> np.ndarray:
+        """The state at the end of every phase, before its reset (P x nx)."""
+        return np.asarray(self._phase_ends(w, p_fixed), float).reshape(self.nx, self.P).T
+
+    def reset(self, k: int, x, p) -> np.ndarray:
+        """x+ = Delta_k(x-), the reset after phase k, at full parameters p."""
+        return np.asarray(self.pattern.reset(self.cm, k, np.asarray(x, float),
+                                             np.asarray(p, float)), float).ravel()
+
+    @cached_property
+    def duration_floor(self) -> np.ndarray:
+        """Smallest admissible duration per phase: > 0, or >= -1e-12 (round-off) for a phase
+        the pattern allows to vanish (a split event's later leg)."""
+        return np.array([-1e-12 if k in self.pattern.may_vanish else 0.0
+                         for k in range(self.P)])
+
+    def feasible(self, w) -> bool:
+        """Every phase duration above its floor (Newton keeps its steps inside)."""
+        return bool(np.all(np.asarray(w)[self.i_T] > self.duration_floor))
+
     def fix_expr(self, name: str):
         """The quantity a --fix NAME=V pins, as an expression of the unknowns."""
         G = self._graph
