@@ -383,11 +383,14 @@ def simulate(name, apex, set_, control, gait, orbit_file, strides, tol, plot, an
 @click.option("--no-floquet", is_flag=True, help="skip the exact Floquet analysis")
 @click.option("--check/--no-check", default=True, show_default=True,
               help="re-simulate the orbit event-based and report the periodicity residual")
+@click.option("--energetics/--no-energetics", default=True, show_default=True,
+              help="the stride's energy ledger (control work, losses, cost of transport)")
 @json_opt
 @models_opt
-def solve(name, gait, fix, set_, seed_file, passive_file, out, no_floquet, check, as_json,
-          models_dir):
+def solve(name, gait, fix, set_, seed_file, passive_file, out, no_floquet, check, energetics,
+          as_json, models_dir):
     """Solve for a periodic orbit of a gait (multiple shooting, exact Newton)."""
+    from .floquet import stability_lines
     from .io import write_json
     from .orbit import gait_pattern
 
@@ -400,7 +403,8 @@ def solve(name, gait, fix, set_, seed_file, passive_file, out, no_floquet, check
     jobs.check_params(m, params)
     seed = _read_orbit(seed_file, m) if seed_file else None
     passive = _read_orbit(passive_file) if passive_file else None
-    opts = _options("solve", {"floquet": not no_floquet, "check": check})
+    opts = _options("solve", {"floquet": not no_floquet, "check": check,
+                              "energetics": energetics})
     cm = _compiled(m)
     orbit = jobs.solve(cm, gait, fixes, params, seed, passive, opts)
     if out:
@@ -412,34 +416,18 @@ def solve(name, gait, fix, set_, seed_file, passive_file, out, no_floquet, check
             "\n  controls: " + (" ".join(f"{k}={v:.8g}" for k, v in orbit.controls.items()) or "-")
             + f"\n  period {orbit.period:.8g}, energy {orbit.energy:.8g}")
     if orbit.multipliers is not None:
-        text += "\n  multipliers: " + _fmt_mus(orbit.multipliers, orbit.multiplier_labels) + \
-            f"\n  {'stable' if orbit.stable else 'unstable'}"
+        text += "".join("\n  " + line for line in stability_lines(
+            orbit.multipliers, orbit.multiplier_labels, orbit.multiplier_symmetry, orbit.stable,
+            orbit.floquet_note or "", orbit.full_stride_multipliers))
     if orbit.resimulation_residual is not None:
         text += f"\n  re-simulated periodicity residual {orbit.resimulation_residual:.2g}"
+    if orbit.energetics is not None:
+        from .energetics import format_energetics
+
+        text += "\n" + format_energetics(orbit.energetics)
     if out:
         text += f"\n  wrote {out}"
     emit(d, as_json, text)
-
-
-def _fmt_mu(mu, label):
-    re_, im = mu
-    if label and abs(complex(re_, im)) < 1e-12:       # a trivial zero, as computed
-        s = "~0"
-    else:
-        s = f"{re_:.6g}" + (f"{im:+.6g}i" if abs(im) > 1e-12 else "")
-    return s + (f" ({label})" if label else "")
-
-
-def _fmt_mus(mus, labels) -> str:
-    """Multipliers as text, repeats of the same entry written once with a count (x3)."""
-    out: list[list] = []
-    for mu, lab in zip(mus, labels):
-        s = _fmt_mu(mu, lab)
-        if out and out[-1][0] == s:
-            out[-1][1] += 1
-        else:
-            out.append([s, 1])
-    return ", ".join(s if k == 1 else f"{s} x{k}" for s, k in out)
 
 
 @command("floquet")
@@ -451,7 +439,7 @@ def _fmt_mus(mus, labels) -> str:
 @models_opt
 def floquet_cmd(orbit_file, method, step, as_json, models_dir):
     """Monodromy matrix and Floquet multipliers of an orbit's stride map."""
-    from .floquet import floquet
+    from .floquet import floquet, stability_lines
     from .orbit import orbit_solver
 
     orbit = _read_orbit(orbit_file)
@@ -466,9 +454,10 @@ def floquet_cmd(orbit_file, method, step, as_json, models_dir):
     fl = floquet(solver, orbit, method, step)
     d = fl.to_dict()
     d.update(model=m.name, gait=orbit.gait)
-    text = f"{m.name} {orbit.gait} ({method}, {fl.time * 1e3:.1f} ms): " + \
-        _fmt_mus(d["multipliers"], fl.labels) + \
-        f"\n  {'stable' if fl.stable else 'unstable'}"
+    text = f"{m.name} {orbit.gait} ({method}, {fl.time * 1e3:.1f} ms):" + "".join(
+        "\n  " + line for line in stability_lines(d["multipliers"], fl.labels, fl.symmetry,
+                                                   fl.stable, fl.note,
+                                                   d.get("full_stride_multipliers")))
     emit(d, as_json, text)
 
 
@@ -566,8 +555,8 @@ def atlas(name, gait, out_dir, depth, y_min, y_max, max_points, branch_points, d
         raise ModelError(f"unknown gait {gait!r} for model {m.name}; known: "
                          f"{', '.join(m.gaits)}")
     opts = _options("atlas", {"depth": depth, "y_min": y_min, "y_max": y_max,
-                                  "max_points": max_points, "branch_points": branch_points,
-                                  "ds_max": ds_max, "limits": not ignore_limits})
+                              "max_points": max_points, "branch_points": branch_points,
+                              "ds_max": ds_max, "limits": not ignore_limits})
     cm = _compiled(m)
     info = jobs.atlas(cm, gait, Path(out_dir), opts, progress=not as_json)
     text = (Path(out_dir) / "summary.md").read_text() + f"\nwrote {out_dir}/"
@@ -575,9 +564,125 @@ def atlas(name, gait, out_dir, depth, y_min, y_max, max_points, branch_points, d
 
 
 @command()
+@click.argument("name")
+@click.option("--gait", required=True)
+@click.option("--minimize", "minimize", default=None, metavar="QUANTITY",
+              help="quantity to minimise (e.g. cost_of_transport)")
+@click.option("--maximize", "maximize", default=None, metavar="QUANTITY",
+              help="quantity to maximise (e.g. dx)")
+@click.option("--free", multiple=True, help="design parameters, e.g. k_l,b_l (controls are "
+              "always free)")
+@click.option("--fix", multiple=True, help="as solve's --fix (a section state, control, free "
+              "parameter or energy); a list of values, a;b;c, gives one orbit each")
+@click.option("--bound", multiple=True, help="bounds of free names, e.g. k_l=5:20 (default: "
+              "the declared bounds)")
+@click.option("--constraint", multiple=True, help="e.g. l_thrust<=0.5 or "
+              "peak_contact_force<=3")
+@click.option("--set", "set_", multiple=True, help="fixed parameters, e.g. b_l=0.5")
+@click.option("--seed", "seed_file", type=click.Path(), help="start near this orbit file")
+@click.option("--hessian", type=click.Choice(["limited-memory", "exact"]),
+              default="limited-memory", show_default=True)
+@click.option("--max-iter", default=500, show_default=True, type=click.IntRange(1, 100000))
+@click.option("--out", type=click.Path(), help="orbit file of the optimum (with multipliers)")
+@json_opt
+@models_opt
+def optimize(name, gait, minimize, maximize, free, fix, bound, constraint, set_, seed_file,
+             hessian, max_iter, out, as_json, models_dir):
+    """Optimal gait or design: IPOPT on the shooting system with physical constraints."""
+    from .io import write_json
+    from .optimize import parse_bounds, parse_constraint
+
+    if (minimize is None) == (maximize is None):
+        raise ModelError("give exactly one of --minimize QUANTITY or --maximize QUANTITY")
+    _output_path(out, "--out")
+    m = _load(name, models_dir)
+    objective, sense = (minimize, "minimize") if minimize else (maximize, "maximize")
+    free_names = [f.strip() for chunk in free for f in chunk.split(",") if f.strip()]
+    fix_sets = _fix_sets(fix)
+    bounds = parse_bounds(bound)
+    constraints = [parse_constraint(c) for c in constraint]
+    params = parse_pairs(set_, "--set")
+    jobs.check_params(m, params)
+    seed = _read_orbit(seed_file, m) if seed_file else None
+    opts = _options("optimize", {"hessian": hessian, "max_iter": max_iter})
+    cm = _compiled(m)
+    results = jobs.optimize(cm, gait, objective, sense, free_names, fix_sets, bounds,
+                            constraints, params, seed, opts)
+    data = results[0] if len(results) == 1 else {"schema": "slipgen.optimum/1",
+                                                 "orbits": results}
+    if out:
+        write_json(out, data)
+    opt = results[0]["optimization"]
+    lines = [f"{m.name} {gait}: {sense} {objective} = {opt['program_value']:.10g} "
+             f"({opt['status']}, {opt['iterations']} IPOPT iterations, "
+             f"{opt['time_s'] * 1e3:.0f} ms, {opt['stride_evaluations']} stride evaluations, "
+             f"{opt['hessian']} Hessian)",
+             f"  KKT residual {opt['kkt_residual']:.2g} (stationarity "
+             f"{opt['stationarity']:.2g}, infeasibility {opt['primal_infeasibility']:.2g}, "
+             f"complementarity {opt['complementarity']:.2g})"]
+    if opt["free"]:
+        lines.append("  free: " + " ".join(f"{k}={v:.10g}" for k, v in opt["free"].items()))
+    for r in results:
+        o = r["optimization"]
+        lines.append(f"  orbit " + " ".join(f"{k}={v:.6g}" for k, v in o["fixes"].items()) +
+                     f": {objective} {o['value']:.10g}; controls " +
+                     " ".join(f"{k}={v:.8g}" for k, v in r["controls"].items()) +
+                     f"; apex y={r['apex'].get('y', float('nan')):.6g}"
+                     f" dx={r['apex'].get('dx', float('nan')):.6g}")
+        for b, info in o["bounds"].items():
+            if info["active"]:
+                lines.append(f"    bound on {b} active at {info['value']:.6g} (multiplier "
+                             f"{info['multiplier']:.3g})")
+        for c in o["multipliers"]["user"]:
+            if c["active"]:
+                lines.append(f"    constraint {c['constraint']} active (multiplier "
+                             f"{c['multiplier']:.3g})")
+        act = o["multipliers"]["path_active"]
+        if act:
+            lines.append(f"    {len(act)} physical conditions active, e.g. "
+                         f"{act[0]['condition']} (multiplier {act[0]['multiplier']:.3g})")
+        if r.get("multipliers") is not None:
+            from .io import format_multipliers
+
+            lines.append("    multipliers: " + format_multipliers(r["multipliers"],
+                                                                 r["multiplier_labels"]) +
+                         f" ({'stable' if r['stable'] else 'unstable'})")
+        if r.get("energetics"):
+            from .energetics import format_energetics
+
+            lines.append(format_energetics(r["energetics"]).replace("\n", "\n  "))
+    if out:
+        lines.append(f"  wrote {out}")
+    emit(data, as_json, "\n".join(lines))
+
+
+def _fix_sets(fix: tuple[str, ...]) -> list[dict[str, float]]:
+    """--fix y=1.5 --fix dx=1;2;3 -> one fix set per listed value (one list at most)."""
+    base: dict[str, float] = {}
+    listed = None
+    for chunk in fix:
+        for item in chunk.split(","):
+            if ";" in item:
+                if listed is not None:
+                    raise ModelError("--fix: only one quantity may take a list of values")
+                k, _, vals = item.partition("=")
+                listed = (k.strip(), [parse_pairs((f"{k}={v}",), "--fix")[k.strip()]
+                                      for v in vals.split(";") if v.strip()])
+            elif item.strip():
+                base.update(parse_pairs((item,), "--fix"))
+    if listed is None:
+        return [base]
+    k, vals = listed
+    return [{**base, k: v} for v in vals]
+
+
+@command()
 @click.argument("leg", type=click.Choice(["pantograph"]))
 @click.option("--evaluate", "evaluate_file", type=click.Path(),
-              help="evaluate this parameter set (JSON) instead of optimising")
+              help="evaluate this parameter set or design.json instead of optimising")
+@click.option("--units", type=click.Choice(["thesis", "si"]), default=None,
+              help="reading of k_lin, b_lin: thesis (N/m, kg/s at l_tot; frequencies in "
+                   "sqrt(g/l_tot)) or si (N m/rad; sqrt(g/l_0)) [default: the file's, else thesis]")
 @click.option("--out", "out_dir", default="design", show_default=True, type=click.Path())
 @click.option("--seed", default=DESIGN.seed, show_default=True, type=int)
 @click.option("--generations", default=DESIGN.generations, show_default=True,
@@ -589,25 +694,31 @@ def atlas(name, gait, out_dir, depth, y_min, y_max, max_points, branch_points, d
 @click.option("--no-study", is_flag=True, help="skip the stiffness study (Figs. 4.3-4.5)")
 @click.option("--compare-gaits", is_flag=True,
               help="also compare the pantograph's HP family with a matched nc_hopper")
+@click.option("--swing-study", is_flag=True,
+              help="also answer thesis 6.1.2: the least k_lin reaching the targets when the "
+                   "leg shortens during swing")
 @json_opt
-def design(leg, evaluate_file, out_dir, seed, generations, popsize, target_model, no_study,
-           compare_gaits, as_json):
+def design(leg, evaluate_file, units, out_dir, seed, generations, popsize, target_model,
+           no_study, compare_gaits, swing_study, as_json):
     """Design the pantograph leg by CMA-ES, or evaluate a parameter set."""
+    from .design.pantograph import DEFAULT_UNITS
     from .design.report import evaluate_file as evaluate
     from .io import read_json
 
     if evaluate_file:
-        d = evaluate(read_json(evaluate_file))
+        d = evaluate(read_json(evaluate_file), units)
         fr, fd = d["frequencies_rad_s"], d["frequencies_dimensionless"]
-        text = "\n".join(f"{k:13s} {fr[k]:10.4g} rad/s  {fd[k]:8.4g} [{d['frequency_unit']}]"
-                         for k in fr) + f"\ndamping ratio (swing angle) " \
+        text = f"units: {d['unit_convention']}\n" + "\n".join(
+            f"{k:13s} {fr[k]:10.4g} rad/s  {fd[k]:8.4g} [{d['frequency_unit']}]"
+            for k in fr) + f"\ndamping ratio (swing angle) " \
             f"{d['damping_ratio_swing_alpha']:.4g}; decoupling {d['decoupling']:.2e}"
         emit(d, as_json, text)
         return
     _output_path(out_dir, "--out", directory=True)
     opts = _options("design", {"seed": seed, "generations": generations, "popsize": popsize,
-                                   "target_model": target_model, "study": not no_study,
-                                   "compare_gaits": compare_gaits})
+                               "target_model": target_model, "study": not no_study,
+                               "compare_gaits": compare_gaits, "swing_study": swing_study,
+                               "units": units or DEFAULT_UNITS})
     data = jobs.design(Path(out_dir), opts, progress=not as_json)
     text = (Path(out_dir) / "design.md").read_text()
     if compare_gaits:
@@ -615,6 +726,8 @@ def design(leg, evaluate_file, out_dir, seed, generations, popsize, target_model
         text += (f"\nHP of the pantograph vs a matched nc_hopper: largest thrust difference "
                  f"{tr.get('max_thrust_difference', float('nan')):.3g} l_0 over the common "
                  f"height range (gait_transfer.png)")
+    if swing_study:
+        text += "\n" + data["swing_study"]["summary"]
     text += f"\nwrote {out_dir}/"
     emit(data, as_json, text)
 

@@ -63,6 +63,7 @@ class SolveDefaults(_Checked):
 
     floquet: bool = True
     check: bool = True
+    energetics: bool = True      # the stride's energy ledger (energetics.py)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -106,11 +107,22 @@ class DesignDefaults(_Checked):
     target_model: str = "nc_hopper"
     study: bool = True
     compare_gaits: bool = False
+    swing_study: bool = False
+    units: str = "thesis"        # reading of k_lin, b_lin (design.pantograph: thesis or si)
 
 
-SOLVE, CONTINUE, ATLAS, DESIGN = SolveDefaults(), ContinueDefaults(), AtlasDefaults(), \
-    DesignDefaults()
-DEFAULTS = {"solve": SOLVE, "continue": CONTINUE, "atlas": ATLAS, "design": DESIGN}
+@dataclasses.dataclass(frozen=True)
+class OptimizeDefaults(_Checked):
+    """`slipgen optimize` / an optimize job: IPOPT on the shooting system (optimize.py)."""
+
+    max_iter: int = _opt(500, 1)
+    hessian: str = "limited-memory"     # or "exact"
+
+
+SOLVE, CONTINUE, ATLAS, DESIGN, OPTIMIZE = SolveDefaults(), ContinueDefaults(), \
+    AtlasDefaults(), DesignDefaults(), OptimizeDefaults()
+DEFAULTS = {"solve": SOLVE, "continue": CONTINUE, "atlas": ATLAS, "design": DESIGN,
+            "optimize": OPTIMIZE}
 
 
 def option_fields(command: str) -> dict[str, str]:
@@ -184,6 +196,10 @@ def solve(cm, gait: str, fixes: dict | None = None, params: dict | None = None, 
         attach(orbit, floquet(solver, orbit, "exact"))
     if opts.check:
         orbit.resimulation_residual = solver.resimulate(orbit)
+    if opts.energetics:
+        from .energetics import orbit_energetics
+
+        orbit.energetics = orbit_energetics(cm, solver.pattern, orbit)
     return orbit
 
 
@@ -213,30 +229,52 @@ def atlas(cm, gait: str | None, out_dir: Path, opts: AtlasDefaults = ATLAS,
     from .atlas import build_atlas, write_atlas
 
     m = cm.model
+    failures: list = []
     entries = build_atlas(cm, gait, (opts.y_min, opts.y_max), opts.depth, opts.max_points,
                           opts.branch_points, opts.ds_max, progress=progress,
-                          limits=opts.limits)
+                          limits=opts.limits, out=Path(out_dir), failures=failures)
     return write_atlas(entries, Path(out_dir), m.name, m.role("forward_rate"),
-                       m.role("vertical"))
+                       m.role("vertical"), failures)
 
 
 def design(out_dir: Path, opts: DesignDefaults = DESIGN, progress: bool = False) -> dict:
-    """CMA-ES design of the pantograph (and the stiffness study, the gait comparison), written
-    to out_dir; returns the design summary."""
+    """CMA-ES design of the pantograph under the chosen unit reading (and the stiffness study,
+    the comparison with Table 4.3, the gait comparison, the swing-length study), written to
+    out_dir; returns the design summary."""
     from .design.optimize import design as run_design
     from .design.pantograph import slip_targets
-    from .design.report import stiffness_study, write_design
+    from .design.report import stiffness_study, thesis_comparison, write_design
     from .io import write_json
 
     out_dir = Path(out_dir)
-    best = run_design(slip_targets(opts.target_model), opts.seed, opts.popsize,
-                      opts.generations, progress=progress)
-    study = stiffness_study(best, opts.seed, opts.generations) if opts.study else []
-    data = write_design(best, study or [(1.0, best.key["k_lin"], best)], out_dir)
+    targets = slip_targets(opts.target_model)
+    best = run_design(targets, opts.seed, opts.popsize, opts.generations, progress=progress,
+                      units=opts.units)
+    study = stiffness_study(best, opts.seed, opts.generations, opts.popsize) \
+        if opts.study else []
+    comparison = thesis_comparison(best, opts.seed, opts.popsize, opts.generations)
+    data = write_design(best, study, out_dir, comparison)
     if opts.compare_gaits:
         from .design.transfer import compare_hopping
 
-        tr = compare_hopping(out=out_dir / "gait_transfer.png")
+        tr = compare_hopping(out=out_dir / "gait_transfer.png", units=opts.units)
         write_json(out_dir / "gait_transfer.json", tr)
         data["gait_transfer"] = tr
+    if opts.swing_study:
+        from .design.swing import swing_length_study, write_swing_study
+
+        sw = swing_length_study(targets, opts.seed, opts.popsize, opts.generations,
+                                units=opts.units)
+        data["swing_study"] = write_swing_study(sw, out_dir)
     return data
+
+
+def optimize(cm, gait: str, objective: str, sense: str, free: list, fix_sets: list,
+             bounds: dict, constraints: list, params: dict | None = None, seed=None,
+             opts: OptimizeDefaults = OPTIMIZE) -> list[dict]:
+    """Optimal orbits (one per fix set, sharing the free design): orbit files with their
+    "optimization" entry (optimize.optimize_gait)."""
+    from .optimize import optimize_gait
+
+    return optimize_gait(cm, gait, objective, sense, free, fix_sets, bounds, constraints,
+                         params or {}, seed, opts.hessian, opts.max_iter)

@@ -59,8 +59,11 @@ class ShootingProblem:
     """The shooting system of one model and pattern, with its unknown layout."""
 
     def __init__(self, cm: CompiledModel, pattern: HybridPattern, disc: Discretisation,
-                 free_params: tuple[str, ...] = ()):
+                 free_params: tuple[str, ...] = (), step_builder=None):
+        """step_builder(cm, modes, method, free) -> {mode: RK step function}; by default the
+        compiled steps (steps.compiled_steps)."""
         self.cm = cm
+        self.step_builder = step_builder or compiled_steps
         self.model = m = cm.model
         self.pattern = pattern
         self.disc = disc
@@ -163,12 +166,13 @@ class ShootingProblem:
     def _segment_funcs(self):
         """Per phase: N compiled RK steps (steps.py) folded into one map, and N."""
         modes = [tuple(tuple(v) for v in ph.flags(self.legs)) for ph in self.pattern.phases]
-        steps = compiled_steps(self.cm, sorted(set(modes)), self.disc.method,
-                               tuple(self.free_idx))
+        steps = self.step_builder(self.cm, sorted(set(modes)), self.disc.method,
+                                  tuple(self.free_idx))
         return [(steps[mode].mapaccum(N), N) for mode, N in zip(modes, self.disc.steps)]
 
-    def _path_margins(self, phase, X, p, last_segment):
-        """Physical margins along the RK states X (nx x N) of one segment; < 0 is a violation.
+    def path_conditions(self, phase, X, p, last_segment):
+        """Physical margins at the RK states X (nx x N) of one segment, one row vector per
+        condition (name, values); < 0 is a violation.
 
         stance legs: length > 1% of the rest length (a fully compressed spring; polar
         coordinates are singular at l = 0), vertical contact force >= 0 (liftoff end excluded);
@@ -180,17 +184,21 @@ class ShootingProblem:
         inner = X[:, :-1] if last_segment and X.shape[1] > 1 else X
         for i, leg in enumerate(self.legs):
             if leg in phase.contact:
-                out.append(("leg length " + leg, ca.mmin(legs[leg_index(i, "length"), :]) /
+                out.append(("leg length " + leg, legs[leg_index(i, "length"), :] /
                             self.scales["length"] - FULLY_COMPRESSED))
                 if inner.shape[1]:
                     lam = self.cm.mode("contact_force", c).map(inner.shape[1])(inner, p, s)
                     out.append(("contact force " + leg,
-                                ca.mmin(lam[2 * i + 1, :]) / self.scales["force"]))
+                                lam[2 * i + 1, :] / self.scales["force"]))
             elif len(self.legs) == 1 and inner.shape[1]:
                 lg = self.cm.functions["legs"].map(inner.shape[1])(inner, p)
-                out.append(("foot height " + leg, ca.mmin(lg[leg_index(i, "foot_y"), :]) /
+                out.append(("foot height " + leg, lg[leg_index(i, "foot_y"), :] /
                             self.scales["length"]))
         return out
+
+    def _path_margins(self, phase, X, p, last_segment):
+        """The smallest margin of each path condition over one segment."""
+        return [(n, ca.mmin(v)) for n, v in self.path_conditions(phase, X, p, last_segment)]
 
     # -- the system -----------------------------------------------------------------------------
     @cached_property
@@ -205,6 +213,7 @@ class ShootingProblem:
         x = self.start_state(z, p)
         x0 = x
         cont, guards, ends, margins = [], [], [], []
+        segments, afters = [], []
         seg = 0
         for k, phase in enumerate(self.pattern.phases):
             F, N = self._segment_funcs[k]
@@ -212,6 +221,7 @@ class ShootingProblem:
             u = ca.vertcat(T[k] / (mk * N), w[self.i_u])        # (h, free parameters)
             for j in range(mk):
                 Xs = F(x, ca.repmat(u, 1, N), ca.repmat(r, 1, N))
+                segments.append((k, j, x, Xs))
                 xe = Xs[:, -1]
                 last_in_phase = j == mk - 1
                 for name, val in self._path_margins(phase, Xs, p, last_in_phase):
@@ -221,6 +231,7 @@ class ShootingProblem:
                                   / self.guard_scale(phase.end))
                     ends.append(xe)
                     xe = self.pattern.reset(self.cm, k, xe, p)
+                    afters.append(xe)
                 seg += 1
                 if seg < self.S:
                     nxt = nodes[:, seg - 1]
@@ -236,7 +247,46 @@ class ShootingProblem:
         energy = ca.sum1(self.cm.functions["energy"](x0, p, [0.0] * len(self.legs)))  # raw units
         return dict(w=w, pf=pf, p=p, x0=x0, internal=internal, periodic=periodic,
                     guards=ca.vertcat(*guards), section_end=section_end, energy=energy,
-                    ends=ends, margins=margins)
+                    ends=ends, margins=margins, segments=segments, afters=afters,
+                    x_final=x_final)
+
+    def expressions(self) -> dict:
+        """The system's CasADi expressions of the unknowns w and fixed parameters pf, for
+        building on it (optimisation): p (full parameters), x0 (apex state), internal,
+        periodic and guard rows, ends / afters (states before / after each phase's reset),
+        segments ((phase, segment, start state, RK states nx x N) per shooting segment),
+        x_final (state at the end of the pattern) and margins (name, smallest margin)."""
+        return self._graph
+
+    def residual_expr(self, fixes: list[str]):
+        """(v, R): the shooting residual with one row per fix, v the fix values."""
+        return self._residual(fixes)
+
+    @cached_property
+    def _phase_ends(self) -> NumericFunction:
+        G = self._graph
+        return NumericFunction(ca.Function("phase_ends", [G["w"], G["pf"]],
+                                           [ca.horzcat(*G["ends"])]))
+
+    def phase_end_states(self, w, p_fixed) -> np.ndarray:
+        """The state at the end of every phase, before its reset (P x nx)."""
+        return np.asarray(self._phase_ends(w, p_fixed), float).reshape(self.nx, self.P).T
+
+    def reset(self, k: int, x, p) -> np.ndarray:
+        """x+ = Delta_k(x-), the reset after phase k, at full parameters p."""
+        return np.asarray(self.pattern.reset(self.cm, k, np.asarray(x, float),
+                                             np.asarray(p, float)), float).ravel()
+
+    @cached_property
+    def duration_floor(self) -> np.ndarray:
+        """Smallest admissible duration per phase: > 0, or >= -1e-12 (round-off) for a phase
+        the pattern allows to vanish (a split event's later leg)."""
+        return np.array([-1e-12 if k in self.pattern.may_vanish else 0.0
+                         for k in range(self.P)])
+
+    def feasible(self, w) -> bool:
+        """Every phase duration above its floor (Newton keeps its steps inside)."""
+        return bool(np.all(np.asarray(w)[self.i_T] > self.duration_floor))
 
     def fix_expr(self, name: str):
         """The quantity a --fix NAME=V pins, as an expression of the unknowns."""

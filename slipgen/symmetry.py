@@ -1,0 +1,291 @@
+"""Full-state analysis of symmetric gaits: the untied pattern of a tied gait, the leg-swap
+symmetry on the section, and the full-state monodromy split into symmetric and antisymmetric
+blocks.
+
+A tied gait (legs in phase, L's states copied from R's) is solved in the reduced state. Its
+stability against perturbations that break the symmetry needs the monodromy of the untied system
+at the tied orbit. The untied pattern splits every event naming several legs (TD_RL) into one
+event per leg (TD_R, TD_L), separated by a phase of zero duration at the tied orbit. Because the
+two legs' events commute to first order (a massless leg touches down with its spring at rest, a
+foot impulse changes only that foot's velocity, thrust and liftoff change forces additively),
+the untied stride map is differentiable at the tied orbit and any order of the split events gives
+its Jacobian.
+
+The section state carries the swap S (legs R <-> L). P commutes with S at a symmetric orbit
+(S z* = z*), so with orthonormal bases Q_s of ker(S - I) and Q_a of ker(S + I)
+
+    M = [Q_s Q_a] diag(Q_s^T M Q_s, Q_a^T M Q_a) [Q_s Q_a]^T,
+
+the multipliers of the symmetric block are those of the reduced (tied) monodromy and the
+antisymmetric block holds the multipliers of perturbations that break the symmetry.
+"""
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from .errors import SolveError
+from .floquet import SYMMETRY_TOL
+from .hybrid import HybridPattern
+from .shooting import Discretisation, ShootingProblem
+
+
+
+@dataclasses.dataclass(frozen=True)
+class SplitPattern:
+    """A pattern's events with every multi-leg event split: `tokens`, and per new phase the old
+    phase it comes from and whether it was inserted (zero duration at the old orbit)."""
+
+    tokens: tuple[str, ...]
+    source: tuple[int, ...]
+    inserted: tuple[bool, ...]
+    pattern: HybridPattern
+
+
+def split_events(pattern: HybridPattern, orders: dict[int, tuple[str, ...]] | None = None,
+                 symmetry: str | None = None) -> SplitPattern:
+    """One event per leg for every event naming several legs, in `orders[k]` for event k
+    (default: the event's own leg order), with the given symmetry (none, or 'swap')."""
+    tokens, source, inserted = [], [], []
+    for k, ev in enumerate(pattern.events):
+        legs = (orders or {}).get(k, ev.legs) if len(ev.legs) > 1 else ev.legs
+        if sorted(legs) != sorted(ev.legs):
+            raise ValueError(f"order {legs} is not a permutation of {ev.legs}")
+        if ev.kind == "apex":
+            tokens.append("Apex")
+            source.append(k)
+            inserted.append(False)
+            continue
+        short = ev.name.split("_")[0]
+        for j, leg in enumerate(legs):
+            tokens.append(("=" if j > 0 else "") + f"{short}_{leg}")
+            source.append(k)
+            inserted.append(j > 0)
+    untied = HybridPattern.from_events(pattern.model, pattern.name + "~untied", tokens, symmetry)
+    return SplitPattern(tuple(tokens), tuple(source), tuple(inserted), untied)
+
+
+def section_swap(prob: ShootingProblem) -> np.ndarray:
+    """The leg swap S as a matrix on the untied problem's section coordinates."""
+    perm = prob.model.leg_swap()
+    idx = {s: a for a, s in enumerate(prob.free_section)}
+    nz = len(prob.free_section)
+    S = np.zeros((nz, nz))
+    for a, s in enumerate(prob.free_section):
+        S[a, idx[perm[s]]] = 1.0
+    return S
+
+
+def symmetry_bases(S: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Orthonormal bases of the symmetric (S q = q) and antisymmetric (S q = -q) subspaces."""
+    vals, vecs = np.linalg.eigh(0.5 * (S + S.T))
+    return vecs[:, vals > 0], vecs[:, vals < 0]
+
+
+@dataclasses.dataclass(frozen=True)
+class NewPhase:
+    """A phase of an embedding's pattern: from old phase `source` of repetition `copy` of the
+    old stride; `inserted`: a split event's later leg (zero duration at the old orbit)."""
+
+    source: int
+    copy: int = 0
+    inserted: bool = False
+
+
+class Embedding:
+    """An orbit of one pattern written as an orbit of a related pattern, with the map of the
+    shooting unknowns. Repetition c of the old stride is the old trajectory moved by
+
+        C_c(x) = S^c x + c dx_fwd e_fwd      (S the leg swap for 'swap' patterns, else I)
+
+    (dx_fwd the distance travelled per old stride); a split event's later legs start after the
+    earlier legs' resets. Used for full-state analysis (untie) and branch switching (untie,
+    repeat)."""
+
+    def __init__(self, prob: ShootingProblem, tokens: list[str], symmetry: str | None,
+                 phases: list[NewPhase], name: str):
+        self.old = prob
+        self.phases = phases
+        m = prob.model
+        pattern = HybridPattern.from_events(m, name, tokens, symmetry)
+        segs = [1 if ph.inserted else prob.disc.segments[ph.source] for ph in phases]
+        steps = [1 if ph.inserted else prob.disc.steps[ph.source] for ph in phases]
+        disc = Discretisation(segs, steps, prob.disc.method)
+        free_params = tuple(f for f in prob.free if f not in prob.controls)
+        self.prob = ShootingProblem(prob.cm, pattern, disc, free_params)
+
+    # -- constructors ---------------------------------------------------------------------------
+    @classmethod
+    def untie(cls, prob: ShootingProblem, orders=None, symmetry: str | None = None):
+        """A tied pattern untied: every multi-leg event split (symmetry none, or 'swap' for the
+        family born where an antisymmetric multiplier passes -1)."""
+        if prob.pattern.symmetry != "tied":
+            raise ValueError("only tied patterns have an untied form")
+        sp_ = split_events(prob.pattern, orders, symmetry)
+        phases = [NewPhase(k, 0, ins) for k, ins in zip(sp_.source, sp_.inserted)]
+        return cls(prob, list(sp_.tokens), symmetry, phases, sp_.pattern.name)
+
+    @classmethod
+    def repeat(cls, prob: ShootingProblem):
+        """Two old strides as one: a 'swap' half stride and its mirror image (the full stride,
+        no symmetry), or a stride twice (period doubling; a tied pattern stays tied)."""
+        from .simulate import mirrored
+
+        pat = prob.pattern
+        second = mirrored(pat) if pat.symmetry == "swap" else pat
+        tokens = [t for half in (pat, second) for t in half.spec[len("events:"):].split()
+                  if t not in ("swap", "tied")]
+        symmetry = None if pat.symmetry == "swap" else pat.symmetry
+        phases = [NewPhase(k, c) for c in (0, 1) for k in range(prob.P)]
+        name = pat.name + ("~full" if pat.symmetry == "swap" else "~doubled")
+        return cls(prob, tokens, symmetry, phases, name)
+
+    # -- the map of unknowns --------------------------------------------------------------------
+    def _copy(self, c: int, x: np.ndarray, shift: float) -> np.ndarray:
+        if c == 0:
+            return x
+        m = self.old.model
+        y = x[self.old.model.leg_swap()] if self.old.pattern.symmetry == "swap" else x.copy()
+        if m.forward is not None:
+            y[m.q.index(m.forward)] += c * shift
+        return y
+
+    def unknowns(self, w, p_fixed) -> np.ndarray:
+        """The new pattern's unknowns at the old orbit w."""
+        t, u = self.old, self.prob
+        w = np.asarray(w, float)
+        p = t.full_params(w, p_fixed)
+        x0 = t.start_state(w[t.i_z], p)
+        ends = t.phase_end_states(w, p_fixed)
+        x_end = t.reset(t.P - 1, ends[-1], p)
+        m = t.model
+        shift = float(x_end[m.q.index(m.forward)]) if m.forward is not None else 0.0
+        nodes_t = w[t.i_nodes].reshape(t.S - 1, t.nx) if t.S > 1 else np.zeros((0, t.nx))
+        first = np.cumsum([0] + list(t.disc.segments))      # first segment of each old phase
+        out = np.zeros(u.nw)
+        out[u.i_z] = x0[u.free_section]
+        out[u.i_T] = [0.0 if ph.inserted else w[t.i_T][ph.source] for ph in self.phases]
+        out[u.i_u] = w[t.i_u]
+        nodes = []
+        for j, ph in enumerate(self.phases):
+            k, c = ph.source, ph.copy
+            if not ph.inserted:
+                for i in range(t.disc.segments[k] - 1):
+                    nodes.append(self._copy(c, nodes_t[first[k] + i], shift))
+                x = self._copy(c, ends[k], shift)      # the chain of a split event's resets
+            if j == len(self.phases) - 1:
+                break
+            nxt = self.phases[j + 1]
+            if nxt.inserted:
+                x = u.reset(j, x, p)
+                nodes.append(x)
+            elif nxt.copy == c:
+                nodes.append(self._copy(c, nodes_t[first[k + 1] - 1], shift))
+            else:
+                nodes.append(self._copy(c, x_end, shift))
+        if nodes:
+            out[u.i_nodes] = np.concatenate(nodes)
+        return out
+
+    def check(self, w_new, p_fixed) -> float:
+        """Largest residual of the new internal and periodicity equations (0 at an orbit)."""
+        G, Z = (np.asarray(a, float).ravel() for a in
+                self.prob.stride_map_function(w_new, p_fixed)[:2])
+        z = np.asarray(w_new)[self.prob.i_z]
+        return float(max(np.max(np.abs(G), initial=0.0), np.max(np.abs(Z - z))))
+
+    def direction(self, w_new, p_fixed, dz: np.ndarray) -> np.ndarray:
+        """The unknowns' first-order change for a change dz of the section state: the internal
+        equations G(z, v) = 0 linearised, dv = -G_v^-1 G_z dz; controls unchanged."""
+        u = self.prob
+        _, _, JG, _ = (np.array(a, float) for a in u.stride_map_function(w_new, p_fixed))
+        iz = np.arange(u.i_z.start, u.i_z.stop)
+        iv = np.r_[np.arange(u.i_T.start, u.i_T.stop),
+                   np.arange(u.i_nodes.start, u.i_nodes.stop)].astype(int)
+        d = np.zeros(u.nw)
+        d[iz] = dz
+        d[iv] = -np.linalg.solve(JG[:, iv], JG[:, iz] @ dz)
+        return d
+
+
+def Untied(prob: ShootingProblem) -> Embedding:
+    """The untied problem of a tied gait (split events in the legs' order, no symmetry)."""
+    return Embedding.untie(prob)
+
+
+def commutator(M: np.ndarray, S: np.ndarray) -> float:
+    """max |S M - M S| / max(1, max |M|): zero for a monodromy that commutes with S."""
+    return float(np.max(np.abs(S @ M - M @ S))) / max(1.0, float(np.max(np.abs(M))))
+
+
+def block_multipliers(M: np.ndarray, S: np.ndarray, energy_gradient=None, model=None):
+    """Multipliers of M split by the symmetry S: (mu, labels, symmetry tags), each block
+    classified as floquet.classify does (the energy multiplier lies in the symmetric block)."""
+    from .floquet import classify
+
+    scale = max(1.0, float(np.max(np.abs(M))))
+    comm = commutator(M, S)
+    if comm > SYMMETRY_TOL:
+        raise SolveError(f"full-state Floquet analysis: the monodromy does not commute with the "
+                         f"leg swap (relative {comm:.2g}): the orbit is not symmetric")
+    Qs, Qa = symmetry_bases(S)
+    mus, labels, tags = [], [], []
+    for Q, tag, g in ((Qs, "symmetric", energy_gradient), (Qa, "antisymmetric", None)):
+        if Q.shape[1] == 0:
+            continue
+        gb = None if g is None else Q.T @ g
+        mu, lab, _ = classify(model, Q.T @ M @ Q, gb, scale=scale)
+        mus.append(mu)
+        labels += lab
+        tags += [tag] * len(lab)
+    mu = np.concatenate(mus)
+    order = np.argsort(-np.abs(mu), kind="stable")
+    return mu[order], [labels[i] for i in order], [tags[i] for i in order]
+
+
+def leg_orders(pattern: HybridPattern) -> list[dict[int, tuple[str, ...]]]:
+    """Every ordering of the legs of the pattern's multi-leg events."""
+    import itertools
+
+    groups = [(k, ev.legs) for k, ev in enumerate(pattern.events) if len(ev.legs) > 1]
+    choices = [list(itertools.permutations(legs)) for _, legs in groups]
+    return [dict(zip([k for k, _ in groups], combo)) for combo in itertools.product(*choices)]
+
+
+class UntiedStrideMap:
+    """The event-based stride map of the untied system near a tied orbit: the legs' events of a
+    tied group happen in whichever order the perturbed motion gives. Every order is simulated
+    and the one kept whose inserted phases start with their guards most clearly positive (a
+    wrong order starts an inserted phase with its guard already crossed)."""
+
+    def __init__(self, cm, pattern: HybridPattern, prob: ShootingProblem, tol: float = 1e-12):
+        from .simulate import Simulator
+
+        self.prob = prob
+        self.variants = []
+        for order in leg_orders(pattern):
+            split = split_events(pattern, order, prob.pattern.symmetry)
+            inserted = [i for i, new in enumerate(split.inserted) if new]
+            self.variants.append((Simulator(cm, split.pattern, tol=tol), inserted))
+
+    def __call__(self, z, p) -> np.ndarray:
+        from .errors import SimulationError
+
+        x0 = self.prob.start_state(np.asarray(z, float), p)
+        best, errors = None, []
+        for sim, inserted in self.variants:
+            try:
+                st = sim.stride(x0, p)
+            except SimulationError as e:
+                errors.append(str(e))
+                continue
+            margin = min((float(np.asarray(sim.pattern.guard(
+                sim.cm, i, st.events[i - 1].state_after, p)).ravel()[0]) for i in inserted),
+                default=0.0)
+            if best is None or margin > best[0]:
+                best = (margin, st)
+        if best is None:
+            raise SolveError("untied stride: no order of the split events completes a stride ("
+                             + "; ".join(errors) + ")")
+        return best[1].end[self.prob.free_section]
