@@ -72,7 +72,7 @@ def _output_path(path, flag: str, directory: bool = False, suffixes=None) -> Non
     while not parent.exists():
         parent = parent.parent
     if not parent.is_dir():
-        raise ModelError(f"{flag} {path}: {parent} is a file, not a directory")
+        raise ModelError(f"{flag} {path}: cannot write: {parent} is a file, not a directory")
     import tempfile
 
     try:        # results are written by temporary file and rename: try exactly that

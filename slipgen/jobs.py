@@ -140,7 +140,7 @@ def check_values(what: str, values: dict) -> dict:
     """NAME=V values (fixes, parameters, controls, states) must be finite numbers."""
     for k, v in values.items():
         if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-            raise ModelError(f"{what}: value of {k!r} must be a finite number, got {v!r}")
+            raise ModelError(f"{what}: value of {k!r} is not a finite number: {v!r}")
     return values
 
 

@@ -96,10 +96,12 @@ CASES = [
     (["floquet", "/nonexistent/orbit.json"], 2, "no such file", None),
     (["floquet", f"{I}/notjson.json"], 2, "not valid JSON", None),
     # values (item 6)
-    (["solve", "nc_hopper", "--gait", "HP", "--fix", "y=nan"], 2, "'y' must be a finite", None),
-    (["solve", "nc_hopper", "--gait", "HP", "--fix", "y=inf"], 2, "'y' must be a finite", None),
+    (["solve", "nc_hopper", "--gait", "HP", "--fix", "y=nan"], 2,
+     "'y' is not a finite number: nan", None),
+    (["solve", "nc_hopper", "--gait", "HP", "--fix", "y=inf"], 2,
+     "'y' is not a finite number: inf", None),
     (["solve", "nc_hopper", "--gait", "HP", "--fix", "y=1.5", "--set", "k_l=nan"], 2,
-     "'k_l' must be a finite", None),
+     "'k_l' is not a finite number", None),
     (["solve", "nc_hopper", "--gait", "HP", "--fix", "y=1.5", "--set", "m_b=0"], 2,
      "mass of body is 0", None),
     (["simulate", "nc_hopper", "--apex", "y=1.3", "--set", "m_f=0"], 2, "mass of foot is 0",
@@ -107,7 +109,7 @@ CASES = [
     (["solve", "nc_hopper", "--gait", "HP", "--fix", "y=1.5,dx=1"], 2, "needs exactly 1 --fix",
      None),
     (["continue", "nc_hopper", "--gait", "HP", "--from", "y=1.2", "--to", "y=nan"], 2,
-     "--to: value of 'y' must be a finite", None),
+     "--to: value of 'y' is not a finite number", None),
     (["continue", "nc_hopper", "--gait", "HP", "--from", "y=1.2", "--to", "y=2", "--ds", "0"],
      2, "--ds: must be > 0", None),
     (["continue", "nc_hopper", "--gait", "HP", "--from", "y=1.2", "--to", "y=2", "--ds", "-1"],
@@ -135,7 +137,7 @@ CASES = [
     (["simulate", "nc_biped", "--orbit", f"{I}/orbit.json"], 2, "not nc_biped", None),
     # output paths, before any work (item 5)
     (["solve", "nc_hopper", "--gait", "HP", "--fix", "y=1.5", "--out", f"{I}/afile/o.json"], 2,
-     "afile is a file, not a directory", None),
+     "cannot write: {I}/afile is a file, not a directory", None),
     (["solve", "nc_hopper", "--gait", "HP", "--fix", "y=1.5", "--out",
       "/proc/slipgen-test/o.json"], 2, "cannot write in /proc", None),
     (["solve", "nc_hopper", "--gait", "HP", "--fix", "y=1.5", "--out", "."], 2,
@@ -175,7 +177,11 @@ def _run(args, inputs: Path):
     before = listing(inputs)
     work = Path(tempfile.mkdtemp(prefix="slipgen-fault-"))
     try:
-        r = subprocess.run(CLI + args, cwd=work, capture_output=True, text=True, timeout=300)
+        try:
+            r = subprocess.run(CLI + args, cwd=work, capture_output=True, text=True,
+                               timeout=120)
+        except subprocess.TimeoutExpired as e:       # bad input must fail at once
+            r = subprocess.CompletedProcess(args, None, "", f"timed out: {e}")
         return r, listing(work), before, listing(inputs)
     finally:
         shutil.rmtree(work, ignore_errors=True)
@@ -191,8 +197,9 @@ def results(inputs):
 
 @pytest.mark.parametrize("case", range(len(CASES)),
                          ids=[" ".join(c[0])[:60] for c in CASES])
-def test_command_line_fault(case, results):
+def test_command_line_fault(case, results, inputs):
     args, code, err_text, out_text = CASES[case]
+    err_text = err_text.replace(I, str(inputs))
     r, left, before, after = results[case]
     lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
     assert "Traceback" not in r.stderr, r.stderr
@@ -218,50 +225,48 @@ def test_simulate_reports_strides_before_failure_as_json(inputs):
     assert all(b < a for a, b in zip([1.3] + ys, ys))
 
 
-@pytest.fixture
-def fresh_dir():
-    d = Path(tempfile.mkdtemp(prefix="slipgen-prop-"))
-    old = os.getcwd()
-    os.chdir(d)
-    try:
-        yield d
-    finally:
-        os.chdir(old)
-        shutil.rmtree(d, ignore_errors=True)
-
-
 # -- property: NAME=V strings and numbers never give a traceback -------------------------------
 
-from hypothesis import HealthCheck, given, settings, strategies as st   # noqa: E402
+from hypothesis import HealthCheck, event, given, settings, strategies as st   # noqa: E402
 
 NAMES = st.sampled_from(["y", "dx", "l", "alpha", "k_l", "m_b", "m_f", "l_0", "g", "l_thrust",
                          "energy", "b_l", "zz", "", " y", "y ", "Y"])
+PLAUSIBLE = st.floats(0.05, 3).map(lambda v: f"{v:.3g}")       # often a valid value
 NUMBERS = st.one_of(
+    PLAUSIBLE, PLAUSIBLE, PLAUSIBLE,
     st.floats(allow_nan=True, allow_infinity=True).map(repr),
     st.floats(-3, 3).map(lambda v: f"{v:.3g}"),
     st.sampled_from(["", "abc", "1e999", "-0", "0x1p3", "1_000", "nan", "-inf", "1,", "=", "1=2"]))
 PAIR = st.builds(lambda n, v: f"{n}={v}", NAMES, NUMBERS) | st.text(max_size=12)
-PAIRS = st.lists(PAIR, min_size=1, max_size=3).map(",".join)
+PAIRS = st.lists(PAIR, min_size=1, max_size=2).map(",".join)
 
 
 @st.composite
 def command_lines(draw):
-    cmd = draw(st.sampled_from(["simulate", "solve", "continue", "floquet", "atlas"]))
+    cmd = draw(st.sampled_from(["simulate", "solve", "continue", "floquet", "atlas",
+                                "optimize"]))
     base = {"simulate": ["simulate", "nc_hopper", "--strides", "1"],
             "solve": ["solve", "nc_hopper", "--gait", "HP", "--no-check"],
             "continue": ["continue", "nc_hopper", "--gait", "HP", "--max-points", "3",
                          "--quiet"],
             "floquet": ["floquet", "orbit.json"],
             "atlas": ["atlas", "nc_hopper", "--depth", "0", "--max-points", "2",
-                      "--branch-points", "2", "--out", "atlas"]}[cmd]
+                      "--branch-points", "2", "--out", "atlas"],
+            "optimize": ["optimize", "nc_hopper", "--gait", "G2", "--minimize", "l_thrust",
+                         "--max-iter", "3"]}[cmd]
     args = list(base)
-    if cmd in ("simulate", "solve", "continue"):
+    if cmd in ("simulate", "solve", "continue", "optimize"):
         flags = {"simulate": ["--apex", "--set", "--control"], "solve": ["--fix", "--set"],
-                 "continue": ["--fix", "--set"]}[cmd]
+                 "continue": ["--fix", "--set"], "optimize": ["--fix", "--set"]}[cmd]
         for flag in draw(st.lists(st.sampled_from(flags), max_size=3)):
             args += [flag, draw(PAIRS)]
         if cmd == "continue":
-            args += ["--from", draw(PAIRS), "--to", draw(PAIRS), "--ds", draw(NUMBERS)]
+            if draw(st.booleans()):
+                q = draw(NAMES)
+                args += ["--from", f"{q}={draw(NUMBERS)}", "--to", f"{q}={draw(NUMBERS)}"]
+            else:
+                args += ["--from", draw(PAIRS), "--to", draw(PAIRS)]
+            args += ["--ds", draw(NUMBERS)]
     elif cmd == "floquet":
         args += ["--step", draw(NUMBERS)]
     else:
@@ -269,18 +274,27 @@ def command_lines(draw):
     return args
 
 
-@settings(max_examples=80, deadline=None, suppress_health_check=[HealthCheck.too_slow,
+@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow,
                                                                  HealthCheck.function_scoped_fixture])
 @given(args=command_lines())
-def test_name_value_inputs_never_trace(args, fresh_dir, inputs, capsys):
-    shutil.copy(inputs / "orbit.json", fresh_dir / "orbit.json")
-    code = main(args + ["--json"])          # any exception but the handled ones escapes here
+def test_name_value_inputs_never_trace(args, inputs, capsys):
+    work = Path(tempfile.mkdtemp(prefix="slipgen-prop-"))       # one per example
+    old = os.getcwd()
+    try:
+        shutil.copy(inputs / "orbit.json", work / "orbit.json")
+        os.chdir(work)
+        code = main(args + ["--json"])      # any exception but the handled ones escapes here
+        left = set(os.listdir(work))
+    finally:
+        os.chdir(old)
+        shutil.rmtree(work, ignore_errors=True)
     out, err = capsys.readouterr()
+    event(f"{args[0]}: exit {code}")
     assert code in (0, 1, 2), (args, code, err)
     if code:
         assert len(err.strip().splitlines()) == 1, err
     if code == 2:
-        assert out == "" and set(os.listdir(fresh_dir)) == {"orbit.json"}
+        assert out == "" and left == {"orbit.json"}
 
 
 # -- corrupt compiled libraries are rebuilt --------------------------------------------------------
