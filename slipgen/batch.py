@@ -486,11 +486,16 @@ def run_chunk(items: list[tuple[dict, str]]) -> list[dict]:
 
 
 def _chunks(todo, workers: int) -> list[list]:
-    """Consecutive chunks of the jobs, about four per worker (at most 16 jobs each): one
-    submission per job costs the parent a round trip per result, which on 2 cores competes
-    with the workers; a few chunks per worker still balance uneven jobs."""
-    size = max(1, min(16, len(todo) // (4 * workers)))
-    return [todo[i:i + size] for i in range(0, len(todo), size)]
+    """Consecutive chunks of the jobs in decreasing sizes, each a 1 / (2 workers) share of the
+    jobs not yet given out (guided self-scheduling; at most 16 jobs each): one submission per
+    job costs the parent a round trip per result, which on 2 cores competes with the workers,
+    while the last chunks, single jobs, keep the workers' ends level."""
+    out, i = [], 0
+    while i < len(todo):
+        size = max(1, min(16, (len(todo) - i) // (2 * workers)))
+        out.append(todo[i:i + size])
+        i += size
+    return out
 
 
 def _die_with_parent(parent: int) -> None:

@@ -310,29 +310,37 @@ def _cli_env(cache: Path) -> dict:
 SOLVE = ["solve", "nc_hopper", "--gait", "HP", "--fix", "y=1.5", "--json"]
 
 
+def _files(d: Path) -> dict:
+    return {p: (p.stat().st_mtime_ns, _sha(p)) for p in d.rglob("*") if p.is_file()}
+
+
 @pytest.fixture(scope="module")
-def cache(tmp_path_factory):
-    """A cache holding what `solve nc_hopper --gait HP` needs (built by generate), and the
-    reference result."""
+def generated(tmp_path_factory):
+    """A fresh cache after `slipgen generate nc_hopper`, and its files then."""
     d = tmp_path_factory.mktemp("cache")
     r = subprocess.run(CLI + ["generate", "nc_hopper"], env=_cli_env(d), capture_output=True,
                        text=True, timeout=600)
     assert r.returncode == 0, r.stderr
+    return d, _files(d)
+
+
+@pytest.fixture(scope="module")
+def cache(generated):
+    """The generated cache and the reference result of SOLVE on it."""
+    d, _ = generated
     r = subprocess.run(CLI + SOLVE, env=_cli_env(d), capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
     return d, json.loads(r.stdout)
 
 
-def test_generate_then_solve_compiles_nothing(cache):
-    d, _ = cache
-    before = {p: (p.stat().st_mtime_ns, _sha(p)) for p in d.rglob("*") if p.is_file()}
+def test_generate_then_solve_compiles_nothing(generated):
+    d, before = generated
     r = subprocess.run(CLI + ["solve", "nc_hopper", "--gait", "G2", "--fix", "dx=1.0"],
                        env=_cli_env(d), capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
     r = subprocess.run(CLI + SOLVE, env=_cli_env(d), capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
-    after = {p: (p.stat().st_mtime_ns, _sha(p)) for p in d.rglob("*") if p.is_file()}
-    assert after == before          # no library written, none rewritten
+    assert _files(d) == before      # no library written, none rewritten
 
 
 @pytest.mark.parametrize("kind,how", [("model", "truncate"), ("flow", "truncate"),
@@ -430,8 +438,9 @@ def _start_batch(tmp_path, n=30, workers=2):
     f.write_text(SOLVES.format(ys=", ".join(map(str, ys))))
     out = tmp_path / "o"
     cmd = CLI + ["batch", str(f), "--out", str(out), "--workers", str(workers), "--json"]
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            start_new_session=True)
+    # output to files: a worker outliving its parent would keep a pipe open forever
+    proc = subprocess.Popen(cmd, stdout=open(tmp_path / "stdout", "w"),
+                            stderr=open(tmp_path / "stderr", "w"), start_new_session=True)
     deadline = time.time() + 240
     while time.time() < deadline:
         done = list((out / "jobs").glob("*.json")) if (out / "jobs").exists() else []
@@ -458,11 +467,14 @@ def _resume_and_check(cmd, out, ys, first):
 def test_sigkill_of_batch_parent_alone_then_resume(tmp_path):
     proc, cmd, out, ys, workers = _start_batch(tmp_path)
     os.kill(proc.pid, signal.SIGKILL)               # the parent only, not its group
-    proc.communicate()
+    proc.wait()
     deadline = time.time() + 10
     while any(_alive(w) for w in workers) and time.time() < deadline:
         time.sleep(0.05)
-    assert not any(_alive(w) for w in workers)       # no orphan holds the lock
+    orphans = [w for w in workers if _alive(w)]
+    for w in orphans:
+        os.kill(w, signal.SIGKILL)
+    assert not orphans                               # no orphan holds the lock
     first = {p.name: p.stat().st_mtime_ns for p in (out / "jobs").glob("*.json")}
     assert 3 <= len(first) < len(ys)
     for p in (out / "jobs").glob("*.json"):
@@ -473,7 +485,8 @@ def test_sigkill_of_batch_parent_alone_then_resume(tmp_path):
 def test_ctrl_c_on_batch_exits_130_quietly_then_resume(tmp_path):
     proc, cmd, out, ys, workers = _start_batch(tmp_path)
     os.killpg(proc.pid, signal.SIGINT)               # what Ctrl-C in a terminal does
-    _, err = proc.communicate(timeout=60)
+    proc.wait(timeout=60)
+    err = (tmp_path / "stderr").read_text()
     assert proc.returncode == 130
     assert "Traceback" not in err and "KeyboardInterrupt" not in err
     assert err.strip().splitlines()[-1] == "slipgen: aborted"
