@@ -274,6 +274,27 @@ def command_lines(draw):
     return args
 
 
+PAIR_FLAGS = {"--apex", "--set", "--control", "--fix", "--from", "--to"}
+NUMBER_FLAGS = {"--ds", "--ds-max", "--step", "--y-min", "--y-max"}
+
+
+def _non_finite(args) -> bool:
+    """Some value on the command line reads as a float that is not finite."""
+    def bad(text):
+        try:
+            return not math.isfinite(float(text))
+        except ValueError:
+            return False
+
+    for flag, value in zip(args, args[1:]):
+        if flag in NUMBER_FLAGS and bad(value):
+            return True
+        if flag in PAIR_FLAGS and ";" not in value:
+            if any(bad(item.split("=", 1)[1]) for item in value.split(",") if "=" in item):
+                return True
+    return False
+
+
 @settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow,
                                                                  HealthCheck.function_scoped_fixture])
 @given(args=command_lines())
@@ -291,6 +312,8 @@ def test_name_value_inputs_never_trace(args, inputs, capsys):
     out, err = capsys.readouterr()
     event(f"{args[0]}: exit {code}")
     assert code in (0, 1, 2), (args, code, err)
+    if _non_finite(args):
+        assert code == 2, (args, code, err)         # bad input, refused before any work
     if code:
         assert len(err.strip().splitlines()) == 1, err
     if code == 2:
