@@ -155,10 +155,12 @@ def build_atlas(cm, gait: str | None = None, y_range: tuple[float, float] | None
                 depth: int = ATLAS.depth, max_points: int = ATLAS.max_points,
                 branch_points: int = ATLAS.branch_points, ds_max: float = ATLAS.ds_max,
                 progress: bool = False, limits: bool = True, out: Path | None = None,
-                failures: list | None = None) -> list[AtlasEntry]:
+                failures: list | None = None, step: float | None = None,
+                accuracy: float | None = None) -> list[AtlasEntry]:
     """Every family reachable from the in-place gaits (or `gait`), to `depth` switches.
     With `out`, each branch is written when finished and branches found there are reused."""
     m = cm.model
+    mesh = {"step": step, "accuracy": accuracy}
     failures = [] if failures is None else failures
     done = _load_done(out) if out is not None else {}
     starts = [gait] if gait else in_place_gaits(m)
@@ -192,7 +194,7 @@ def build_atlas(cm, gait: str | None = None, y_range: tuple[float, float] | None
             entries.append(entry)
         else:
             try:
-                main = _main_branch(cm, g, vert, lo, hi, max_points, ds_max, limits)
+                main = _main_branch(cm, g, vert, lo, hi, max_points, ds_max, limits, mesh)
             except (SlipgenError, np.linalg.LinAlgError) as e:
                 failures.append({"family": g, "from": None, "error": str(e)})
                 continue
@@ -203,7 +205,7 @@ def build_atlas(cm, gait: str | None = None, y_range: tuple[float, float] | None
         parent, g, level = queue.pop(0)
         if level > depth:
             continue
-        solver = _solver_of(cm, parent.branch)
+        solver = _solver_of(cm, parent.branch, mesh)
         for sp in parent.branch.special_points:
             if sp["type"] not in SWITCHABLE:
                 continue
@@ -216,7 +218,7 @@ def build_atlas(cm, gait: str | None = None, y_range: tuple[float, float] | None
                 continue
             try:
                 br = _switch(cm, solver, parent.branch, sp, branch_points, ds_max, limits)
-                new_solver = _solver_of(cm, br)
+                new_solver = _solver_of(cm, br, mesh)
                 cls = classify_branch(cm, new_solver, br, sp)
             except (SlipgenError, np.linalg.LinAlgError, ValueError) as e:
                 failures.append({"family": None, "from": parent.name, "type": sp["type"],
@@ -233,21 +235,21 @@ def build_atlas(cm, gait: str | None = None, y_range: tuple[float, float] | None
     return entries
 
 
-def _solver_of(cm, br: Branch):
+def _solver_of(cm, br: Branch, mesh: dict | None = None):
     from .orbit import orbit_solver
 
-    return orbit_solver(cm, br.gait)
+    return orbit_solver(cm, br.gait, **(mesh or {}))
 
 
-def _main_branch(cm, gait, vert, lo, hi, max_points, ds_max, limits) -> Branch:
+def _main_branch(cm, gait, vert, lo, hi, max_points, ds_max, limits, mesh=None) -> Branch:
     m = cm.model
     seed_y = m.gaits[gait]["seed"].get("fix", {}).get(vert, 1.2)
     start = min(max(seed_y, lo), hi)        # follow the family both ways from inside the range
     up = continue_gait(cm, gait, vert, start, hi, max_points=max_points, ds_max=ds_max,
-                       limits=limits)[0]
+                       limits=limits, **(mesh or {}))[0]
     if start > lo:
         down = continue_gait(cm, gait, vert, start, lo, max_points=max_points, ds_max=ds_max,
-                             limits=limits)[0]
+                             limits=limits, **(mesh or {}))[0]
         return _join(down, up)
     return up
 

@@ -57,6 +57,24 @@ def _compiled(model):
 
 
 json_opt = click.option("--json", "as_json", is_flag=True, help="machine-readable output")
+tol_opt = click.option("--tol", default=None, type=float, metavar="TOL",
+                       help="accuracy every orbit must meet against its event-based "
+                            "re-simulation, relative on the section state [default: 1e-9]")
+step_opt = click.option("--step", "mesh_step", default=None, type=float, metavar="H",
+                        help="(experts) initial shooting mesh step in sqrt(l_0/g), refined "
+                             "until --tol holds [default: 0.05]")
+
+
+def mesh_fields(tol, mesh_step) -> dict:
+    """--tol / --step as job fields, checked (positive, finite)."""
+    out = {}
+    for name, v, key in (("--tol", tol, "tol"), ("--step", mesh_step, "step")):
+        if v is None:
+            continue
+        if not (np.isfinite(v) and v > 0):
+            raise ModelError(f"{name} must be a positive number, got {v}")
+        out[key] = float(v)
+    return out
 models_opt = click.option("--models-dir", multiple=True, type=click.Path(),
                           help="extra directory of model files (searched first)")
 
@@ -247,10 +265,12 @@ def simulate(name, apex, set_, control, gait, orbit_file, strides, tol, plot, an
               help="re-simulate the orbit event-based and report the periodicity residual")
 @click.option("--energetics/--no-energetics", default=True, show_default=True,
               help="the stride's energy ledger (control work, losses, cost of transport)")
+@tol_opt
+@step_opt
 @json_opt
 @models_opt
 def solve(name, gait, fix, set_, seed_file, passive_file, out, no_floquet, check, energetics,
-          as_json, models_dir):
+          tol, mesh_step, as_json, models_dir):
     """Solve for a periodic orbit of a gait (multiple shooting, exact Newton)."""
     from .floquet import stability_lines
     from .io import read_json, write_json
@@ -268,7 +288,8 @@ def solve(name, gait, fix, set_, seed_file, passive_file, out, no_floquet, check
     cm = _compiled(m)
     orbit = jobs.solve(cm, gait, fixes, params, seed, passive,
                        jobs.options("solve", {"floquet": not no_floquet, "check": check,
-                                              "energetics": energetics}))
+                                              "energetics": energetics,
+                                              **mesh_fields(tol, mesh_step)}))
     if out:
         write_json(out, orbit.to_dict())
     d = orbit.to_dict()
@@ -342,10 +363,12 @@ def floquet_cmd(orbit_file, method, step, as_json, models_dir):
 @click.option("--quiet", is_flag=True, help="no progress bar")
 @click.option("--ignore-limits", is_flag=True,
               help="do not stop at physical limits (negative contact force, ...)")
+@tol_opt
+@step_opt
 @json_opt
 @models_opt
 def continue_cmd(name, gait, from_, to, fix, set_, seed_file, max_points, ds, ds_max, switch,
-                 out, plot, quiet, ignore_limits, as_json, models_dir):
+                 out, plot, quiet, ignore_limits, tol, mesh_step, as_json, models_dir):
     """Follow a gait family by pseudo-arclength continuation; locate its special points."""
     from .io import read_json, write_json
     from .orbit import Orbit
@@ -360,7 +383,8 @@ def continue_cmd(name, gait, from_, to, fix, set_, seed_file, max_points, ds, ds
     cm = _compiled(m)
     command = "slipgen continue " + " ".join(sys.argv[2:]) if len(sys.argv) > 2 else ""
     opts = jobs.options("continue", {"max_points": max_points, "ds": ds, "ds_max": ds_max,
-                                     "switch": switch, "limits": not ignore_limits})
+                                     "switch": switch, "limits": not ignore_limits,
+                                     **mesh_fields(tol, mesh_step)})
     branches, data = jobs.continue_(cm, gait, param, v0, v1, parse_pairs(fix, "--fix"),
                                     parse_pairs(set_, "--set"), seed, opts,
                                     progress=not (quiet or as_json), command=command)
@@ -401,10 +425,12 @@ def continue_cmd(name, gait, from_, to, fix, set_, seed_file, max_points, ds, ds
 @click.option("--ds-max", default=ATLAS.ds_max, show_default=True, type=float)
 @click.option("--ignore-limits", is_flag=True,
               help="do not stop at physical limits (negative contact force, ...)")
+@tol_opt
+@step_opt
 @json_opt
 @models_opt
 def atlas(name, gait, out_dir, depth, y_min, y_max, max_points, branch_points, ds_max,
-          ignore_limits, as_json, models_dir):
+          ignore_limits, tol, mesh_step, as_json, models_dir):
     """A gait family and every family bifurcating from it, classified and named."""
     m = _load(name, models_dir)
     if gait is not None and gait not in m.gaits:
@@ -413,7 +439,8 @@ def atlas(name, gait, out_dir, depth, y_min, y_max, max_points, branch_points, d
     cm = _compiled(m)
     opts = jobs.options("atlas", {"depth": depth, "y_min": y_min, "y_max": y_max,
                                   "max_points": max_points, "branch_points": branch_points,
-                                  "ds_max": ds_max, "limits": not ignore_limits})
+                                  "ds_max": ds_max, "limits": not ignore_limits,
+                                  **mesh_fields(tol, mesh_step)})
     info = jobs.atlas(cm, gait, Path(out_dir), opts, progress=not as_json)
     text = (Path(out_dir) / "summary.md").read_text() + f"\nwrote {out_dir}/"
     emit(info, as_json, text)

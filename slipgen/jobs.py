@@ -19,6 +19,8 @@ class SolveDefaults:
     floquet: bool = True
     check: bool = True
     energetics: bool = True      # the stride's energy ledger (energetics.py)
+    tol: float = 1e-9            # accuracy against the event-based re-simulation (relative)
+    step: float = 0.05           # shooting mesh step, in sqrt(l_0/g) (refined to meet tol)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -30,6 +32,8 @@ class ContinueDefaults:
     ds_max: float = 0.5
     switch: bool = False
     limits: bool = True
+    tol: float = 1e-9            # accuracy against the event-based re-simulation (relative)
+    step: float = 0.05           # shooting mesh step, in sqrt(l_0/g) (refined to meet tol)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -44,6 +48,8 @@ class AtlasDefaults:
     branch_points: int = 120
     ds_max: float = 0.05
     limits: bool = True
+    tol: float = 1e-9            # accuracy against the event-based re-simulation (relative)
+    step: float = 0.05           # shooting mesh step, in sqrt(l_0/g) (refined to meet tol)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -99,8 +105,8 @@ def solve(cm, gait: str, fixes: dict | None = None, params: dict | None = None, 
         orbit, stage1 = transfer_from_passive(cm, gait, passive, fixes=fixes)
         orbit.stats["transfer_stage1"] = stage1
     else:
-        orbit = solve_gait(cm, gait, fixes, params, seed)
-    solver = orbit_solver(cm, gait)
+        orbit = solve_gait(cm, gait, fixes, params, seed, step=opts.step, accuracy=opts.tol)
+    solver = orbit_solver(cm, gait, step=opts.step, accuracy=opts.tol)
     if opts.floquet:
         attach(orbit, floquet(solver, orbit, "exact"))
     if opts.check:
@@ -124,7 +130,7 @@ def continue_(cm, gait: str, parameter: str, start: float, end: float,
     branches = continue_gait(cm, gait, parameter, start, end, fixes or {}, params or {},
                              seed=seed, max_points=opts.max_points, ds=opts.ds,
                              ds_max=opts.ds_max, switch=opts.switch, progress=progress,
-                             limits=opts.limits)
+                             limits=opts.limits, step=opts.step, accuracy=opts.tol)
     data = branches_document(cm.model.name, gait, parameter, branches)
     if command is not None:
         for br in data["branches"]:
@@ -141,7 +147,8 @@ def atlas(cm, gait: str | None, out_dir: Path, opts: AtlasDefaults = ATLAS,
     failures: list = []
     entries = build_atlas(cm, gait, (opts.y_min, opts.y_max), opts.depth, opts.max_points,
                           opts.branch_points, opts.ds_max, progress=progress,
-                          limits=opts.limits, out=Path(out_dir), failures=failures)
+                          limits=opts.limits, out=Path(out_dir), failures=failures,
+                          step=opts.step, accuracy=opts.tol)
     return write_atlas(entries, Path(out_dir), m.name, m.role("forward_rate"),
                        m.role("vertical"), failures)
 

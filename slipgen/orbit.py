@@ -25,6 +25,9 @@ from .simulate import Simulator
 SCHEMA = "slipgen.orbit/1"
 
 DEFAULT_STEP = 0.05       # DOP853 step, in units of the model's time scale sqrt(l/g)
+DEFAULT_ACCURACY = 1e-9   # the orbit against its event-based re-simulation, relative on the
+                          # section state: the shooting mesh is refined until it holds
+MAX_REFINEMENTS = 6
 DEFAULT_SEGMENTS = 0.5    # shooting segments per unit time scale (at least one per phase)
 STABLE_RATE = 0.6         # largest rho * h for the explicit scheme (DOP853 is stable to ~4)
 
@@ -99,8 +102,16 @@ class OrbitSolver:
 
     def __init__(self, cm: CompiledModel, gait: str, step: float = DEFAULT_STEP,
                  segments: float = DEFAULT_SEGMENTS, method: str = "dop853",
-                 free_params: tuple[str, ...] = (), pattern: HybridPattern | None = None):
+                 free_params: tuple[str, ...] = (), pattern: HybridPattern | None = None,
+                 accuracy: float = DEFAULT_ACCURACY):
+        if not (step > 0 and np.isfinite(step)):
+            raise ModelError(f"step must be positive and finite, got {step}")
+        if not (accuracy > 0 and np.isfinite(accuracy)):
+            raise ModelError(f"tolerance must be positive and finite, got {accuracy}")
         self.cm = cm
+        self.accuracy = accuracy
+        self.mesh_options = {"step": step, "accuracy": accuracy}   # for derived solvers
+        self.refine = 1.0          # the mesh step is step / refine (grows to meet accuracy)
         self.model = cm.model
         self.gait = gait
         self.pattern = pattern or gait_pattern(self.model, gait)
@@ -147,12 +158,13 @@ class OrbitSolver:
         """Steps per phase: h = step * sqrt(l/g), and no more than STABLE_RATE / rho where rho
         is the phase's fastest local rate (spectral radius of df/dx, from the last stride), so
         that stiff swing modes (the pantograph's foot) stay inside the explicit scheme's
-        stability region."""
+        stability region; divided by `refine` where the accuracy asks for a finer mesh."""
         ts = self.timescale(p)
         T = np.asarray(durations, float)
         h = np.full(T.size, self.step * ts)
         if self._rates is not None and len(self._rates) == T.size:
             h = np.minimum(h, STABLE_RATE / np.maximum(self._rates, 1e-12))
+        h = h / self.refine
         segs, steps = [], []
         for Tk, hk in zip(T, h):
             m = max(1, int(np.ceil(Tk / ts * self.segments)))
@@ -286,6 +298,58 @@ class OrbitSolver:
             self._problems[key] = Untied(prob)
         return self._problems[key]
 
+    def mesh_error(self, prob: ShootingProblem, w, p_fixed) -> float:
+        """|P_event(z) - P_mesh(z)| / max(1, |z|) on the section: the shooting mesh's error
+        against the event-based stride at 1e-12 (P_mesh(z) = z at a solution)."""
+        p = prob.full_params(w, p_fixed)
+        x0 = prob.start_state(np.asarray(w)[prob.i_z], p)
+        if 1e-12 not in self._checkers:
+            self._checkers[1e-12] = Simulator(self.cm, self.pattern, tol=1e-12)
+        end = self._checkers[1e-12].stride(x0, p).end[prob.swap]
+        sec = prob.free_section
+        return float(np.max(np.abs(end[sec] - x0[sec])) / max(1.0, np.max(np.abs(x0[sec]))))
+
+    def refinement(self, err: float) -> float:
+        """Step division that should bring an 8th-order mesh error err below the accuracy."""
+        return float(min(8.0, max(1.5, 1.3 * (err / self.accuracy) ** (1 / 8))))
+
+    def accurate(self, orbit: Orbit, fixes: dict[str, float]) -> Orbit:
+        """The orbit on a mesh fine enough that it meets the accuracy against its event-based
+        re-simulation: the mesh error is measured and, while too large, the step is divided
+        (8th-order error model) and the orbit solved again on the finer mesh."""
+        p = orbit.param_vector(self.model)
+        prob = self.problem_of(orbit)
+        w = np.array(orbit.unknowns, float)
+        try:
+            err = self.mesh_error(prob, w, p)
+        except SimulationError as e:
+            orbit.stats["mesh_error"] = None
+            orbit.stats["mesh_note"] = f"not checked: the event-based stride fails ({e})"
+            return orbit
+        n, last = 0, np.inf
+        while err > self.accuracy:
+            if n == MAX_REFINEMENTS or err > 0.5 * last:
+                why = "" if n < MAX_REFINEMENTS else f" after {n} mesh refinements"
+                if err > 0.5 * last:
+                    why = (f": the error no longer falls with the mesh step after {n} "
+                           f"refinements (the event-based re-simulation's own error is "
+                           f"reached)")
+                raise SolveError(f"orbit does not meet the accuracy {self.accuracy:g} against "
+                                 f"its event-based re-simulation{why} (error {err:.3g})",
+                                 orbit.stats)
+            last = err
+            self.refine *= self.refinement(err)
+            n += 1
+            x0 = orbit.apex_vector(self.model)
+            new_prob, w0 = self.from_state(x0, p)
+            stats = orbit.stats
+            orbit = self.solve(w0, new_prob, p, fixes)
+            orbit.stats.update(iterations_before_refinement=stats.get("iterations"))
+            err = self.mesh_error(new_prob, np.array(orbit.unknowns, float), p)
+        orbit.stats.update(mesh_error=err, mesh_refinements=n, accuracy=self.accuracy,
+                           step=self.step / self.refine)
+        return orbit
+
     def resimulate(self, orbit: Orbit, tol: float = 1e-12) -> float:
         """Max abs periodicity residual of the orbit re-simulated event-based at tight tolerance."""
         prob = self.problem_of(orbit)
@@ -303,7 +367,11 @@ _SOLVERS: dict = {}
 
 def orbit_solver(cm: CompiledModel, gait: str, **options) -> OrbitSolver:
     """One OrbitSolver per (compiled model, gait, options) and process: the CasADi graphs and
-    Jacobians it builds are reused by every later solve."""
+    Jacobians it builds are reused by every later solve. step / accuracy of None are the
+    defaults."""
+    options = {k: v for k, v in options.items() if v is not None}
+    options.setdefault("step", DEFAULT_STEP)
+    options.setdefault("accuracy", DEFAULT_ACCURACY)
     key = (cm.key, cm.model.name, gait, tuple(sorted((k, str(v)) for k, v in options.items())))
     if key not in _SOLVERS:
         _SOLVERS[key] = OrbitSolver(cm, gait, **options)
@@ -319,6 +387,7 @@ def solve_gait(cm: CompiledModel, gait: str, fixes: dict[str, float] | None = No
         raise ModelError(f"unknown gait {gait!r} for model {model.name}; known: "
                          f"{', '.join(model.gaits) or 'none'}")
     solver = orbit_solver(cm, gait, **options)
+    solver.refine = 1.0            # each solve starts from the default mesh step
     spec = model.gaits[gait]
     fixes = dict(spec["seed"].get("fix", {})) if fixes is None else dict(fixes)
     overrides = dict(params or {})
@@ -339,7 +408,7 @@ def solve_gait(cm: CompiledModel, gait: str, fixes: dict[str, float] | None = No
             w0[prob.i_z.start + prob.z_names.index(name)] = val
         elif name in prob.free:
             w0[prob.i_u.start + prob.free.index(name)] = val
-    return solver.solve(w0, prob, p, fixes)
+    return solver.accurate(solver.solve(w0, prob, p, fixes), fixes)
 
 
 def apex_state(model: Model, given: dict[str, float], p: np.ndarray) -> np.ndarray:

@@ -121,3 +121,50 @@ def test_symmetry_broken_families_are_not_symmetric_but_periodic(hp_branch):
     sec = orbit_solver(cm, new.gait).problem_of(o).free_section
     assert np.max(np.abs(x[sec] - x[S][sec])) > 1e-3        # not tied ...
     assert orbit_solver(cm, new.gait).resimulate(o, tol=1e-12) < 1e-8   # ... a half stride
+
+
+# -- accuracy by target (issue 14, item 4) ------------------------------------------------------
+
+def test_a_coarse_mesh_is_refined_until_the_orbit_meets_its_tolerance(compiled):
+    from slipgen.errors import SolveError
+
+    cm = compiled("nc_hopper")
+    loose = solve_gait(cm, "HP", {"y": 1.5}, step=0.5, accuracy=1.0)
+    assert loose.stats["mesh_refinements"] == 0 and loose.stats["mesh_error"] > 5e-11
+    orbit = solve_gait(cm, "HP", {"y": 1.5}, step=0.5, accuracy=5e-11)
+    assert orbit.stats["mesh_refinements"] >= 1 and orbit.stats["mesh_error"] <= 5e-11
+    solver = orbit_solver(cm, "HP", step=0.5, accuracy=5e-11)
+    x = orbit.apex_vector(cm.model)
+    assert solver.resimulate(orbit) <= 5e-11 * max(1.0, np.max(np.abs(x)))
+    with pytest.raises(SolveError, match="no longer falls"):     # below what can be checked
+        solve_gait(cm, "HP", {"y": 1.5}, accuracy=1e-13)
+
+
+def test_every_continuation_point_meets_the_tolerance(compiled):
+    cm = compiled("nc_hopper")
+    br = continue_gait(cm, "HP", "y", 1.3, 2.0, max_points=25, step=0.5, accuracy=5e-11)[0]
+    errs = [o.stats["mesh_error"] for o in br.points[1:]]
+    assert len(errs) > 5 and max(errs) <= 5e-11
+
+
+def test_fast_forward_hopping_agrees_with_an_independent_integration(compiled):
+    """Gan's biped hopping forward (from HP's branch point at y = 1.614) up to dx ~ 5: every
+    point meets 1e-9 against the event-based stride, and sampled orbits agree with scipy's
+    DOP853 on the lambdified equations (reference.py) to 1e-8."""
+    from slipgen.model import load_model
+    from slipgen.reference import ReferenceModel, ReferenceSimulator
+
+    cm = compiled("extended_slip_biped")
+    brs = continue_gait(cm, "HP", "y", 1.58, 1.65, ds_max=0.2, max_points=90, switch=True)
+    fwd = next(b for b in brs[1:] if b.special_points is not None and
+               max(b.values("dx")) > 4.0)
+    checked = [o for o in fwd.points if o.stats.get("mesh_error") is not None]
+    assert max(o.stats["mesh_error"] for o in checked) <= 1e-9
+    ref = ReferenceSimulator(ReferenceModel(load_model("extended_slip_biped")),
+                             orbit_solver(cm, fwd.gait).pattern)
+    m = cm.model
+    prob = orbit_solver(cm, fwd.gait).problem_of(fwd.points[-1])
+    for o in sorted(checked, key=lambda o: -o.apex["dx"])[:2]:
+        x0 = o.apex_vector(m)
+        end = ref.stride(x0, o.param_vector(m))[0]
+        assert np.max(np.abs(end[prob.section] - x0[prob.section])) < 1e-8

@@ -13,9 +13,11 @@ from .switching import SWITCHABLE, switch_parameter
 def continue_gait(cm, gait: str, parameter: str, start: float, end: float,
                   fixes: dict[str, float] | None = None, params: dict[str, float] | None = None,
                   seed: Orbit | None = None, switch: bool = False, progress: bool = False,
+                  step: float | None = None, accuracy: float | None = None,
                   **opts) -> list[Branch]:
     """Continue a gait family from parameter = start to end; with `switch`, also every branch
-    leaving a branch point of it (one level), both directions."""
+    leaving a special point of it (one level). step / accuracy: the shooting mesh's step and
+    the accuracy every point must meet against its event-based re-simulation."""
     from ..orbit import orbit_solver, solve_gait
     from . import Continuation
 
@@ -24,15 +26,18 @@ def continue_gait(cm, gait: str, parameter: str, start: float, end: float,
     free = ()
     if parameter in model.param_names and parameter not in model.control_names:
         free = (parameter,)
-    solver = orbit_solver(cm, gait, free_params=free) if free else orbit_solver(cm, gait)
+    mesh = {"step": step, "accuracy": accuracy}
+    solver = orbit_solver(cm, gait, free_params=free, **mesh) if free else \
+        orbit_solver(cm, gait, **mesh)
+    solver.refine = 1.0            # each run starts from the default mesh step
     opt = ContinuationOptions(**{k: v for k, v in opts.items()
                                  if k in ContinuationOptions.__dataclass_fields__})
     seed_fixes = {**fixes, parameter: start}
     if free:
         over = {**(params or {}), parameter: start}
-        orbit0 = solve_gait(cm, gait, seed_fixes, over, seed, free_params=free)
+        orbit0 = solve_gait(cm, gait, seed_fixes, over, seed, free_params=free, **mesh)
     else:
-        orbit0 = solve_gait(cm, gait, seed_fixes, params, seed)
+        orbit0 = solve_gait(cm, gait, seed_fixes, params, seed, **mesh)
     p = orbit0.param_vector(model)
     cont = Continuation(solver, parameter, fixes, p, opt)
     bar = None

@@ -15,6 +15,8 @@ import time
 
 import numpy as np
 
+from ..errors import SimulationError
+
 from .. import __version__
 from ..newton import newton
 from ..orbit import Orbit
@@ -65,7 +67,8 @@ class PredictorCorrector:
         direction = 1.0 if lam_to >= lam_from else -1.0
         lo, hi = min(lam_from, lam_to), max(lam_from, lam_to)
         t = self.tangent(prob, w, direction_tangent, direction)
-        pts = [self.make_point(prob, w, t)]
+        first = self.make_point(prob, w, t)
+        pts = [self._record(first, self._mesh_error(prob, w))]
         specials: list[dict] = []
         ds = self.opt.ds
         stop = "max_points reached"
@@ -98,7 +101,7 @@ class PredictorCorrector:
                 if end.converged and not (self.opt.limits and
                                           cur.prob.violations(end.w, self.p)):
                     t_end = self.tangent(cur.prob, end.w, cur.t)
-                    pts.append(self.make_point(cur.prob, end.w, t_end))
+                    pts.append(self._remesh(self.make_point(cur.prob, end.w, t_end)))
                     self._specials(pts[-2], pts[-1], specials)
                 stop = f"parameter bound {self.parameter} = {bound:g}"
                 break
@@ -110,7 +113,13 @@ class PredictorCorrector:
                 ds /= 2          # resolve closely spaced crossings instead of stepping over
                 continue
             self._specials(cur, new, specials)   # on the same mesh, before any remeshing
-            pts.append(self._remesh(new))
+            new = self._remesh(new)
+            err = new.orbit.stats.get("mesh_error")
+            if err is not None and err > self.solver.accuracy:
+                stop = (f"accuracy: the mesh error {err:.3g} stays above "
+                        f"{self.solver.accuracy:g} after refinement")
+                break
+            pts.append(new)
             if self.on_point is not None:
                 self.on_point(len(pts))
             if res.jacobians == 0 and res.iterations <= 10:   # easy: the chord sufficed
@@ -124,29 +133,60 @@ class PredictorCorrector:
                        "points_per_second": len(pts) / max(time.perf_counter() - t0, 1e-9)})
 
     def _remesh(self, pt: Point) -> Point:
-        """Re-discretise when the phase durations have drifted from the mesh's step size."""
+        """Re-discretise when the phase durations have drifted from the mesh's step size, or
+        when the point misses the solver's accuracy against its event-based re-simulation (the
+        step is then divided by the 8th-order error model, for this and later points)."""
+        for _ in range(4):
+            err = self._mesh_error(pt.prob, pt.w)
+            refine = err is not None and err > self.solver.accuracy
+            if refine:
+                self.solver.refine *= self.solver.refinement(err)
+            new = self._rediscretise(pt, refine)
+            if new is None or new is pt:
+                return self._record(pt, err)
+            pt = new                    # on a new mesh: check it again
+        return self._record(pt, self._mesh_error(pt.prob, pt.w))
+
+    def _rediscretise(self, pt: Point, force: bool) -> Point | None:
+        """The point solved again on the mesh discretisation_for gives now (None: failed)."""
         prob = pt.prob
         T = pt.w[prob.i_T]
-        target = self.solver.discretisation_for(T, self.p if not prob.free else
-                                                prob.full_params(pt.w, self.p))
+        p_full = prob.full_params(pt.w, self.p)
+        target = self.solver.discretisation_for(T, p_full)
         if target.key() == prob.disc.key():
             return pt
         h_now = T / (np.array(prob.disc.segments) * np.array(prob.disc.steps))
         h_new = T / (np.array(target.segments) * np.array(target.steps))
-        if np.all(h_now <= 1.5 * h_new) and np.all(h_now >= 0.5 * h_new):
+        if not force and np.all(h_now <= 1.5 * h_new) and np.all(h_now >= 0.5 * h_new):
             return pt
-        x0 = prob.start_state(pt.w[prob.i_z], prob.full_params(pt.w, self.p))
-        p_full = prob.full_params(pt.w, self.p)
-        stride = self.solver.sim.stride(x0, p_full)
+        x0 = prob.start_state(pt.w[prob.i_z], p_full)
+        try:
+            stride = self.solver.sim.stride(x0, p_full)
+        except SimulationError:
+            return None
         self.solver.calibrate(stride, p_full)
         target = self.solver.discretisation_for(T, p_full)
         new_prob = self.solver.problem(target)
         w0 = self.solver.guess(new_prob, stride, p_full)
         res = self.solve_at(new_prob, w0, pt.lam)
         if not res.converged:
-            return pt
+            return None
         t = self.tangent(new_prob, res.w, None, 1.0)
         # keep the direction of travel in the continuation parameter
         if np.sign(self.lam(new_prob, res.w)[1] @ t) != np.sign(pt.tests["fold"]):
             t = -t
         return self.make_point(new_prob, res.w, t)
+
+    def _mesh_error(self, prob, w) -> float | None:
+        try:
+            return self.solver.mesh_error(prob, w, self.p)
+        except SimulationError:
+            return None
+
+    @staticmethod
+    def _record(pt: Point, err: float | None) -> Point:
+        pt.orbit.stats["mesh_error"] = err
+        if err is None:
+            pt.orbit.stats["mesh_note"] = "not checked: the event-based stride does not " \
+                                          "follow this orbit"
+        return pt

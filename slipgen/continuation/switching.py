@@ -85,8 +85,10 @@ class BranchSwitching:
             t_emb = (E.unknowns(w + h * t_old, self.p) - E.unknowns(w - h * t_old, self.p)) / (
                 2 * h)
             free = tuple(f for f in self.solver.free_params)
-            solver = orbit_solver(self.solver.cm, E.prob.pattern.spec, free_params=free) \
-                if free else orbit_solver(self.solver.cm, E.prob.pattern.spec)
+            mesh = self.solver.mesh_options
+            solver = orbit_solver(self.solver.cm, E.prob.pattern.spec, free_params=free,
+                                  **mesh) if free else \
+                orbit_solver(self.solver.cm, E.prob.pattern.spec, **mesh)
             new_prob = solver.problem(E.prob.disc)
             cont = Continuation(solver, self.parameter, self.fixes, self.p, self.opt)
             _, J = cont.residual(new_prob, w_new)
