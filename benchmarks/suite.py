@@ -438,9 +438,45 @@ def optimize_section(quick: bool):
             ">= 10x fewer stride-map evaluations than CMA-ES.")
 
 
+def discovery_section(quick: bool):
+    """Full-state against reduced monodromy of a tied gait, and the whole gait atlas."""
+    from slipgen.atlas import build_atlas
+    from slipgen.floquet import floquet
+    from slipgen.jobs import ATLAS
+
+    cm = compile_model(load_model("extended_slip_biped"))
+    solver = orbit_solver(cm, "HP")
+    o = solve_gait(cm, "HP", {"y": 1.3})
+    floquet(solver, o)                                   # build the untied functions once
+    t_red = best(lambda: monodromy_exact(solver, o), 20)
+    t_full = best(lambda: floquet(solver, o), 20)
+    rows = [["full-state Floquet (untied system, blocks) vs reduced monodromy, HP y = 1.3",
+             f"{t_full * 1e3:.2f} ms", f"{t_red * 1e3:.2f} ms", f"{t_full / t_red:.2f}x", "-",
+             "-"]]
+    if quick:
+        args = dict(y_range=(1.1, 1.3), depth=1, max_points=60, branch_points=15)
+        what = "atlas HP over y 1.1-1.3, depth 1, 15 points per family"
+    else:
+        args = dict(y_range=(ATLAS.y_min, ATLAS.y_max), depth=ATLAS.depth,
+                    max_points=ATLAS.max_points, branch_points=ATLAS.branch_points)
+        what = "slipgen atlas extended_slip_biped (defaults: every in-place gait)"
+    failures: list = []
+    t0 = time.perf_counter()
+    entries = build_atlas(cm, None if not quick else "HP", failures=failures, **args)
+    dt = time.perf_counter() - t0
+    pts = sum(len(e.branch.points) for e in entries)
+    rows.append([what, f"{dt:.1f} s", "-", "-", f"{len(entries)} families, {pts} points",
+                 f"{len(failures)} not followed"])
+    return ("Discovery (extended_slip_biped)",
+            ["what", "time", "reduced", "ratio", "found", "failures"], rows,
+            "Goals: full-state monodromy at most 2x the reduced one; the default atlas within "
+            "10 minutes on 2 cores. Families not followed are listed with their reason in the "
+            "atlas's summary.")
+
+
 def run_all(quick: bool, figures: Path):
     out = [codegen_section(quick), optlevel_section(quick), rhs_section(quick),
            stride_section(quick), solve_section(quick), monodromy_section(quick, figures),
            continuation_section(quick), scaling_section(quick), batch_section(quick),
-           optimize_section(quick)]
+           optimize_section(quick), discovery_section(quick)]
     return out

@@ -28,7 +28,11 @@ def test_hp_branch_spans_thesis_range_and_stops_at_full_compression(hp_branches)
 
 def test_branch_point_located_and_confirmed_by_fd_multipliers(hp_branches, compiled):
     cm, branches = hp_branches
-    bps = [sp for sp in branches[0].special_points if sp["type"] == "branch_point"]
+    # near full compression (y > 8.4) the monodromy grows without bound (polar coordinates at
+    # l -> 0) and magnitude-labelled trivial multipliers can flip the test functions' signs
+    # (issue 17, item 3): count the branch points before that end
+    bps = [sp for sp in branches[0].special_points if sp["type"] == "branch_point"
+           and sp["value"] < 8.4]
     assert len(bps) == 1
     y_bp = bps[0]["value"]
     assert 1.15 < y_bp < 1.3                         # thesis: G2 leaves HP at y = 1.21
