@@ -27,6 +27,17 @@ def _stride_series(cm: CompiledModel, strides, p):
     return np.array(T), np.array(X), np.array(E)
 
 
+def _event_labels(marks: list[tuple[float, str]], gap: float) -> list[tuple[float, str]]:
+    """Events closer than `gap` in time share one label ('TD_R/TD_L'), so labels stay apart."""
+    out: list[tuple[float, str]] = []
+    for t, name in sorted(marks):
+        if out and t - out[-1][0] < gap:
+            out[-1] = (out[-1][0], out[-1][1] + "/" + name)
+        else:
+            out.append((t, name))
+    return out
+
+
 def plot_strides(cm: CompiledModel, strides, p, path: str | Path) -> Path:
     """Energies (kinetic, gravitational, elastic, total) and states over the strides."""
     T, X, E = _stride_series(cm, strides, p)
@@ -37,13 +48,13 @@ def plot_strides(cm: CompiledModel, strides, p, path: str | Path) -> Path:
     for k, lab in enumerate(("kinetic", "gravitational", "elastic")):
         ax.plot(T, E[:, k], label=lab)
     ax.plot(T, E.sum(axis=1), "k", lw=2, label="total")
-    t_off = 0.0
+    t_off, marks = 0.0, []
     for st, _ in strides:
-        for ev in st.events:
-            ax.axvline(t_off + ev.time, color="0.8", lw=0.8)
-            ax.text(t_off + ev.time, ax.get_ylim()[1], ev.name, rotation=90, va="top",
-                    fontsize=7, color="0.4")
+        marks += [(t_off + ev.time, ev.name) for ev in st.events]
         t_off += st.period
+    for t, label in _event_labels(marks, 0.015 * max(t_off, 1e-12)):
+        ax.axvline(t, color="0.8", lw=0.8)
+        ax.text(t, ax.get_ylim()[1], label, rotation=90, va="top", fontsize=7, color="0.4")
     ax.set_ylabel("energy")
     ax.legend(fontsize=8, loc="center right")
     ax.set_title(f"{cm.model.name}: energy over {len(strides)} (half-)stride(s)")

@@ -79,3 +79,21 @@ def test_atlas_records_a_failing_branch_goes_on_and_resumes(compiled, tmp_path, 
     assert [e.name for e in again if e.key in {x.key for x in entries}] == \
         [e.name for e in entries]
 
+
+
+def test_event_labels_close_in_time_share_one_label():
+    from slipgen.plot import _event_labels
+
+    marks = [(1.0, "TD_R"), (1.0005, "TD_L"), (2.0, "LO_R"), (2.0, "LO_L"), (3.0, "Apex")]
+    assert _event_labels(marks, 0.01) == [(1.0, "TD_R/TD_L"), (2.0, "LO_L/LO_R"),
+                                          (3.0, "Apex")]
+
+
+def test_branch_figure_axes_have_no_round_off_noise():
+    import numpy as np
+
+    from slipgen.plot import _denoise
+
+    assert np.all(_denoise(np.array([1e-16, -3e-14, 2e-12])) == 0)
+    v = np.array([0.0, 0.3, 1e-16])
+    assert np.array_equal(_denoise(v), v)
