@@ -27,7 +27,8 @@ SCHEMA = "slipgen.orbit/1"
 DEFAULT_STEP = 0.05       # DOP853 step, in units of the model's time scale sqrt(l/g)
 DEFAULT_ACCURACY = 1e-9   # the orbit against its event-based re-simulation, relative on the
                           # section state: the shooting mesh is refined until it holds
-MAX_REFINEMENTS = 6
+MAX_REFINEMENTS = 4
+MAX_REFINE = 64.0         # the mesh step is never divided by more than this
 DEFAULT_SEGMENTS = 0.5    # shooting segments per unit time scale (at least one per phase)
 STABLE_RATE = 0.6         # largest rho * h for the explicit scheme (DOP853 is stable to ~4)
 
@@ -310,8 +311,10 @@ class OrbitSolver:
         return float(np.max(np.abs(end[sec] - x0[sec])) / max(1.0, np.max(np.abs(x0[sec]))))
 
     def refinement(self, err: float) -> float:
-        """Step division that should bring an 8th-order mesh error err below the accuracy."""
-        return float(min(8.0, max(1.5, 1.3 * (err / self.accuracy) ** (1 / 8))))
+        """Step division that should bring an 8th-order mesh error err below the accuracy
+        (1 where the step is already divided by MAX_REFINE: no finer mesh is tried)."""
+        f = min(8.0, max(1.5, 1.3 * (err / self.accuracy) ** (1 / 8)))
+        return float(max(1.0, min(f, MAX_REFINE / self.refine)))
 
     def accurate(self, orbit: Orbit, fixes: dict[str, float]) -> Orbit:
         """The orbit on a mesh fine enough that it meets the accuracy against its event-based
@@ -338,7 +341,12 @@ class OrbitSolver:
                                  f"its event-based re-simulation{why} (error {err:.3g})",
                                  orbit.stats)
             last = err
-            self.refine *= self.refinement(err)
+            f = self.refinement(err)
+            if f == 1.0:
+                raise SolveError(f"orbit does not meet the accuracy {self.accuracy:g} against "
+                                 f"its event-based re-simulation with the mesh step divided by "
+                                 f"{MAX_REFINE:g} (error {err:.3g})", orbit.stats)
+            self.refine *= f
             n += 1
             x0 = orbit.apex_vector(self.model)
             new_prob, w0 = self.from_state(x0, p)

@@ -135,17 +135,27 @@ class PredictorCorrector:
     def _remesh(self, pt: Point) -> Point:
         """Re-discretise when the phase durations have drifted from the mesh's step size, or
         when the point misses the solver's accuracy against its event-based re-simulation (the
-        step is then divided by the 8th-order error model, for this and later points)."""
-        for _ in range(4):
-            err = self._mesh_error(pt.prob, pt.w)
+        step is then divided by the 8th-order error model, for this and later points; a
+        refinement that does not halve the error is undone, and the caller stops there)."""
+        err = self._mesh_error(pt.prob, pt.w)
+        for _ in range(3):
             refine = err is not None and err > self.solver.accuracy
+            before = self.solver.refine
             if refine:
-                self.solver.refine *= self.solver.refinement(err)
+                f = self.solver.refinement(err)
+                if f == 1.0:
+                    break
+                self.solver.refine *= f
             new = self._rediscretise(pt, refine)
             if new is None or new is pt:
-                return self._record(pt, err)
-            pt = new                    # on a new mesh: check it again
-        return self._record(pt, self._mesh_error(pt.prob, pt.w))
+                self.solver.refine = before if refine else self.solver.refine
+                break
+            err_new = self._mesh_error(new.prob, new.w)
+            if refine and (err_new is None or err_new > 0.5 * err):
+                self.solver.refine = before          # finer steps do not help here
+                break
+            pt, err = new, err_new
+        return self._record(pt, err)
 
     def _rediscretise(self, pt: Point, force: bool) -> Point | None:
         """The point solved again on the mesh discretisation_for gives now (None: failed)."""
