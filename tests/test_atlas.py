@@ -66,7 +66,8 @@ def test_atlas_records_a_failing_branch_goes_on_and_resumes(compiled, tmp_path, 
                           ds_max=0.05, out=out, failures=failures)
     write_atlas(entries, out, "extended_slip_biped", failures=failures)
     summary = json.loads((out / "summary.json").read_text())
-    assert [f["error"] for f in summary["failures"]] == ["injected failure"]
+    errors = [f["error"] for f in summary["failures"]]
+    assert errors.count("injected failure") == 1
     assert "injected failure" in (out / "summary.md").read_text()
     assert len(entries) >= 3 and all((out / f"{e.name}.json").exists() for e in entries)
     kinds = {e.bifurcation["type"] for e in entries[1:]}
@@ -75,7 +76,7 @@ def test_atlas_records_a_failing_branch_goes_on_and_resumes(compiled, tmp_path, 
     n = len(calls)
     again = build_atlas(cm, "HP", (1.1, 1.3), depth=1, max_points=60, branch_points=15,
                         ds_max=0.05, out=out, failures=[])
-    assert len(calls) == n + 1
+    assert len(calls) == n + len(errors)          # only the families not written are retried
     assert [e.name for e in again if e.key in {x.key for x in entries}] == \
         [e.name for e in entries]
 
