@@ -117,7 +117,10 @@ class PredictorCorrector:
             err = new.orbit.stats.get("mesh_error")
             if err is not None and err > self.solver.accuracy:
                 stop = (f"accuracy: the mesh error {err:.3g} stays above "
-                        f"{self.solver.accuracy:g} after refinement")
+                        f"{self.solver.accuracy:g} after refinement" if err < 1e-3 else
+                        f"accuracy: the event-based re-simulation leaves this orbit (error "
+                        f"{err:.3g}): its events do not follow the pattern's (a swing foot "
+                        f"through the ground, an apex in stance)")
                 break
             pts.append(new)
             if self.on_point is not None:
