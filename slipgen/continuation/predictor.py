@@ -23,6 +23,9 @@ from ..orbit import Orbit
 from .problem import Branch, Point
 from .special_points import multiplier_jump
 
+FLOOR_FACTOR = 100.0   # a point whose mesh error finer steps no longer reduce (the event-based
+                       # re-simulation's own error) is kept up to this multiple of the tolerance
+
 
 class PredictorCorrector:
     """Mixin of Continuation: corrector, main loop and remeshing."""
@@ -115,7 +118,8 @@ class PredictorCorrector:
             self._specials(cur, new, specials)   # on the same mesh, before any remeshing
             new = self._remesh(new)
             err = new.orbit.stats.get("mesh_error")
-            if err is not None and err > self.solver.accuracy:
+            floor = new.orbit.stats.get("mesh_floor", False)
+            if err is not None and err > self.solver.accuracy * (FLOOR_FACTOR if floor else 1):
                 stop = (f"accuracy: the mesh error {err:.3g} stays above "
                         f"{self.solver.accuracy:g} after refinement" if err < 1e-3 else
                         f"accuracy: the event-based re-simulation leaves this orbit (error "
@@ -155,7 +159,8 @@ class PredictorCorrector:
                 break
             err_new = self._mesh_error(new.prob, new.w)
             if refine and (err_new is None or err_new > 0.5 * err):
-                self.solver.refine = before          # finer steps do not help here
+                self.solver.refine = before          # finer steps do not help here: the
+                pt.orbit.stats["mesh_floor"] = True  # re-simulation's own error is reached
                 break
             pt, err = new, err_new
         return self._record(pt, err)
