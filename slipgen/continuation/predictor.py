@@ -145,10 +145,12 @@ class PredictorCorrector:
         step is then divided by the 8th-order error model, for this and later points; a
         refinement that does not halve the error is undone, and the caller stops there)."""
         err = self._mesh_error(pt.prob, pt.w)
+        tried = False
         for _ in range(3):
             refine = err is not None and err > self.solver.accuracy
             before = self.solver.refine
             if refine:
+                tried = True
                 f = self.solver.refinement(err)
                 if f == 1.0:
                     break
@@ -159,10 +161,11 @@ class PredictorCorrector:
                 break
             err_new = self._mesh_error(new.prob, new.w)
             if refine and (err_new is None or err_new > 0.5 * err):
-                self.solver.refine = before          # finer steps do not help here: the
-                pt.orbit.stats["mesh_floor"] = True  # re-simulation's own error is reached
+                self.solver.refine = before          # finer steps do not help here
                 break
             pt, err = new, err_new
+        if tried and err is not None and err > self.solver.accuracy:
+            pt.orbit.stats["mesh_floor"] = True      # refinement no longer reduces the error
         return self._record(pt, err)
 
     def _rediscretise(self, pt: Point, force: bool) -> Point | None:
