@@ -133,3 +133,28 @@ def test_forward_tied_orbit_with_foot_masses_has_a_kink_and_says_so(compiled):
     right = (P(z + h * a, p) - P(z, p)) / h
     left = (P(z, p) - P(z - h * a, p)) / h
     assert np.max(np.abs(right - left)) > 0.1       # a kink, not an O(h) difference
+
+
+def test_which_split_events_of_nc_biped_g2_do_not_commute(compiled):
+    """Reversing one split pair at a time: the touchdowns commute to first order, the thrust
+    switches (one leg's rest-length change alters the other's compression rate) do not."""
+    from slipgen.floquet import implicit_monodromy
+    from slipgen.symmetry import Embedding
+
+    cm = compiled("nc_biped")
+    solver = OrbitSolver(cm, "G2")
+    orbit = solve_gait(cm, "G2")
+    prob = solver.problem_of(orbit)
+    p = orbit.param_vector(cm.model)
+
+    def monodromy(orders):
+        E = Embedding.untie(prob, orders)
+        w = E.unknowns(orbit.unknowns, p)
+        _, _, JG, JZ = (np.array(a, float) for a in E.prob.stride_map_function(w, p))
+        return implicit_monodromy(E.prob, JG, JZ)
+
+    base = monodromy(None)
+    names = [e.name for e in prob.pattern.events]
+    td, thrust = names.index("TD_RL"), names.index("Thrust_RL")
+    assert np.max(np.abs(monodromy({td: ("L", "R")}) - base)) < 1e-8
+    assert np.max(np.abs(monodromy({thrust: ("L", "R")}) - base)) > 0.1
