@@ -399,7 +399,9 @@ def continue_cmd(name, gait, from_, to, fix, set_, seed_file, max_points, ds, ds
     for br in branches:
         q = br.parameter
         vals = br.values(q)
-        lines.append(f"{br.model} {br.gait} [{br.provenance.get('label') or 'main'}]: "
+        fam = br.provenance.get("family")
+        name = fam if fam and fam != br.gait else br.gait
+        lines.append(f"{br.model} {name} [{br.provenance.get('label') or 'main'}]: "
                      f"{len(br.points)} points, {q} from {vals[0]:.6g} to {vals[-1]:.6g} "
                      f"({br.stats['time_s']:.2f} s); stopped: {br.stop_reason}")
         for sp in br.special_points:

@@ -154,7 +154,8 @@ def plot_branches(branches, path: str | Path, title: str = "", forward: str = "d
         mu = np.array([max((abs(complex(*m)) for m, lab in zip(o.multipliers or [],
                                                                   o.multiplier_labels or [])
                             if not lab), default=np.nan) for o in pts])
-        label = names[k] if names else (br.provenance.get("label") or br.gait)
+        label = names[k] if names else (br.provenance.get("family") or
+                                        br.provenance.get("label") or br.gait)
         if label in ("main", ""):
             label = br.gait
         for seg_mask, ls in ((stab, "-"), (~stab, "--")):

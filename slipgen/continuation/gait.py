@@ -48,6 +48,7 @@ def continue_gait(cm, gait: str, parameter: str, start: float, end: float,
                    file=__import__("sys").stderr)
         cont.on_point = lambda n: bar.update(1)
     main = cont.run(orbit0, start, end, label="main")
+    main.provenance["family"] = gait
     branches = [main]
     if switch:
         for sp in main.special_points:
@@ -59,7 +60,21 @@ def continue_gait(cm, gait: str, parameter: str, start: float, end: float,
             except (SolveError, SimulationError, np.linalg.LinAlgError) as e:
                 sp["switch_failed"] = str(e)
                 continue
+            for br in found:
+                br.provenance["family"] = _family(cm, br, sp)
             branches.extend(found)
     if bar is not None:
         bar.close()
     return branches
+
+
+def _family(cm, br: Branch, special: dict) -> str:
+    """The family name the atlas would give a switched branch (atlas.classify_branch)."""
+    from ..atlas import classify_branch, gait_name
+    from ..orbit import orbit_solver
+
+    try:
+        solver = orbit_solver(cm, br.gait)
+        return gait_name(cm.model, solver.pattern.name, classify_branch(cm, solver, br, special))
+    except (SolveError, SimulationError, ValueError):
+        return br.provenance.get("label", br.gait)
