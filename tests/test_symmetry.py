@@ -61,20 +61,25 @@ def test_untied_unknowns_solve_the_untied_shooting_system(compiled):
     assert np.max(np.abs(S @ M - M @ S)) < 1e-10
 
 
+def _antisymmetric_direction(solver, orbit, scale):
+    """(untied problem, section state z, p, S, a): a = scale (e_alpha_R - S e_alpha_R)."""
+    prob = solver.problem_of(orbit)
+    U = solver.untied(prob)
+    p = orbit.param_vector(solver.model)
+    z = U.unknowns(orbit.unknowns, p)[U.prob.i_z]
+    S = section_swap(U.prob)
+    a = np.zeros_like(z)
+    a[U.prob.z_names.index("alpha_R")] = scale
+    return prob, U, z, p, S, a - S @ a
+
+
 def test_untied_stride_map_takes_the_events_in_the_order_the_motion_gives(compiled):
     """An antisymmetric perturbation makes one foot land first; either sign is handled, and the
     two results are mirror images (P(z - h a) = S P(z + h a) for S z = z, S a = -a)."""
     cm = compiled("extended_slip_biped")
     solver = OrbitSolver(cm, "HP")
     orbit = solve_gait(cm, "HP", fixes={"y": 1.3})
-    prob = solver.problem_of(orbit)
-    U = solver.untied(prob)
-    p = orbit.param_vector(cm.model)
-    z = U.unknowns(orbit.unknowns, p)[U.prob.i_z]
-    S = section_swap(U.prob)
-    a = np.zeros_like(z)
-    a[U.prob.z_names.index("alpha_R")] = 1e-3
-    a = a - S @ a
+    prob, U, z, p, S, a = _antisymmetric_direction(solver, orbit, 1e-3)
     P = UntiedStrideMap(cm, prob.pattern, U.prob)
     assert np.max(np.abs(P(z - a, p) - S @ P(z + a, p))) < 1e-10
     assert np.max(np.abs(P(z + a, p) - P(z - a, p))) > 1e-5
@@ -120,14 +125,7 @@ def test_forward_tied_orbit_with_foot_masses_has_a_kink_and_says_so(compiled):
     fl = floquet(solver, orbit)
     assert "not differentiable" in fl.note
     assert set(fl.symmetry) == {"symmetric"} and fl.stable in (None, False)
-    prob = solver.problem_of(orbit)
-    U = solver.untied(prob)
-    p = orbit.param_vector(cm.model)
-    z = U.unknowns(orbit.unknowns, p)[U.prob.i_z]
-    S = section_swap(U.prob)
-    a = np.zeros_like(z)
-    a[U.prob.z_names.index("alpha_R")] = 1.0
-    a = a - S @ a
+    prob, U, z, p, S, a = _antisymmetric_direction(solver, orbit, 1.0)
     P = UntiedStrideMap(cm, prob.pattern, U.prob)
     h = 1e-4
     right = (P(z + h * a, p) - P(z, p)) / h
