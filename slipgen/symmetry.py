@@ -195,19 +195,6 @@ class Embedding:
         z = np.asarray(w_new)[self.prob.i_z]
         return float(max(np.max(np.abs(G), initial=0.0), np.max(np.abs(Z - z))))
 
-    def direction(self, w_new, p_fixed, dz: np.ndarray) -> np.ndarray:
-        """The unknowns' first-order change for a change dz of the section state: the internal
-        equations G(z, v) = 0 linearised, dv = -G_v^-1 G_z dz; controls unchanged."""
-        u = self.prob
-        _, _, JG, _ = (np.array(a, float) for a in u.stride_map_function(w_new, p_fixed))
-        iz = np.arange(u.i_z.start, u.i_z.stop)
-        iv = np.r_[np.arange(u.i_T.start, u.i_T.stop),
-                   np.arange(u.i_nodes.start, u.i_nodes.stop)].astype(int)
-        d = np.zeros(u.nw)
-        d[iz] = dz
-        d[iv] = -np.linalg.solve(JG[:, iv], JG[:, iz] @ dz)
-        return d
-
 
 def Untied(prob: ShootingProblem) -> Embedding:
     """The untied problem of a tied gait (split events in the legs' order, no symmetry)."""
