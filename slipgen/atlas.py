@@ -209,6 +209,12 @@ def build_atlas(cm, gait: str | None = None, y_range: tuple[float, float] | None
         for sp in parent.branch.special_points:
             if sp["type"] not in SWITCHABLE:
                 continue
+            if not sp.get("reliable", True):
+                failures.append({"family": None, "from": parent.name, "type": sp["type"],
+                                 "parameter": sp["parameter"], "value": sp["value"],
+                                 "error": "not followed: the stride map is ill-conditioned "
+                                          "there (largest multiplier above 1e4)"})
+                continue
             key = _special_key(parent.name, sp)
             if key in done:
                 entry = done[key]

@@ -28,7 +28,7 @@ DEFAULT_STEP = 0.05       # DOP853 step, in units of the model's time scale sqrt
 DEFAULT_ACCURACY = 1e-9   # the orbit against its event-based re-simulation, relative on the
                           # section state: the shooting mesh is refined until it holds
 MAX_REFINEMENTS = 4
-MAX_REFINE = 64.0         # the mesh step is never divided by more than this
+MAX_REFINE = 16.0         # the mesh step is never divided by more than this
 DEFAULT_SEGMENTS = 0.5    # shooting segments per unit time scale (at least one per phase)
 STABLE_RATE = 0.6         # largest rho * h for the explicit scheme (DOP853 is stable to ~4)
 
@@ -331,6 +331,10 @@ class OrbitSolver:
             return orbit
         n, last = 0, np.inf
         while err > self.accuracy:
+            if err > 1e-4:          # not a mesh error: the event-based stride takes other events
+                raise SolveError(f"the event-based re-simulation does not follow this orbit "
+                                 f"(difference {err:.3g}): its events differ from the "
+                                 f"pattern's", orbit.stats)
             if n == MAX_REFINEMENTS or err > 0.5 * last:
                 why = "" if n < MAX_REFINEMENTS else f" after {n} mesh refinements"
                 if err > 0.5 * last:

@@ -52,7 +52,7 @@ def test_branch_point_located_and_confirmed_by_fd_multipliers(hp_branches, compi
 
 def test_forward_hopping_found_from_branch_point_without_seed(hp_branches):
     _, branches = hp_branches
-    switched = branches[1:]
+    switched = [b for b in branches[1:] if "branch_point" in b.provenance["label"]]
     assert len(switched) == 2
     ends = sorted(br.values("dx")[-1] for br in switched)
     assert ends[0] < -0.5 and ends[1] > 0.5          # backward and forward hopping

@@ -52,7 +52,7 @@ def continue_gait(cm, gait: str, parameter: str, start: float, end: float,
     branches = [main]
     if switch:
         for sp in main.special_points:
-            if sp["type"] not in SWITCHABLE:
+            if sp["type"] not in SWITCHABLE or not sp.get("reliable", True):
                 continue
             label = f"from {sp['type']} at {parameter}={sp['value']:.6g}"
             try:

@@ -25,6 +25,9 @@ from .special_points import multiplier_jump
 
 FLOOR_FACTOR = 100.0   # a point whose mesh error finer steps no longer reduce (the event-based
                        # re-simulation's own error) is kept up to this multiple of the tolerance
+FLOOR_SKIP = 10        # points after such a floor before refinement is tried again
+NOT_A_MESH_ERROR = 1e-4   # a larger difference from the event-based stride is not the mesh's
+                          # (the stride takes other events): no refinement is tried
 
 
 class PredictorCorrector:
@@ -145,9 +148,13 @@ class PredictorCorrector:
         step is then divided by the 8th-order error model, for this and later points; a
         refinement that does not halve the error is undone, and the caller stops there)."""
         err = self._mesh_error(pt.prob, pt.w)
+        floor_until = self._floor_until
+        if err is not None and err < 1e-3 * self.solver.accuracy and self.solver.refine > 1:
+            self.solver.refine = max(1.0, self.solver.refine / 2)   # coarser where it is easy
         tried = False
         for _ in range(3):
-            refine = err is not None and err > self.solver.accuracy
+            refine = err is not None and self.solver.accuracy < err < NOT_A_MESH_ERROR and \
+                self.n_points_made >= floor_until
             before = self.solver.refine
             if refine:
                 tried = True
@@ -161,11 +168,14 @@ class PredictorCorrector:
                 break
             err_new = self._mesh_error(new.prob, new.w)
             if refine and (err_new is None or err_new > 0.5 * err):
-                self.solver.refine = before          # finer steps do not help here
+                self.solver.refine = before          # finer steps do not help here: do not
+                self._floor_until = self.n_points_made + FLOOR_SKIP     # retry at once
                 break
             pt, err = new, err_new
-        if tried and err is not None and err > self.solver.accuracy:
+        if err is not None and err > self.solver.accuracy and (
+                tried or self.n_points_made < floor_until):
             pt.orbit.stats["mesh_floor"] = True      # refinement no longer reduces the error
+        self.n_points_made += 1
         return self._record(pt, err)
 
     def _rediscretise(self, pt: Point, force: bool) -> Point | None:

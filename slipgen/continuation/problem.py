@@ -114,6 +114,8 @@ class ContinuationProblem:
         self.opt = options or ContinuationOptions()
         self._funcs: dict = {}
         self.n_newton = 0
+        self.n_points_made = 0      # points through the mesh check (predictor._remesh)
+        self._floor_until = -1      # no refinement before this point: it did not help
         self.on_point = None
         self._last = None
 

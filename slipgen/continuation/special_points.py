@@ -19,6 +19,10 @@ from __future__ import annotations
 import numpy as np
 
 from ..energetics import shooting_energetics
+
+ILL_CONDITIONED = 1e4    # a special point whose largest multiplier exceeds this (a stride map
+                         # near a coordinate singularity, e.g. a fully compressed leg) is
+                         # recorded as unreliable and not switched at
 from ..floquet import SYMMETRY_TOL, classify, implicit_monodromy, monodromy_exact
 from .problem import Point, point_dict
 
@@ -141,7 +145,9 @@ class SpecialPoints:
                 # branch point the null space is 2-D, so an SVD tangent there is ambiguous)
                 sec = b.w - a.w
                 sec = sec / np.linalg.norm(sec) if np.linalg.norm(sec) > 0 else sp.t
+                mu_max = max((abs(complex(*m)) for m in (o.multipliers or [])), default=0.0)
                 out.append({"type": kind, "switch": switch,
+                            "reliable": bool(mu_max < ILL_CONDITIONED),
                             "multiplier": {"mu_plus_one": 1, "anti_plus_one": 1}.get(
                                 key, -1 if "minus" in key else None),
                             "parameter": self.parameter, "value": sp.lam,
