@@ -198,7 +198,9 @@ def simulate(name, apex, set_, control, gait, orbit_file, strides, tol, plot, an
         sims.append(Simulator(cm, mirrored(pattern), tol))
     names = m.state_names
     out = {"model": m.name, "model_hash": m.hash, "pattern": pattern.name,
-           "params": dict(zip(m.param_names, p.tolist())), "strides": []}
+           "params": dict(zip(m.param_names, p.tolist())),
+           "controls": {c: float(p[m.param_names.index(c)]) for c in m.control_names},
+           "apex": dict(zip(m.state_names, x0.tolist())), "strides": []}
     for st in result:
         out["strides"].append({
             "events": [{"name": e.name, "time": e.time, "state": dict(zip(names, e.state.tolist())),
@@ -238,7 +240,10 @@ def simulate(name, apex, set_, control, gait, orbit_file, strides, tol, plot, an
 @click.option("--gait", required=True)
 @click.option("--fix", multiple=True, help="select the orbit: a section state, control or energy")
 @click.option("--set", "set_", multiple=True, help="parameters, e.g. b_l=0.5")
-@click.option("--seed", "seed_file", type=click.Path(), help="start from this orbit file")
+@click.option("--seed", "seed_file", type=click.Path(),
+              help="start from an orbit file, simulate --json output or {apex, controls}")
+@click.option("--apex", multiple=True, help="start from this apex state, e.g. y=1.5,dx=1")
+@click.option("--control", multiple=True, help="controls of the starting state, e.g. l_thrust=0.2")
 @click.option("--from-passive", "passive_file", type=click.Path(),
               help="two-stage transfer from a passive gait's orbit file (thesis 3.5.1)")
 @click.option("--out", type=click.Path(), help="write the orbit file here")
@@ -249,26 +254,44 @@ def simulate(name, apex, set_, control, gait, orbit_file, strides, tol, plot, an
               help="the stride's energy ledger (control work, losses, cost of transport)")
 @json_opt
 @models_opt
-def solve(name, gait, fix, set_, seed_file, passive_file, out, no_floquet, check, energetics,
-          as_json, models_dir):
+def solve(name, gait, fix, set_, seed_file, apex, control, passive_file, out, no_floquet, check,
+          energetics, as_json, models_dir):
     """Solve for a periodic orbit of a gait (multiple shooting, exact Newton)."""
     from .floquet import stability_lines
     from .io import read_json, write_json
-    from .orbit import Orbit
+    from .orbit import Orbit, apex_state, gait_pattern, seed_document
 
     m = _load(name, models_dir)
+    gait_pattern(m, gait)
     fixes = parse_pairs(fix, "--fix") or None
     params = parse_pairs(set_, "--set")
     for k in params:
         m.param(k)
-    seed = Orbit.from_dict(read_json(seed_file)) if seed_file else None
-    if seed is not None and seed.model != m.name:
-        raise ModelError(f"seed orbit is of model {seed.model}, not {m.name}")
+        if k in m.control_names:
+            raise ModelError(f"{k} is a control: use --control")
+    start = parse_pairs(apex, "--apex") or None
+    controls = parse_pairs(control, "--control") or None
+    for k in controls or {}:
+        if k not in m.control_names:
+            raise ModelError(f"unknown control {k!r}; controls of {m.name}: "
+                             f"{', '.join(m.control_names) or 'none'}")
+    if sum(x is not None for x in (seed_file, start, passive_file)) > 1:
+        raise ModelError("give one of --seed, --apex, --from-passive")
+    seed = None
+    if seed_file:
+        seed, s_apex, s_ctrl = seed_document(read_json(seed_file), m)
+        if seed is not None and seed.model != m.name:
+            raise ModelError(f"seed orbit is of model {seed.model}, not {m.name}")
+        if seed is None:
+            start, controls = s_apex, {**s_ctrl, **(controls or {})}
+    if start is not None:
+        apex_state(m, start, np.array(m.param_vector({}), float))   # names checked
     passive = Orbit.from_dict(read_json(passive_file)) if passive_file else None
     cm = _compiled(m)
     orbit = jobs.solve(cm, gait, fixes, params, seed, passive,
                        jobs.options("solve", {"floquet": not no_floquet, "check": check,
-                                              "energetics": energetics}))
+                                              "energetics": energetics}),
+                       apex=start, controls=controls)
     if out:
         write_json(out, orbit.to_dict())
     d = orbit.to_dict()
@@ -290,6 +313,79 @@ def solve(name, gait, fix, set_, seed_file, passive_file, out, no_floquet, check
     if out:
         text += f"\n  wrote {out}"
     emit(d, as_json, text)
+
+
+@cli.command("seed")
+@click.argument("name")
+@click.option("--gait", required=True, help="a shipped gait or an event list 'events:...'")
+@click.option("--fix", multiple=True, help="select the orbit, e.g. y=1.5 (section states, controls)")
+@click.option("--set", "set_", multiple=True, help="parameters, e.g. b_l=0.5")
+@click.option("--range", "range_", multiple=True,
+              help="search interval of an unknown, e.g. dx=0.5:2 (repeatable)")
+@click.option("--samples", default=64, show_default=True, type=click.IntRange(1, 100000),
+              help="apex states sampled (scrambled Sobol)")
+@click.option("--max-orbits", default=10, show_default=True, type=click.IntRange(1, 1000))
+@click.option("--random-seed", default=0, show_default=True, type=int)
+@click.option("--out", type=click.Path(), help="directory for the orbit files found")
+@json_opt
+@models_opt
+def seed_cmd(name, gait, fix, set_, range_, samples, max_orbits, random_seed, out, as_json,
+             models_dir):
+    """Find periodic orbits of a gait from sampled apex states (no seed needed)."""
+    from .floquet import attach, floquet
+    from .io import format_multipliers, write_json
+    from .orbit import gait_pattern, orbit_solver
+    from .seeds import seed_search
+
+    m = _load(name, models_dir)
+    gait_pattern(m, gait)
+    fixes = parse_pairs(fix, "--fix")
+    params = parse_pairs(set_, "--set")
+    for k in params:
+        m.param(k)
+    ranges = {}
+    for r in range_:
+        k, _, v = r.partition("=")
+        a, _, b = v.partition(":")
+        try:
+            ranges[k.strip()] = (float(a), float(b))
+        except ValueError:
+            raise ModelError(f"--range: expected NAME=LO:HI, got {r!r}") from None
+        if not ranges[k.strip()][0] < ranges[k.strip()][1]:
+            raise ModelError(f"--range {r}: empty interval")
+    cm = _compiled(m)
+    found, stats = seed_search(cm, gait, fixes, params, samples, ranges, random_seed, max_orbits)
+    solver = orbit_solver(cm, gait)
+    rows, lines = [], []
+    for i, f in enumerate(found):
+        o = f.orbit
+        attach(o, floquet(solver, o, "exact"))
+        o.resimulation_residual = solver.resimulate(o)
+        row = {"apex": o.apex, "controls": o.controls, "period": o.period,
+               "residual": o.residual, "resimulation_residual": o.resimulation_residual,
+               "multipliers": o.multipliers, "multiplier_labels": o.multiplier_labels,
+               "stable": o.stable, "sample": f.start}
+        if out:
+            path = Path(out) / f"{m.name}_{i + 1}.json"
+            path.parent.mkdir(parents=True, exist_ok=True)
+            write_json(path, o.to_dict())
+            row["file"] = str(path)
+        rows.append(row)
+        apex = " ".join(f"{k}={v:.6g}" for k, v in o.apex.items() if abs(v) > 0 or k in fixes)
+        ctrl = " ".join(f"{k}={v:.6g}" for k, v in o.controls.items())
+        lines.append(f"orbit {i + 1}: {apex} {ctrl}\n  period {o.period:.6g}, re-simulated "
+                     f"periodicity residual {o.resimulation_residual:.2g}\n  multipliers: "
+                     f"{format_multipliers(o.multipliers, o.multiplier_labels)} "
+                     f"({'stable' if o.stable else 'unstable'})"
+                     + (f"\n  wrote {row['file']}" if out else ""))
+    head = (f"{m.name} {gait}: {len(found)} distinct orbit(s) from {stats['samples']} samples "
+            f"({stats['completed']} completed the pattern, {stats['refined']} refined on the "
+            f"stride map, {stats['solved']} solved); searched {', '.join(stats['names'])}")
+    emit({"model": m.name, "gait": gait, "fixes": fixes, "stats": stats, "orbits": rows},
+         as_json, "\n".join([head] + lines))
+    if not found:
+        raise SolveError(f"no periodic orbit of {gait} found from {stats['samples']} samples "
+                         "(widen --range or raise --samples)")
 
 
 @cli.command("floquet")

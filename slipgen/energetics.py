@@ -4,12 +4,14 @@ Over one full stride (a half-stride 'swap' pattern and its mirror image) of the 
 simulation,
 
     E_end - E_start = sum_switches W_c + sum_resets R - sum_touchdowns L_td - sum_dampers D_i
+                      + sum_torques W_j
 
     W_c   = E(x, s+) - E(x, s-)       a thrust or liftoff switch of leg rest lengths at state x:
                                       the work of the control in that rest length (thrust work)
     L_td  = E(x-) - E(Delta(x-))      the kinetic energy lost in a touchdown impulse (3.11)
     R     = E(Delta(x-)) - E(x-)      any other reset (a massless leg's held flight length)
     D_i   = int b_i (ds_i/dt)^2 dt    damper i (Rayleigh D_i = b_i/2 ds_i^2, power 2 D_i)
+    W_j   = int tau_j ds_j/dt dt      joint torque j (its work on the model)
 
 E and the damper powers come from the model's declarations (the compiled energy function; the
 power of each declared damper translated from its sympy expression); D_i is integrated by
@@ -54,7 +56,8 @@ _POWER: dict = {}
 
 
 def damper_powers(cm: CompiledModel) -> NumericFunction:
-    """P(x, p) -> the power b_i (ds_i/dt)^2 dissipated by each declared damper."""
+    """P(x, p) -> the power b_i (ds_i/dt)^2 dissipated by each declared damper, then the power
+    tau_j ds_j/dt each joint torque puts in."""
     key = (cm.key, cm.model.name)
     if key not in _POWER:
         import sympy as sp
@@ -71,6 +74,9 @@ def damper_powers(cm: CompiledModel) -> NumericFunction:
         for d in m.dampers:
             rate = sum(sp.diff(d.coordinate, q) * qd for q, qd in zip(m.q, m.qd))
             out.append(to_casadi(d.coefficient * rate ** 2, table, cache))
+        for t in m.torques:      # the power a joint torque puts in: tau ds/dt
+            rate = sum(sp.diff(t.coordinate, q) * qd for q, qd in zip(m.q, m.qd))
+            out.append(to_casadi(t.value * rate, table, cache))
         P = ca.vertcat(*out) if out else ca.SX(0, 1)
         _POWER[key] = NumericFunction(ca.Function("damper_power", [x, p], [P]))
     return _POWER[key]
@@ -135,7 +141,8 @@ def stride_energetics(cm: CompiledModel, pattern: HybridPattern, x0, p,
     ts = math.sqrt(L / max(g, 1e-12))
     x = np.asarray(x0, float)
     E_start = _energy(cm, x, p, [0.0] * len(legs))
-    dampers = np.zeros(len(m.dampers))
+    nd = len(m.dampers)
+    dampers = np.zeros(nd + len(m.torques))
     control_work = {c: 0.0 for c in m.control_names}
     switches, impacts, resets = [], [], []
     W_pos = W_net = L_td = R_tot = 0.0
@@ -172,11 +179,13 @@ def stride_energetics(cm: CompiledModel, pattern: HybridPattern, x0, p,
         t_total += st.period
         x = st.end
     E_end = _energy(cm, x, p, [0.0] * len(legs))
+    dampers, torque_work = dampers[:nd], dampers[nd:]
     D = float(np.sum(dampers))
+    W_t = float(np.sum(torque_work))
     distance = float(x[ix] - np.asarray(x0, float)[ix]) if ix is not None else 0.0
     in_place = abs(distance) <= 1e-9 * L
     cot = None if in_place else W_pos / (m_tot * g * abs(distance))
-    residual = (E_end - E_start) - (W_net + R_tot - L_td - D)
+    residual = (E_end - E_start) - (W_net + R_tot - L_td - D + W_t)
     return {
         "stride_time": t_total,
         "energy_start": E_start, "energy_end": E_end,
@@ -188,6 +197,7 @@ def stride_energetics(cm: CompiledModel, pattern: HybridPattern, x0, p,
         "reset_energy": R_tot,
         "damper_dissipation": {d.name: float(v) for d, v in zip(m.dampers, dampers)},
         "dissipated": D,
+        "torque_work": {t.name: float(v) for t, v in zip(m.torques, torque_work)},
         "mean_power": W_net / t_total,
         "distance": distance,
         "speed": distance / t_total,
@@ -244,8 +254,11 @@ def stride_expressions(prob) -> dict:
     zero = [0.0] * len(legs)
     dE = E(G["x_final"], zero) - E(G["x0"], zero)
     T = ca.sum1(G["w"][prob.i_T]) * f
-    ix = m.q.index(m.forward)
-    dist = (G["x_final"][ix] - G["x0"][ix]) * f
+    if m.forward is not None:
+        ix = m.q.index(m.forward)
+        dist = (G["x_final"][ix] - G["x0"][ix]) * f
+    else:
+        dist = ca.MX(0)
     m_tot, g = _mass_and_gravity(cm, p)
     W_pos, W_net, L, R = W_pos * f, W_net * f, L * f, R * f
     return {"positive_control_work": W_pos, "net_control_work": W_net, "touchdown_loss": L,

@@ -11,8 +11,9 @@ exact:  implicit differentiation of the shooting system. With G(z, v) = 0 the co
 fd:     central differences of the event-based stride map (thesis eq. 2.6),
         column i = (P(z + h e_i) - P(z - h e_i)) / (2 h).
 
-Trivial multipliers: +1 of the energy first integral (conservative models), and zeros of
-states that a reset sets to a fixed value (held leg length, fixed angle of attack).
+Trivial multipliers, counted from the model's structure (never by size): +1 of the energy first
+integral (derived conservative models), and the zeros forced by the stance phases' lower
+dimension (trivial_zeros: a foot pinned at touchdown forgets its height and velocity).
 """
 from __future__ import annotations
 
@@ -100,24 +101,34 @@ def monodromy_fd(solver: OrbitSolver, orbit: Orbit, step: float = 1e-5,
 
     def P(z):
         st = sim.stride(prob.start_state(z, p), p)
-        return st.end[prob.swap][prob.free_section]
+        return prob.apply_swap(st.end)[prob.free_section]
 
     return central_differences(P, np.array(orbit.unknowns, float)[prob.i_z], step)
 
 
+def trivial_zeros(prob) -> int:
+    """The number of zero multipliers the pattern's structure forces (never read from their
+    size): the stride passes through every stance phase, whose states form a manifold with
+    Model.reset_deficiency fewer dimensions than the section (+ time), so P's image loses that
+    many; the largest over the phases counts."""
+    tied = prob.pattern.symmetry == "tied"
+    n = max((prob.model.reset_deficiency(ph.contact, tied) for ph in prob.pattern.phases),
+            default=0)
+    return min(n, len(prob.free_section))
+
+
 def classify(model, Mono: np.ndarray, energy_gradient: np.ndarray | None = None,
-             scale: float | None = None) -> tuple[np.ndarray, list[str], bool]:
+             scale: float | None = None, zeros: int = 0) -> tuple[np.ndarray, list[str], bool]:
     """Multipliers sorted by modulus, their labels, and stability.
 
-    Conservative models: E(P(z)) = E(z), so grad E is a left eigenvector of M with multiplier
-    1 and ker(grad E^T) is invariant. The other multipliers are those of M restricted there
-    (Q^T M Q, Q an orthonormal basis of the kernel); the energy multiplier is
-    trace(M) - their sum (1 up to the integration error). Multipliers below 1e-8 |M| come from
-    resets that forget a direction and are labelled as such (scale: |M| of the whole monodromy
-    when Mono is one block of it).
+    Trivial multipliers come from structure: `zeros` (trivial_zeros: the resets' rank
+    deficiency) smallest-modulus ones are labelled 'trivial: reset'; for a conservative model
+    (Model.conservative, derived from its elements) E(P(z)) = E(z), so grad E is a left
+    eigenvector of M with multiplier 1 and ker(grad E^T) is invariant: the other multipliers
+    are those of M restricted there (Q^T M Q, Q an orthonormal basis of the kernel) and the
+    energy multiplier is trace(M) - their sum (1 up to the integration error). The forward
+    translation is not on the section. `scale` is kept for callers' signatures.
     """
-    if scale is None:
-        scale = max(1.0, float(np.max(np.abs(Mono))))
     if model.conservative and energy_gradient is not None and np.any(energy_gradient):
         g = energy_gradient / np.linalg.norm(energy_gradient)
         Q = np.linalg.svd(g[None, :])[2][1:].T
@@ -128,9 +139,9 @@ def classify(model, Mono: np.ndarray, energy_gradient: np.ndarray | None = None,
     else:
         mu = np.linalg.eigvals(Mono)
         labels = [""] * mu.size
-    for i, m in enumerate(mu):
-        if not labels[i] and abs(m) < 1e-8 * scale:
-            labels[i] = "trivial: reset"
+    free = [i for i, l in enumerate(labels) if not l]
+    for i in sorted(free, key=lambda i: abs(mu[i]))[:max(0, zeros)]:
+        labels[i] = "trivial: reset"
     order = np.argsort(-np.abs(mu), kind="stable")
     mu = mu[order]
     labels = [labels[i] for i in order]
@@ -157,7 +168,8 @@ def floquet(solver: OrbitSolver, orbit: Orbit, method: str = "exact",
     else:
         Mono = monodromy_fd(solver, orbit, step)
     dt = time.perf_counter() - t0
-    mu, labels, stable = classify(solver.model, Mono, energy_gradient(solver, orbit))
+    mu, labels, stable = classify(solver.model, Mono, energy_gradient(solver, orbit),
+                                  zeros=trivial_zeros(prob))
     full = mu ** 2 if prob.pattern.symmetry == "swap" else None
     return FloquetResult(method, Mono, mu, labels, stable, prob.z_names, dt, full_stride=full)
 
@@ -180,7 +192,8 @@ def _floquet_tied(solver, orbit, prob, method, step, t0) -> FloquetResult:
         Mono = monodromy_exact(solver, orbit) if method == "exact" else \
             monodromy_fd(solver, orbit, step)
         dt = time_since(t0)
-        mu, labels, stable = classify(solver.model, Mono, energy_gradient(solver, orbit))
+        mu, labels, stable = classify(solver.model, Mono, energy_gradient(solver, orbit),
+                                      zeros=trivial_zeros(prob))
         note = (f"untied stride map not differentiable at this orbit (the legs' split events "
                 f"do not commute: one-sided Jacobians differ by {kink:.2g} relative); "
                 f"antisymmetric multipliers undefined, symmetric ones shown")
@@ -194,7 +207,9 @@ def _floquet_tied(solver, orbit, prob, method, step, t0) -> FloquetResult:
         Mono = central_differences(lambda z: P(z, p), w[U.prob.i_z], step)
     dt = time_since(t0)
     g = U.prob.energy_gradient(w, p) if solver.model.conservative else None
-    mu, labels, tags = block_multipliers(Mono, S, g, solver.model)
+    zs = trivial_zeros(prob)
+    mu, labels, tags = block_multipliers(Mono, S, g, solver.model,
+                                         zeros=(zs, trivial_zeros(U.prob) - zs))
     nontrivial = [abs(m) for m, l in zip(mu, labels) if not l]
     stable = bool(max(nontrivial, default=0.0) < 1.0)
     return FloquetResult(method, Mono, mu, labels, stable, U.prob.z_names, dt, symmetry=tags)

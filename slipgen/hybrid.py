@@ -12,9 +12,14 @@ An event may name several legs that switch together (in-phase gaits). A pattern 
 its event list; the phases follow by applying the events in turn from the apex mode (all legs in
 flight, no thrust). Symmetry:
 
-    'swap'  the pattern is a half stride; periodicity is x_end = S x_start with S swapping legs R
-            and L (single-stance symmetric gaits, MODELS.md)
-    'tied'  legs R and L move identically (in-phase gaits): L's states equal R's
+    'swap'  the pattern is a half stride; periodicity is x_end = S x_start with S the model's
+            symmetry (Model.leg_symmetry: a declared signed permutation of the states, or legs
+            R <-> L by default; single-stance symmetric gaits, MODELS.md)
+    'tied'  the orbit is invariant under S (in-phase gaits): x = S x, so the partner leg's
+            states follow from the first leg's (with the signs of S)
+
+Events name legs by the model's leg names: TD_F, LO_hind; several legs switching together are
+joined by '+' (TD_F+H), or written side by side when every leg name is one letter (TD_RL).
 """
 from __future__ import annotations
 
@@ -37,7 +42,8 @@ class Event:
     def name(self) -> str:
         if self.kind == "apex":
             return "Apex"
-        return _LONG[self.kind] + ("_" + "".join(self.legs) if self.legs else "")
+        join = "".join if all(len(l) == 1 for l in self.legs) else "+".join
+        return _LONG[self.kind] + ("_" + join(self.legs) if self.legs else "")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -150,8 +156,10 @@ class HybridPattern:
                     if leg not in contact or leg in thrust:
                         raise ModelError(f"pattern {name}: {token}: leg {leg} not in stance "
                                          "or thrust already on")
-                    if not model.control_names:
-                        raise ModelError(f"pattern {name}: model {model.name} has no thrust")
+                    if leg not in model.thrust_legs:
+                        raise ModelError(f"pattern {name}: {token}: leg {leg} of model "
+                                         f"{model.name} has no thrust (no spring rest uses "
+                                         f"its thrust switch)")
                     thrust.add(leg)
                 elif ev.kind == "liftoff":
                     if leg not in contact:
@@ -165,12 +173,19 @@ class HybridPattern:
         if symmetry not in (None, "swap", "tied"):
             raise ModelError(f"pattern {name}: unknown symmetry {symmetry!r}")
         if symmetry is not None:
-            model.leg_swap()  # raises if the legs have no partners
+            sym = model.leg_symmetry()  # raises if there is none or it is not a symmetry
+            if symmetry == "tied":
+                for ph in phases:
+                    for leg in ph.end.legs:
+                        if sym.leg(leg) not in ph.end.legs:
+                            raise ModelError(
+                                f"pattern {name}: 'tied' needs event {ph.end.name} to name leg "
+                                f"{sym.leg(leg)} too (the partner of {leg} under {sym.name})")
         return cls(name, model, phases, symmetry, frozenset(vanish))
 
 
 def _parse_event(token: str, legs: list[str]) -> Event:
-    m = re.match(r"^(TD|Thrust|LO|Apex)(?:_(\w+))?$", token)
+    m = re.match(r"^(TD|Thrust|LO|Apex)(?:_([\w+]+))?$", token)
     if not m:
         raise ModelError(f"unknown event {token!r} (use TD_<leg>, Thrust_<leg>, LO_<leg>, Apex)")
     kind = _SHORT[m.group(1)]
@@ -183,30 +198,39 @@ def _parse_event(token: str, legs: list[str]) -> Event:
         return Event(kind, (legs[0],))
     if suffix in legs:
         return Event(kind, (suffix,))
-    # several one-letter legs written together: LO_RL
-    chosen = [c for c in suffix]
+    # several legs together: LO_F+H, or one-letter legs side by side: LO_RL
+    chosen = suffix.split("+") if "+" in suffix else [c for c in suffix]
     if all(c in legs for c in chosen) and len(set(chosen)) == len(chosen):
         return Event(kind, tuple(chosen))
     raise ModelError(f"event {token!r}: unknown leg {suffix!r} (legs: {', '.join(legs)})")
 
 
-def standard_events(model: Model, legs: str) -> list[str]:
-    """Touchdown, (thrust,) liftoff for the given leg token, then apex."""
-    ev = [f"TD_{legs}"]
-    if model.control_names:
-        ev.append(f"Thrust_{legs}")
-    ev += [f"LO_{legs}", "Apex"]
+def standard_events(model: Model, legs) -> list[str]:
+    """Touchdown, (thrust,) liftoff for the given legs (a name or a list), then apex."""
+    legs = [legs] if isinstance(legs, str) else list(legs)
+    token = Event("touchdown", tuple(legs)).name.split("_", 1)[1]
+    ev = [f"TD_{token}"]
+    if all(l in model.thrust_legs for l in legs):
+        ev.append(f"Thrust_{token}")
+    ev += [f"LO_{token}", "Apex"]
     return ev
 
 
 def pattern_for(model: Model, kind: str) -> HybridPattern:
-    """Named pattern families: 'hop' (one leg or legs in phase), 'single_stance' (symmetric)."""
+    """Named pattern families: 'hop' (one leg, or every leg in phase: tied by the model's
+    symmetry for two legs), 'single_stance' (the first leg, then its partner under the
+    symmetry: a 'swap' half stride)."""
+    legs = model.leg_names
     if kind == "hop":
-        if len(model.legs) == 1:
-            return HybridPattern.from_events(model, "hop", standard_events(model, model.leg_names[0]))
-        return HybridPattern.from_events(model, "in_phase", standard_events(model, "RL"), "tied")
+        if len(legs) == 1:
+            return HybridPattern.from_events(model, "hop", standard_events(model, legs[0]))
+        sym = "tied" if len(legs) == 2 else None
+        return HybridPattern.from_events(model, "in_phase", standard_events(model, legs), sym)
     if kind == "single_stance":
-        return HybridPattern.from_events(model, "single_stance", standard_events(model, "R"),
+        if len(legs) != 2:
+            raise ModelError(f"pattern single_stance needs two legs (model {model.name} has "
+                             f"{len(legs)}): write an event list")
+        return HybridPattern.from_events(model, "single_stance", standard_events(model, legs[0]),
                                          "swap")
     if kind.startswith("events:"):
         tokens = kind[len("events:"):].split()

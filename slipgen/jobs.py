@@ -88,8 +88,12 @@ def options(command: str, values: dict):
 
 # -- the recipes ------------------------------------------------------------------------------
 
+RESIMULATION_TOL = 1e-6     # largest re-simulated periodicity residual, in units of l_0 / sqrt(g l_0)
+
+
 def solve(cm, gait: str, fixes: dict | None = None, params: dict | None = None, seed=None,
-          passive=None, opts: SolveDefaults = SOLVE):
+          passive=None, opts: SolveDefaults = SOLVE, apex: dict | None = None,
+          controls: dict | None = None):
     """A periodic orbit (from the gait's seed, an orbit `seed`, or by the two-stage transfer
     from a `passive` orbit), with its multipliers and re-simulation residual."""
     from .floquet import attach, floquet
@@ -99,17 +103,31 @@ def solve(cm, gait: str, fixes: dict | None = None, params: dict | None = None, 
         orbit, stage1 = transfer_from_passive(cm, gait, passive, fixes=fixes)
         orbit.stats["transfer_stage1"] = stage1
     else:
-        orbit = solve_gait(cm, gait, fixes, params, seed)
+        orbit = solve_gait(cm, gait, fixes, params, seed, apex=apex, controls=controls)
     solver = orbit_solver(cm, gait)
     if opts.floquet:
         attach(orbit, floquet(solver, orbit, "exact"))
     if opts.check:
         orbit.resimulation_residual = solver.resimulate(orbit)
+        _check_resimulation(cm, orbit)
     if opts.energetics:
         from .energetics import orbit_energetics
 
         orbit.energetics = orbit_energetics(cm, solver.pattern, orbit)
     return orbit
+
+
+def _check_resimulation(cm, orbit) -> None:
+    """A solved orbit that the event-based simulation does not repeat is no orbit: refused."""
+    from .errors import SolveError
+
+    sc = cm.model.scales(orbit.param_vector(cm.model))
+    tol = RESIMULATION_TOL * max(sc["length"], sc["velocity"])
+    if not orbit.resimulation_residual <= tol:
+        raise SolveError(f"the solved orbit does not re-simulate periodic: event-based "
+                         f"periodicity residual {orbit.resimulation_residual:.3g} > {tol:.3g} "
+                         f"(shooting residual {orbit.residual:.3g}, "
+                         f"{orbit.stats.get('iterations')} iterations)")
 
 
 def continue_(cm, gait: str, parameter: str, start: float, end: float,

@@ -4,7 +4,8 @@
     b = C(q, qd) qd + dUg/dq^T        (bias on the left; MODELS.md conventions)
 
 with T = sum 1/2 m |r_i'|^2 + 1/2 I w^2, M = d^2 T / dqd^2, C qd = d(M qd)/dq qd - dT/dq,
-Ug = sum m g y_i, Ue = sum k/2 (s(q) - rest)^2 and d = dD/dqd for D = sum b/2 (ds/dt)^2.
+Ug = sum m g y_i, Ue = sum k/2 (s(q) - rest)^2 and d = dD/dqd - Q for D = sum b/2 (ds/dt)^2
+and the joint torques' generalized force Q = sum tau ds/dq^T.
 For each leg: foot position p(q), J = dp/dq, Jd qd = d(J qd)/dq qd.
 
 Massless legs add, for flight, the two rows that replace their (empty) inertia rows:
@@ -110,8 +111,25 @@ class Mechanics:
         return sp.Matrix([self.elastic]).jacobian(self.q).T
 
     @cached_property
-    def damping(self) -> sp.Matrix:
+    def dissipation(self) -> sp.Matrix:
+        """dD/dqd of the dampers alone."""
         return sp.Matrix([self.rayleigh]).jacobian(self.qd).T
+
+    @cached_property
+    def actuation(self) -> sp.Matrix:
+        """Generalized force of the joint torques, Q = sum tau ds/dq^T."""
+        Q = sp.zeros(len(self.model.q), 1)
+        for t in self.model.torques:
+            Q += t.value * sp.Matrix([t.coordinate]).jacobian(self.q).T
+        return Q
+
+    @cached_property
+    def damping(self) -> sp.Matrix:
+        """d = dD/dqd - Q: the non-conservative generalized force on the left (dampers minus
+        joint torques); d . qd is the power leaving the model through them."""
+        if not self.model.torques:
+            return self.dissipation
+        return (self.dissipation - self.actuation).applyfunc(_tidy)
 
     def _jd_qd(self, J: sp.Matrix) -> sp.Matrix:
         return (J * self.qd).jacobian(self.q) * self.qd

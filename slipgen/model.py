@@ -89,6 +89,39 @@ class Damper:
 
 
 @dataclasses.dataclass(frozen=True)
+class Torque:
+    """A joint torque tau(p, u) acting on the angle s(q) (e.g. a hip between trunk and leg):
+    generalized force Q = tau ds/dq^T, power tau ds/dt. tau may contain controls."""
+
+    name: str
+    value: sp.Expr
+    coordinate: sp.Expr
+
+
+@dataclasses.dataclass(frozen=True)
+class Symmetry:
+    """A declared symmetry: a signed permutation of the states, (S x)_i = sign_i x_perm_i, that
+    exchanges legs as `legs` says (an involution; checked against the model's elements)."""
+
+    name: str
+    perm: tuple[int, ...]
+    sign: tuple[float, ...]
+    legs: dict
+
+    def apply(self, x):
+        """S x for a numpy vector or a list of CasADi expressions."""
+        if isinstance(x, (list, tuple)):
+            return [x[j] if s > 0 else -x[j] for j, s in zip(self.perm, self.sign)]
+        import numpy as np
+
+        x = np.asarray(x)
+        return np.asarray(self.sign) * x[list(self.perm)]
+
+    def leg(self, name: str) -> str:
+        return self.legs.get(name, name)
+
+
+@dataclasses.dataclass(frozen=True)
 class SwingSpring:
     """Flight law of a massless leg: a virtual foot of vanishing mass, polar frequency w."""
 
@@ -148,6 +181,8 @@ class Template:
         self.springs: list[Spring] = []
         self.dampers: list[Damper] = []
         self.legs: list[Leg] = []
+        self.torques: list[Torque] = []
+        self.symmetries: dict[str, tuple[dict, dict]] = {}
         self.gravity: sp.Expr | None = None
         self.vertical: sp.Symbol | None = None
         self.forward: sp.Symbol | None = None
@@ -155,7 +190,9 @@ class Template:
 
     # -- declarations -------------------------------------------------------------------------
     def coordinates(self, names: str) -> tuple[sp.Symbol, ...]:
-        """Declare generalized coordinates; velocities are named d<name> (x -> dx)."""
+        """Declare generalized coordinates; velocities are named d<name> (x -> dx). Declare
+        which is vertical (and horizontal) with `roles`; coordinates named y and x take those
+        roles when none is declared."""
         out = []
         for n in names.split():
             self._check_new(n)
@@ -163,11 +200,33 @@ class Template:
             self._q.append(s)
             self._qd.append(sp.Symbol("d" + n, real=True))
             out.append(s)
-        if self.forward is None and out:
-            self.forward = out[0]
-        if self.vertical is None and len(out) > 1:
-            self.vertical = out[1]
         return tuple(out)
+
+    def roles(self, vertical: sp.Symbol, horizontal: sp.Symbol | None = None) -> None:
+        """The body's vertical coordinate (the apex section is d(vertical)/dt = 0) and, if the
+        model moves horizontally, its horizontal one (left out of the section: a translation).
+        Both must translate every mass rigidly (checked when the model is finished)."""
+        self.vertical = vertical
+        self.forward = horizontal
+        self._roles_declared = True
+
+    def torque(self, name: str, value, coordinate) -> None:
+        """A joint torque `value` (parameters and controls) on the angle `coordinate` (an
+        expression of q, e.g. alpha - phi for a hip between trunk and leg)."""
+        self.torques.append(Torque(name, sp.sympify(value), sp.sympify(coordinate)))
+
+    def servo(self, name: str, stiffness, damping, coordinate, target) -> None:
+        """A position servo: a spring of `stiffness` pulling `coordinate` toward `target` (a
+        control or parameter) and a damper `damping` on it."""
+        self.spring(name, stiffness, coordinate, rest=target)
+        self.damper(name + "_damping", damping, coordinate)
+
+    def symmetry(self, name: str, legs: dict[str, str], states: dict) -> None:
+        """Declare a symmetry usable as 'swap' or 'tied' in patterns: legs exchanged in pairs
+        (legs={"F": "H"}) and coordinates mapped to signed coordinates (states={alpha_F:
+        -alpha_H, alpha_H: -alpha_F, phi: -phi, x: -x}); unnamed coordinates are kept. The
+        velocities follow. The map must be an involution that leaves the model unchanged."""
+        self.symmetries[name] = (dict(legs), dict(states))
 
     def parameter(self, name: str, default: float, unit: str, doc: str,
                   lower: float | None = 0.0, upper: float | None = None) -> sp.Symbol:
@@ -234,10 +293,13 @@ class Template:
         self._add_leg(leg)
         return leg
 
-    def gait(self, name: str, pattern: str, seed: dict, summary: str = "", **options) -> None:
-        """Register a shipped gait: a pattern name (see hybrid.py) and a seed orbit.
+    def gait(self, name: str, pattern: str, seed: dict | None = None, summary: str = "",
+             **options) -> None:
+        """Register a gait: a pattern ('hop', 'single_stance' or 'events:...', see hybrid.py)
+        and optionally a seed (without one, `slipgen seed` finds orbits, `solve --apex` or
+        `--seed` starts from a state).
 
-        seed: {"apex": {state: value}, "controls": {...}, "durations": [...], "fix": {...}}
+        seed: {"apex": {state: value}, "controls": {...}, "fix": {...}}
         """
         self.gaits[name] = dict(pattern=pattern, seed=seed, summary=summary, options=options)
 
@@ -273,15 +335,21 @@ class Model:
         self.springs = list(tpl.springs)
         self.dampers = list(tpl.dampers)
         self.legs = list(tpl.legs)
+        self.torques = list(tpl.torques)
+        self._declared_symmetries = dict(tpl.symmetries)
         self.gaits = dict(tpl.gaits)
         self.source = source
         self.source_path: Path | None = None
         if tpl.gravity is None:
             raise ModelError(f"model {self.name}: no gravity declared (set_gravity)")
         self.gravity = tpl.gravity
+        if not getattr(tpl, "_roles_declared", False):
+            names = {str(c): c for c in tpl._q}
+            tpl.vertical, tpl.forward = names.get("y"), names.get("x")
         self.vertical = tpl.vertical
         self.forward = tpl.forward
         self._validate()
+        self._validate_roles()
 
     # -- names ----------------------------------------------------------------------------------
     @property
@@ -323,9 +391,59 @@ class Model:
         return [l.name for l in self.legs]
 
     @property
+    def thrust_legs(self) -> list[str]:
+        """Legs whose thrust switch appears in a spring's rest value (they have Thrust events)."""
+        used = set()
+        for s in self.springs:
+            used |= s.rest.free_symbols
+        return [l.name for l in self.legs if l.thrust in used]
+
+    def nonconservative_reasons(self) -> list[str]:
+        """Why total energy is not a first integral of a stride (empty when it is): dampers,
+        controls, torques, and touchdowns of legs with a foot mass (the impulse map removes
+        the foot's kinetic energy)."""
+        why = []
+        if self.dampers:
+            why.append("dampers " + ", ".join(d.name for d in self.dampers))
+        if self.control_names:
+            why.append("controls " + ", ".join(self.control_names))
+        if self.torques:
+            why.append("torques " + ", ".join(t.name for t in self.torques))
+        massive = [l.name for l in self.legs if not l.massless]
+        if massive:
+            why.append("touchdown losses of the foot mass of leg(s) " + ", ".join(massive))
+        return why
+
+    @property
     def conservative(self) -> bool:
-        """No damper and no control: total energy is a first integral of every stride."""
-        return not self.dampers and not self.control_names
+        """Derived: no damper, control or torque and no foot mass touching down, so total
+        energy is a first integral of every stride."""
+        return not self.nonconservative_reasons()
+
+    def reset_deficiency(self, contact_legs, tied: bool = False) -> int:
+        """Directions a stance phase with these legs in contact forgets (the structural count
+        of zero multipliers it gives, see floquet.trivial_zeros): a foot mass pinned loses its
+        height and both velocities (3); a massless leg loses the flight-free coordinates of its
+        swing law and their rates and gains its foot position (2 n_free - 1). With `tied`, a
+        pair of legs exchanged by the symmetry counts once."""
+        legs = [l for l in self.legs if l.name in contact_legs]
+        if tied:
+            sym = self.leg_symmetry()
+            seen, kept = set(), []
+            for l in legs:
+                if l.name in seen:
+                    continue
+                seen |= {l.name, sym.leg(l.name)}
+                kept.append(l)
+            legs = kept
+        total = 0
+        for l in legs:
+            if not l.massless:
+                total += 3
+            else:
+                free = 0 if isinstance(l.swing, SwingFixed) else 1
+                total += 2 * free - 1
+        return max(total, 0)
 
     def param(self, name: str) -> Parameter:
         for p in self.params:
@@ -394,20 +512,160 @@ class Model:
         return sorted(held)
 
     def leg_swap(self) -> list[int]:
-        """State permutation exchanging legs R and L (coordinates named *_R <-> *_L)."""
-        names = self.state_names
-        perm = []
-        for n in names:
-            if n.endswith("_R"):
-                n2 = n[:-2] + "_L"
-            elif n.endswith("_L"):
-                n2 = n[:-2] + "_R"
-            else:
-                n2 = n
-            if n2 not in names:
-                raise ModelError(f"model {self.name}: no partner state {n2} for leg swap")
-            perm.append(names.index(n2))
-        return perm
+        """The state permutation of the model's symmetry (leg_symmetry; signs in its .sign)."""
+        return list(self.leg_symmetry().perm)
+
+    def leg_symmetry(self) -> Symmetry:
+        """The symmetry 'swap' and 'tied' patterns use: the one declared with
+        Template.symmetry, else the exchange of legs R and L (coordinates *_R <-> *_L, no sign
+        changes). Checked: an involution mapping every mass, spring, damper, torque and leg of
+        the model onto one of the model's own."""
+        cached = self.__dict__.get("_symmetry")
+        if cached is not None:
+            return cached
+        if len(self._declared_symmetries) > 1:
+            raise ModelError(f"model {self.name}: more than one symmetry declared")
+        if self._declared_symmetries:
+            name, (legs, states) = next(iter(self._declared_symmetries.items()))
+            legs = {**legs, **{v: k for k, v in legs.items()}}
+            cmap = {}
+            for c, img in states.items():
+                c, img = sp.sympify(c), sp.sympify(img)
+                if c not in self.q:
+                    raise ModelError(f"model {self.name}: symmetry {name}: {c} is not a "
+                                     "coordinate")
+                sign = -1.0 if img.could_extract_minus_sign() else 1.0
+                base = -img if sign < 0 else img
+                if base not in self.q:
+                    raise ModelError(f"model {self.name}: symmetry {name}: {c} -> {img} is "
+                                     "not a signed coordinate")
+                cmap[c] = (base, sign)
+        else:
+            name = "R<->L"
+            names = [str(c) for c in self.q]
+            if not {"R", "L"} <= set(self.leg_names):
+                raise ModelError(f"model {self.name}: patterns with 'swap' or 'tied' need a "
+                                 f"symmetry: declare one with model.symmetry(...) (legs "
+                                 f"{', '.join(self.leg_names)})")
+            legs = {"R": "L", "L": "R"}
+            cmap = {}
+            for c, n in zip(self.q, names):
+                n2 = n[:-2] + ("_L" if n.endswith("_R") else "_R") if n[-2:] in ("_R", "_L") \
+                    else n
+                if n2 not in names:
+                    raise ModelError(f"model {self.name}: no partner coordinate {n2} for the "
+                                     "leg swap")
+                cmap[c] = (self.q[names.index(n2)], 1.0)
+        perm, sign = [], []
+        for c in self.q:
+            base, sg = cmap.get(c, (c, 1.0))
+            perm.append(self.q.index(base))
+            sign.append(sg)
+        perm = perm + [self.nq + i for i in perm]
+        sign = sign + sign
+        sym = Symmetry(name, tuple(perm), tuple(sign), legs)
+        self._check_symmetry(sym)
+        self.__dict__["_symmetry"] = sym
+        return sym
+
+    def _check_symmetry(self, sym: Symmetry) -> None:
+        """S must be an involution, keep the vertical coordinate, and map the model onto
+        itself: the kinetic, potential and Rayleigh functions and every torque's power are
+        invariant, and each leg's foot height goes to its partner's."""
+        from .errors import ModelError as E
+
+        n = self.nq
+        for i in range(2 * n):
+            j = sym.perm[i]
+            if sym.perm[j] != i or sym.sign[i] != sym.sign[j]:
+                raise E(f"model {self.name}: symmetry {sym.name} is not an involution")
+        for l in self.leg_names:
+            if sym.leg(l) not in self.leg_names:
+                raise E(f"model {self.name}: symmetry {sym.name}: unknown leg {sym.leg(l)}")
+        if self.vertical is not None:
+            iv = self.q.index(self.vertical)
+            if sym.perm[iv] != iv or sym.sign[iv] < 0:
+                raise E(f"model {self.name}: symmetry {sym.name} must keep the vertical "
+                        f"coordinate {self.vertical}")
+        sg = [1 if v > 0 else -1 for v in sym.sign]
+        sub = {self.q[i]: sg[i] * self.q[sym.perm[i]] for i in range(n)}
+        sub.update({self.qd[i]: sg[i] * self.qd[sym.perm[i]] for i in range(n)})
+        by_name = {l.name: l for l in self.legs}
+        sub.update({by_name[a].thrust: by_name[b].thrust for a, b in sym.legs.items()
+                    if a in by_name and b in by_name})
+
+        def rate(e):
+            return sum(sp.diff(e, q) * qd for q, qd in zip(self.q, self.qd))
+
+        T = sp.Integer(0)
+        for m in self.point_masses:
+            T += m.mass * (rate(m.position[0]) ** 2 + rate(m.position[1]) ** 2) / 2
+        for b in self.rigid_bodies:
+            T += b.mass * (rate(b.position[0]) ** 2 + rate(b.position[1]) ** 2) / 2 \
+                + b.inertia * rate(b.angle) ** 2 / 2
+        U = sum((m.mass * m.position[1] for m in self.point_masses), sp.Integer(0)) + \
+            sum((b.mass * b.position[1] for b in self.rigid_bodies), sp.Integer(0))
+        U = U * self.gravity + sum((s.stiffness * (s.coordinate - s.rest) ** 2 / 2
+                                    for s in self.springs), sp.Integer(0))
+        for l in self.legs:          # a massless leg's virtual foot: its swing spring
+            if isinstance(l.swing, SwingSpring):
+                U += l.swing.omega_sq * l.length ** 2 * (l.angle - l.swing.rest_angle) ** 2 / 2
+        D = sum((d.coefficient * rate(d.coordinate) ** 2 for d in self.dampers), sp.Integer(0))
+        W = sum((t.value * rate(t.coordinate) for t in self.torques), sp.Integer(0))
+        diffs = [(what, e.xreplace(sub) - e) for what, e in
+                 (("kinetic energy", T), ("potential energy", U), ("Rayleigh function", D),
+                  ("torque power", W))]
+        for l in self.legs:       # the foot of leg l moved by S is the partner's foot
+            partner = by_name[sym.leg(l.name)]
+            diffs.append((f"foot height of leg {l.name}", l.foot[1].xreplace(sub) -
+                          partner.foot[1]))
+        for what, diff in diffs:
+            if sp.simplify(sp.expand_trig(sp.expand(diff))) != 0:
+                raise E(f"model {self.name}: symmetry {sym.name} does not leave the model's "
+                        f"{what} unchanged")
+
+    def _validate_roles(self) -> None:
+        """The vertical coordinate must exist and lift every body, foot and hip rigidly
+        (d r / d y = (0, 1), angles unchanged); the horizontal one, if any, must shift them
+        (d r / d x = (1, 0)) and appear in no spring, damper or torque (a translation)."""
+        if self.vertical is None:
+            raise ModelError(f"model {self.name}: no vertical coordinate: declare it with "
+                             f"model.roles(vertical=..., horizontal=...) (coordinates: "
+                             f"{', '.join(map(str, self.q))})")
+        for role, c in (("vertical", self.vertical), ("horizontal", self.forward)):
+            if c is not None and c not in self.q:
+                raise ModelError(f"model {self.name}: {role} role {c} is not a coordinate")
+        if self.forward is not None and self.forward == self.vertical:
+            raise ModelError(f"model {self.name}: one coordinate cannot be both vertical and "
+                             "horizontal")
+        points = [(f"mass {m.name}", m.position, None) for m in self.point_masses]
+        points += [(f"body {b.name}", b.position, b.angle) for b in self.rigid_bodies]
+        for l in self.legs:
+            points += [(f"foot of leg {l.name}", l.foot, None),
+                       (f"hip of leg {l.name}", l.hip, None)]
+        for role, c, unit in (("vertical", self.vertical, (0, 1)),
+                              ("horizontal", self.forward, (1, 0))):
+            if c is None:
+                continue
+            for what, pos, angle in points:
+                d = [sp.simplify(sp.diff(e, c) - u) for e, u in zip(pos, unit)]
+                if angle is not None:
+                    d.append(sp.simplify(sp.diff(angle, c)))
+                if any(v != 0 for v in d):
+                    raise ModelError(
+                        f"model {self.name}: the {role} coordinate {c} does not translate the "
+                        f"{what} rigidly (d position / d {c} must be {unit}): declare the "
+                        f"body's coordinates with model.roles(vertical=..., horizontal=...)")
+        if self.forward is not None:
+            for kind, items in (("spring", self.springs), ("damper", self.dampers),
+                                ("torque", self.torques)):
+                for it in items:
+                    exprs = [getattr(it, a) for a in ("coordinate", "rest", "stiffness",
+                                                       "coefficient", "value") if hasattr(it, a)]
+                    if any(self.forward in sp.sympify(e).free_symbols for e in exprs):
+                        raise ModelError(f"model {self.name}: {kind} {it.name} depends on the "
+                                         f"horizontal coordinate {self.forward}, which must be "
+                                         "a translation")
 
     def _validate(self) -> None:
         if not self.q:
@@ -441,6 +699,12 @@ class Model:
         for leg in self.legs:
             for e in (*leg.foot, *leg.hip, leg.length, leg.angle):
                 check(e, f"leg {leg.name}")
+        for t in self.torques:
+            for e in (t.value, t.coordinate):
+                check(e, f"torque {t.name}")
+            if sp.sympify(t.value).free_symbols & set(self.q):
+                raise ModelError(f"model {self.name}: torque {t.name} must depend on parameters "
+                                 "and controls only (use a spring or servo for feedback)")
 
 
 # -- loading ------------------------------------------------------------------------------------

@@ -294,7 +294,7 @@ class OrbitSolver:
         if tol not in self._checkers:
             self._checkers[tol] = Simulator(self.cm, self.pattern, tol=tol)
         st = self._checkers[tol].stride(x0, p)
-        xe = st.end[prob.swap]
+        xe = prob.apply_swap(st.end)
         return float(np.max(np.abs(xe[prob.section] - x0[prob.section])))
 
 
@@ -310,29 +310,60 @@ def orbit_solver(cm: CompiledModel, gait: str, **options) -> OrbitSolver:
     return _SOLVERS[key]
 
 
+def seed_document(d: dict, model: Model) -> tuple["Orbit | None", dict, dict]:
+    """A --seed file read as (orbit, apex, controls): an orbit file (with unknowns), or any
+    document with an apex state, such as `slipgen simulate --json` output (its starting apex,
+    parameters and controls) or a hand-made {"apex": {...}, "controls": {...}}."""
+    if d.get("schema") == SCHEMA and "unknowns" in d:
+        return Orbit.from_dict(d), {}, {}
+    if d.get("model") not in (None, model.name):
+        raise ModelError(f"seed is of model {d.get('model')}, not {model.name}")
+    apex = d.get("apex")
+    if not isinstance(apex, dict):
+        raise ModelError("seed file has neither shooting unknowns (an orbit file) nor an "
+                         "\"apex\" state (simulate --json output, or {\"apex\": {...}, "
+                         "\"controls\": {...}})")
+    values = {**d.get("params", {}), **d.get("controls", {})}
+    controls = {k: float(v) for k, v in values.items() if k in model.control_names}
+    return None, {k: float(v) for k, v in apex.items()}, controls
+
+
 def solve_gait(cm: CompiledModel, gait: str, fixes: dict[str, float] | None = None,
                params: dict[str, float] | None = None, seed: Orbit | None = None,
+               apex: dict[str, float] | None = None, controls: dict[str, float] | None = None,
                **options) -> Orbit:
-    """Solve a shipped gait from its seed (or from a given neighbouring orbit)."""
+    """Solve a gait (shipped, or an event list) from a neighbouring orbit `seed`, from an apex
+    state `apex` (simulated once for the event times), or from the gait's declared seed.
+    Without a --fix the gait's declared fix is used, else the apex height given."""
     model = cm.model
-    if gait not in model.gaits:
-        raise ModelError(f"unknown gait {gait!r} for model {model.name}; known: "
-                         f"{', '.join(model.gaits) or 'none'}")
     solver = orbit_solver(cm, gait, **options)
-    spec = model.gaits[gait]
-    fixes = dict(spec["seed"].get("fix", {})) if fixes is None else dict(fixes)
+    spec = model.gaits.get(gait)
+    if spec is None and not gait.startswith("events:"):
+        gait_pattern(model, gait)               # raises: unknown gait
     overrides = dict(params or {})
     if seed is not None:
         base = {**seed.params, **seed.controls}
-        p = np.array(model.param_vector({**base, **overrides}), float)
+        p = np.array(model.param_vector({**base, **overrides, **(controls or {})}), float)
         prob = solver.problem_of(seed)
         w0 = np.array(seed.unknowns, float)
         w0[prob.i_u] = p[prob.free_idx]
+        default_fix = dict(spec["seed"].get("fix", {})) if spec and spec.get("seed") else \
+            dict(seed.fixes)
     else:
-        seed_spec = spec["seed"]
-        p = np.array(model.param_vector({**seed_spec.get("controls", {}), **overrides}), float)
-        x0 = apex_state(model, seed_spec["apex"], p)
+        if apex is None:
+            if spec is None or not spec.get("seed"):
+                raise ModelError(f"gait {gait} of model {model.name} has no seed: give --apex, "
+                                 f"--seed, or find one with `slipgen seed {model.name} --gait "
+                                 f"{gait}`")
+            apex = spec["seed"]["apex"]
+            controls = {**spec["seed"].get("controls", {}), **(controls or {})}
+        p = np.array(model.param_vector({**(controls or {}), **overrides}), float)
+        x0 = apex_state(model, apex, p)
         prob, w0 = solver.from_state(x0, p)
+        vert = model.role("vertical")
+        default_fix = dict(spec["seed"].get("fix", {})) if spec and spec.get("seed") else \
+            {vert: float(x0[model.state_names.index(vert)])}
+    fixes = default_fix if fixes is None else dict(fixes)
     # a fixed value that is also an unknown starts at its target
     for name, val in fixes.items():
         if name in prob.z_names:
@@ -343,9 +374,10 @@ def solve_gait(cm: CompiledModel, gait: str, fixes: dict[str, float] | None = No
 
 
 def apex_state(model: Model, given: dict[str, float], p: np.ndarray) -> np.ndarray:
-    """Full state from named values. Unnamed velocities and x, y are 0; an unnamed coordinate
-    with a spring acting on it directly starts at that spring's rest value (leg lengths at the
-    rest length, the pantograph's joints at their rest angles), other coordinates at 0."""
+    """Full state from named values. Unnamed velocities and the horizontal and vertical
+    coordinates are 0; an unnamed coordinate with a spring acting on it directly starts at that
+    spring's rest value with thrust off (leg lengths at the rest length, the pantograph's joints
+    at their rest angles, any other spring on a coordinate at its rest), others at 0."""
     names = model.state_names
     for k in given:
         if k not in names:
@@ -386,6 +418,16 @@ def transfer_from_passive(cm: CompiledModel, gait: str, passive: Orbit,
        Newton solves the square system.
     """
     model = cm.model
+    from .model import load_model
+
+    try:
+        source = load_model(passive.model)
+    except ModelError:
+        source = None
+    if source is not None and not source.conservative:
+        raise ModelError(f"--from-passive: model {passive.model} is not conservative ("
+                         f"{'; '.join(source.nonconservative_reasons())}): the transfer needs a "
+                         "passive gait whose energy is a first integral")
     solver = orbit_solver(cm, gait)
     spec = model.gaits.get(gait)
     if spec is None:

@@ -73,7 +73,12 @@ def animate_strides(cm: CompiledModel, strides, p, path: str | Path, fps: int = 
     Xi = np.column_stack([np.interp(tt, T, X[:, j]) for j in range(X.shape[1])])
     L = len(cm.model.legs)
     legs = np.array([cm.call("legs", x, p) for x in Xi])
-    ix, iy = cm.model.q.index(cm.model.forward), cm.model.q.index(cm.model.vertical)
+    iy = cm.model.q.index(cm.model.vertical)
+    if cm.model.forward is None:           # no horizontal coordinate: the body stays at x = 0
+        Xi = np.column_stack([np.zeros(len(Xi)), Xi])
+        ix, iy = 0, iy + 1
+    else:
+        ix = cm.model.q.index(cm.model.forward)
     foot_x = legs[:, [leg_index(j, "foot_x") for j in range(L)]]
     xmin = min(Xi[:, ix].min(), foot_x.min()) - 0.5
     xmax = max(Xi[:, ix].max(), foot_x.max()) + 0.5

@@ -3,7 +3,8 @@
 Unknowns w = (z0, T_1..T_P, nodes, u, free parameters):
 
     z0      the apex state on the Poincare section (all states but x and dy; dy = 0 there);
-            with symmetry 'tied' only the body and leg-R states (leg L copies leg R)
+            with symmetry 'tied' only one state of each pair the symmetry S exchanges (the other
+            is its signed copy; states S negates are 0)
     T_k     phase durations (timing variables, thesis 3.3.3)
     nodes   the full state at the start of every shooting segment but the first; phase k is
             split into m_k segments of duration T_k / m_k
@@ -74,13 +75,24 @@ class ShootingProblem:
         if len(disc.segments) != self.P or len(disc.steps) != self.P:
             raise ModelError("discretisation must give segments and steps for every phase")
         names = m.state_names
-        ix = m.q.index(m.forward)
+        ix = m.q.index(m.forward) if m.forward is not None else None
         iy = m.q.index(m.vertical)
         held = set(m.held_in_flight())
         self.section = [i for i in range(self.nx) if i not in (ix, self.n + iy) and i not in held]
-        self.swap = m.leg_swap() if pattern.symmetry else list(range(self.nx))
+        sym = m.leg_symmetry() if pattern.symmetry else None
+        self.swap = list(sym.perm) if sym else list(range(self.nx))
+        self.swap_sign = list(sym.sign) if sym else [1.0] * self.nx
+        self.tied_partner: dict[int, tuple[int, float]] = {}
         if pattern.symmetry == "tied":
-            self.free_section = [i for i in self.section if not names[i].endswith("_L")]
+            # x = S x: of each pair of exchanged states the first is free, the other its
+            # signed copy; a state S negates is 0
+            self.free_section = []
+            for i in self.section:
+                j, sg = self.swap[i], self.swap_sign[i]
+                if j == i and sg > 0 or j > i:
+                    self.free_section.append(i)
+                elif j < i:
+                    self.tied_partner[i] = (j, sg)
         else:
             self.free_section = list(self.section)
         self.section_names = [names[i] for i in self.section]
@@ -96,6 +108,12 @@ class ShootingProblem:
         if m.conservative:
             self.periodic_rows.remove(iy)  # implied by energy conservation
         self._layout()
+
+    def apply_swap(self, x):
+        """S x (the identity for patterns without symmetry); x a numpy vector or a list."""
+        if isinstance(x, (list, tuple)):
+            return [x[j] if sg > 0 else -x[j] for j, sg in zip(self.swap, self.swap_sign)]
+        return np.asarray(self.swap_sign) * np.asarray(x)[self.swap]
 
     def guard_scale(self, event) -> float:
         sc = self.scales
@@ -141,8 +159,9 @@ class ShootingProblem:
         for i in range(self.nx):
             if i in zi:
                 parts.append(z[zi[i]])
-            elif i in self.section:  # tied: copy the R partner
-                parts.append(z[zi[names.index(names[i][:-2] + "_R")]])
+            elif i in self.tied_partner:  # tied: the partner's signed copy
+                j, sg = self.tied_partner[i]
+                parts.append(sg * z[zi[j]])
             else:
                 parts.append(0.0 if lib is np else ca.MX(0))
         mask = [1.0] * len(self.legs)
@@ -240,7 +259,7 @@ class ShootingProblem:
                 else:
                     x = xe
         x_final = x
-        Sx = ca.vertcat(*[x_final[i] for i in self.swap])
+        Sx = ca.vertcat(*self.apply_swap([x_final[i] for i in range(self.nx)]))
         periodic = ca.vertcat(*[Sx[i] - x0[i] for i in self.periodic_rows])
         internal = ca.vertcat(*(cont + guards))
         section_end = ca.vertcat(*[Sx[i] for i in self.free_section])

@@ -29,7 +29,7 @@ from .codegen import CompiledModel
 from .deadline import check
 from .errors import SimulationError
 from .flow import CHUNKS, PhaseFlow, build_flows
-from .hybrid import HybridPattern, Phase
+from .hybrid import Event, HybridPattern, Phase
 from .model import leg_index
 
 SAFETY, MIN_FACTOR, MAX_FACTOR = 0.9, 0.2, 10.0       # step-size controller (Hairer & Wanner)
@@ -357,16 +357,16 @@ def _chunk_size(wanted: int) -> int:
 
 
 def mirrored(pattern: HybridPattern) -> HybridPattern:
-    """The same pattern with legs R and L exchanged (second half of a symmetric stride)."""
-    swap = {"R": "L", "L": "R"}
+    """The same pattern with the legs exchanged by the model's symmetry (the second half of a
+    symmetric stride)."""
+    sym = pattern.model.leg_symmetry()
     tokens = []
     for k, ev in enumerate(pattern.events):
         mark = "=" if k in pattern.may_vanish else ""
         if ev.kind == "apex":
             tokens.append("Apex")
         else:
-            legs = "".join(swap.get(l, l) for l in ev.legs)
-            tokens.append(mark + ev.name.split("_")[0] + "_" + legs)
+            tokens.append(mark + Event(ev.kind, tuple(sym.leg(l) for l in ev.legs)).name)
     return HybridPattern.from_events(pattern.model, pattern.name + "_mirrored", tokens,
                                      pattern.symmetry)
 

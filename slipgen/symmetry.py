@@ -67,13 +67,14 @@ def split_events(pattern: HybridPattern, orders: dict[int, tuple[str, ...]] | No
 
 
 def section_swap(prob: ShootingProblem) -> np.ndarray:
-    """The leg swap S as a matrix on the untied problem's section coordinates."""
-    perm = prob.model.leg_swap()
+    """The model's symmetry S (a signed permutation) as a matrix on the untied problem's
+    section coordinates."""
+    sym = prob.model.leg_symmetry()
     idx = {s: a for a, s in enumerate(prob.free_section)}
     nz = len(prob.free_section)
     S = np.zeros((nz, nz))
     for a, s in enumerate(prob.free_section):
-        S[a, idx[perm[s]]] = 1.0
+        S[a, idx[sym.perm[s]]] = sym.sign[s]
     return S
 
 
@@ -97,7 +98,7 @@ class Embedding:
     """An orbit of one pattern written as an orbit of a related pattern, with the map of the
     shooting unknowns. Repetition c of the old stride is the old trajectory moved by
 
-        C_c(x) = S^c x + c dx_fwd e_fwd      (S the leg swap for 'swap' patterns, else I)
+        C_c(x) = S^c x + c dx_fwd e_fwd      (S the model's symmetry for 'swap' patterns, else I)
 
     (dx_fwd the distance travelled per old stride); a split event's later legs start after the
     earlier legs' resets. Used for full-state analysis (untie) and branch switching (untie,
@@ -146,7 +147,8 @@ class Embedding:
         if c == 0:
             return x
         m = self.old.model
-        y = x[self.old.model.leg_swap()] if self.old.pattern.symmetry == "swap" else x.copy()
+        y = self.old.model.leg_symmetry().apply(x) if self.old.pattern.symmetry == "swap" \
+            else x.copy()
         if m.forward is not None:
             y[m.q.index(m.forward)] += c * shift
         return y
@@ -219,9 +221,12 @@ def commutator(M: np.ndarray, S: np.ndarray) -> float:
     return float(np.max(np.abs(S @ M - M @ S))) / max(1.0, float(np.max(np.abs(M))))
 
 
-def block_multipliers(M: np.ndarray, S: np.ndarray, energy_gradient=None, model=None):
+def block_multipliers(M: np.ndarray, S: np.ndarray, energy_gradient=None, model=None,
+                      zeros: tuple[int, int] = (0, 0)):
     """Multipliers of M split by the symmetry S: (mu, labels, symmetry tags), each block
-    classified as floquet.classify does (the energy multiplier lies in the symmetric block)."""
+    classified as floquet.classify does (the energy multiplier lies in the symmetric block);
+    `zeros`: the structural zero multipliers of the symmetric block (the tied pattern's) and of
+    the antisymmetric one (the untied pattern's less those)."""
     from .floquet import classify
 
     scale = max(1.0, float(np.max(np.abs(M))))
@@ -231,11 +236,12 @@ def block_multipliers(M: np.ndarray, S: np.ndarray, energy_gradient=None, model=
                          f"leg swap (relative {comm:.2g}): the orbit is not symmetric")
     Qs, Qa = symmetry_bases(S)
     mus, labels, tags = [], [], []
-    for Q, tag, g in ((Qs, "symmetric", energy_gradient), (Qa, "antisymmetric", None)):
+    for Q, tag, g, nz in ((Qs, "symmetric", energy_gradient, zeros[0]),
+                          (Qa, "antisymmetric", None, zeros[1])):
         if Q.shape[1] == 0:
             continue
         gb = None if g is None else Q.T @ g
-        mu, lab, _ = classify(model, Q.T @ M @ Q, gb, scale=scale)
+        mu, lab, _ = classify(model, Q.T @ M @ Q, gb, scale=scale, zeros=nz)
         mus.append(mu)
         labels += lab
         tags += [tag] * len(lab)

@@ -19,7 +19,8 @@ from __future__ import annotations
 import numpy as np
 
 from ..energetics import shooting_energetics
-from ..floquet import SYMMETRY_TOL, classify, implicit_monodromy, monodromy_exact
+from ..floquet import (SYMMETRY_TOL, classify, implicit_monodromy, monodromy_exact,
+                       trivial_zeros)
 from .problem import Point, point_dict
 
 
@@ -63,7 +64,7 @@ class SpecialPoints:
                 tests["singular"] = 1.0
                 return Point(w.copy(), t.copy(), lam, orbit, tests, prob, point_J)
             eg = prob.energy_gradient(w, self.p) if self.model.conservative else None
-            mu, labels, stable = classify(self.model, M, eg)
+            mu, labels, stable = classify(self.model, M, eg, zeros=trivial_zeros(prob))
             nt = [m for m, l in zip(mu, labels) if not l]
             tests["mu_plus_one"] = _product(nt, 1.0)
             tests["mu_minus_one"] = _product(nt, -1.0)
@@ -106,7 +107,8 @@ class SpecialPoints:
             return None
         _, Qa = symmetry_bases(S)
         scale = max(1.0, float(np.max(np.abs(M))))
-        mu, labels, _ = classify(self.model, Qa.T @ M @ Qa, None, scale=scale)
+        mu, labels, _ = classify(self.model, Qa.T @ M @ Qa, None, scale=scale,
+                                 zeros=trivial_zeros(E.prob) - trivial_zeros(prob))
         return mu, labels
 
     def _monodromy(self, prob, w, J, orbit):
