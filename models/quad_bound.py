@@ -50,5 +50,6 @@ model.symmetry("mirror", legs={"F": "H"},
 
 model.gait("PR", "hop", summary="pronking in place (both leg pairs together, no pitch)",
            seed={"apex": {"y": 1.1}, "fix": {"y": 1.1}})
-model.gait("BD", "events:TD_F LO_F Apex swap",
-           summary="bounding in place (front, then hind: the mirror half stride)")
+model.gait("BD", "events:TD_F LO_F TD_H LO_H Apex",
+           summary="bounding: front stance, hind stance, one flight phase (no seed: "
+                   "`slipgen seed quad_bound --gait BD --fix y=1.2`)")

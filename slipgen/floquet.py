@@ -107,13 +107,10 @@ def monodromy_fd(solver: OrbitSolver, orbit: Orbit, step: float = 1e-5,
 
 
 def trivial_zeros(prob) -> int:
-    """The number of zero multipliers the pattern's structure forces (never read from their
-    size): the stride passes through every stance phase, whose states form a manifold with
-    Model.reset_deficiency fewer dimensions than the section (+ time), so P's image loses that
-    many; the largest over the phases counts."""
-    tied = prob.pattern.symmetry == "tied"
-    n = max((prob.model.reset_deficiency(ph.contact, tied) for ph in prob.pattern.phases),
-            default=0)
+    """The number of zero multipliers the pattern's structure forces, counted from the model's
+    legs and the pattern's stance phases (Model.reset_deficiency), never read from their size."""
+    pat = prob.pattern
+    n = prob.model.reset_deficiency([ph.contact for ph in pat.phases], pat.symmetry)
     return min(n, len(prob.free_section))
 
 

@@ -420,30 +420,37 @@ class Model:
         energy is a first integral of every stride."""
         return not self.nonconservative_reasons()
 
-    def reset_deficiency(self, contact_legs, tied: bool = False) -> int:
-        """Directions a stance phase with these legs in contact forgets (the structural count
-        of zero multipliers it gives, see floquet.trivial_zeros): a foot mass pinned loses its
-        height and both velocities (3); a massless leg loses the flight-free coordinates of its
-        swing law and their rates and gains its foot position (2 n_free - 1). With `tied`, a
-        pair of legs exchanged by the symmetry counts once."""
-        legs = [l for l in self.legs if l.name in contact_legs]
-        if tied:
-            sym = self.leg_symmetry()
+    def reset_deficiency(self, contacts, symmetry: str | None = None) -> int:
+        """The zero multipliers a stride through stance phases with these contact sets has by
+        structure (floquet.trivial_zeros). A pinned foot mass makes its stance states a
+        manifold 3 dimensions below the section (+ time): its height and both velocities are
+        forgotten; the largest such loss of one phase counts (the feet couple to the body, so
+        the losses of different phases are in general position). A massless leg forgets the
+        rate of its swing angle (SwingSpring; nothing for SwingFixed, whose angle is held);
+        it does not act on the body in flight, so these losses add over the distinct legs that
+        touch down (for 'swap' with their partners, as the half stride's square is the full
+        stride; for 'tied' a pair exchanged by the symmetry counts once)."""
+        sym = self.leg_symmetry() if symmetry else None
+        by_name = {l.name: l for l in self.legs}
+
+        def orbit_reps(names):
+            if symmetry != "tied":
+                return sorted(names)
             seen, kept = set(), []
-            for l in legs:
-                if l.name in seen:
-                    continue
-                seen |= {l.name, sym.leg(l.name)}
-                kept.append(l)
-            legs = kept
-        total = 0
-        for l in legs:
-            if not l.massless:
-                total += 3
-            else:
-                free = 0 if isinstance(l.swing, SwingFixed) else 1
-                total += 2 * free - 1
-        return max(total, 0)
+            for n in sorted(names):
+                if n not in seen:
+                    seen |= {n, sym.leg(n)}
+                    kept.append(n)
+            return kept
+
+        massive = max((3 * sum(1 for n in orbit_reps(c) if not by_name[n].massless)
+                       for c in contacts), default=0)
+        touched = set().union(*[set(c) for c in contacts]) if contacts else set()
+        if symmetry == "swap":
+            touched |= {sym.leg(n) for n in touched}
+        massless = sum(1 for n in orbit_reps(touched) if by_name[n].massless
+                       and isinstance(by_name[n].swing, SwingSpring))
+        return massive + massless
 
     def param(self, name: str) -> Parameter:
         for p in self.params:

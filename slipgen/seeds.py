@@ -13,8 +13,8 @@ the scaled section state) are listed with their residuals and multipliers.
 
 Box (in the model's length and velocity scales L, V, overridable by `ranges`): the vertical
 coordinate in [1.05 L, 2 L]; coordinates with a spring acting on them at its rest value +-0.2
-(lengths in L, angles in rad), other coordinates +-0.2; velocities +-0.5 V (the forward rate
-in [0, 2 V]); controls in [0, 3 |default|] (or [0, 0.5] for a default of 0).
+(lengths in L, angles in rad), other coordinates +-0.2; velocities +-V (the forward rate in
+[0, V]); controls in [0, 3 |default|] (or [0, 0.5] for a default of 0).
 """
 from __future__ import annotations
 
@@ -53,9 +53,9 @@ def search_box(model, pattern_prob, p: np.ndarray, fixes: dict, ranges: dict | N
                 c = rest.get(i, 0.0)
                 a, b = c - 0.2 * (L if i in rest else 1.0), c + 0.2 * (L if i in rest else 1.0)
         elif n == fwd_rate:
-            a, b = 0.0, 2.0 * V
+            a, b = 0.0, 1.0 * V
         else:
-            a, b = -0.5 * V, 0.5 * V
+            a, b = -1.0 * V, 1.0 * V
         names.append(n)
         lo.append(a)
         hi.append(b)
