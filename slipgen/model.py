@@ -390,6 +390,12 @@ class Model:
     def leg_names(self) -> list[str]:
         return [l.name for l in self.legs]
 
+    def contact_rows(self, leg: "Leg") -> list[int]:
+        """The directions (0 horizontal, 1 vertical) in which a pinned foot of this leg is
+        constrained: those its position depends on (a model without a horizontal coordinate
+        has feet that cannot move sideways, so no horizontal contact force)."""
+        return [r for r in (0, 1) if any(sp.diff(leg.foot[r], q) != 0 for q in self.q)]
+
     @property
     def thrust_legs(self) -> list[str]:
         """Legs whose thrust switch appears in a spring's rest value (they have Thrust events)."""
@@ -424,7 +430,7 @@ class Model:
         """The zero multipliers a stride through stance phases with these contact sets has by
         structure (floquet.trivial_zeros). A pinned foot mass makes its stance states a
         manifold 3 dimensions below the section (+ time): its height and both velocities are
-        forgotten; the largest such loss of one phase counts (the feet couple to the body, so
+        forgotten (2 for a foot that cannot move sideways, see contact_rows); the largest such loss of one phase counts (the feet couple to the body, so
         the losses of different phases are in general position). A massless leg forgets the
         rate of its swing angle (SwingSpring; nothing for SwingFixed, whose angle is held);
         it does not act on the body in flight, so these losses add over the distinct legs that
@@ -443,8 +449,8 @@ class Model:
                     kept.append(n)
             return kept
 
-        massive = max((3 * sum(1 for n in orbit_reps(c) if not by_name[n].massless)
-                       for c in contacts), default=0)
+        massive = max((sum(1 + len(self.contact_rows(by_name[n])) for n in orbit_reps(c)
+                            if not by_name[n].massless) for c in contacts), default=0)
         touched = set().union(*[set(c) for c in contacts]) if contacts else set()
         if symmetry == "swap":
             touched |= {sym.leg(n) for n in touched}

@@ -81,6 +81,11 @@ class SymbolicFunctions:
         return to_casadi(e, self._table, self._cache)
 
     @cached_property
+    def rows(self) -> list[list[int]]:
+        """Per leg, the foot directions a contact constrains (Model.contact_rows)."""
+        return [self.model.contact_rows(l) for l in self.model.legs]
+
+    @cached_property
     def parts(self) -> dict:
         me = self.mech
         P = {"M": self.cx(me.M), "b": self.cx(me.b), "dUe": self.cx(me.dUe),
@@ -105,10 +110,13 @@ class SymbolicFunctions:
         """
         P, n, L = self.parts, self.model.nq, len(self.model.legs)
         M = P["M"]
-        JT = ca.horzcat(*[P["J"][i].T * c[i] for i in range(L)])
+        on = [[c[i] * (1.0 if r in self.rows[i] else 0.0) for r in (0, 1)] for i in range(L)]
+        Cd = [ca.diag(ca.SX(on[i])) for i in range(L)]
+        JT = ca.horzcat(*[ca.mtimes(P["J"][i].T, Cd[i]) for i in range(L)])
         top = ca.horzcat(M, -JT)
-        bot = ca.horzcat(ca.vertcat(*[P["J"][i] * c[i] for i in range(L)]),
-                         ca.diag(ca.vertcat(*[ca.vertcat(1 - c[i], 1 - c[i]) for i in range(L)])))
+        bot = ca.horzcat(ca.vertcat(*[ca.mtimes(Cd[i], P["J"][i]) for i in range(L)]),
+                         ca.diag(ca.vertcat(*[ca.vertcat(1 - on[i][0], 1 - on[i][1])
+                                              for i in range(L)])))
         A = ca.vertcat(top, bot)
         rows = []
         for i, fl in enumerate(P["flight"]):
@@ -160,15 +168,15 @@ class SymbolicFunctions:
 
         a0 = m_solve(f)
         lam = ca.SX(2 * L, 1)
-        on = [i for i in range(L) if c[i]]
+        on = [(i, r) for i in range(L) if c[i] for r in self.rows[i]]   # constrained rows
         if not on:
             return a0, lam
-        Jc = ca.vertcat(*[P["J"][i] for i in on])
+        Jc = ca.vertcat(*[P["J"][i][r, :] for i, r in on])
         MiJT = m_solve(Jc.T)
         lam_c = ca.solve(ca.mtimes(Jc, MiJT),
-                         -ca.vertcat(*[P["Jdqd"][i] for i in on]) - ca.mtimes(Jc, a0))
-        for k, i in enumerate(on):
-            lam[2 * i:2 * i + 2] = lam_c[2 * k:2 * k + 2]
+                         -ca.vertcat(*[P["Jdqd"][i][r] for i, r in on]) - ca.mtimes(Jc, a0))
+        for k, (i, r) in enumerate(on):
+            lam[2 * i + r] = lam_c[k]
         return a0 + ca.mtimes(MiJT, lam_c), lam
 
     def _mode_functions(self, c: list[float]) -> dict[str, ca.Function]:
