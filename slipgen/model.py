@@ -620,9 +620,10 @@ class Model:
             sum((b.mass * b.position[1] for b in self.rigid_bodies), sp.Integer(0))
         U = U * self.gravity + sum((s.stiffness * (s.coordinate - s.rest) ** 2 / 2
                                     for s in self.springs), sp.Integer(0))
-        for l in self.legs:          # a massless leg's virtual foot: its swing spring
+        for l in self.legs:          # a massless leg's virtual foot (unit mass), swing spring
             if isinstance(l.swing, SwingSpring):
                 U += l.swing.omega_sq * l.length ** 2 * (l.angle - l.swing.rest_angle) ** 2 / 2
+                T += (rate(l.foot[0]) ** 2 + rate(l.foot[1]) ** 2) / 2
         D = sum((d.coefficient * rate(d.coordinate) ** 2 for d in self.dampers), sp.Integer(0))
         W = sum((t.value * rate(t.coordinate) for t in self.torques), sp.Integer(0))
         diffs = [(what, e.xreplace(sub) - e) for what, e in

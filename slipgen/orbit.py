@@ -81,7 +81,8 @@ class Orbit:
             raise ModelError(f"not an orbit file (schema {d.get('schema')!r}, "
                              f"expected {SCHEMA!r})")
         fields = {f.name for f in dataclasses.fields(cls)}
-        missing = [f for f in ("model", "gait", "params", "apex", "unknowns") if f not in d]
+        missing = [f.name for f in dataclasses.fields(cls) if f.name not in d
+                   and f.default is dataclasses.MISSING]
         if missing:
             raise ModelError(f"orbit file lacks {', '.join(missing)}")
         return cls(**{k: v for k, v in d.items() if k in fields})
@@ -383,7 +384,7 @@ def apex_state(model: Model, given: dict[str, float], p: np.ndarray) -> np.ndarr
         if k not in names:
             raise ModelError(f"unknown state {k!r} for model {model.name}; "
                              f"states: {', '.join(names)}")
-    rest = dict(_rest_values(model, tuple(float(v) for v in p)))
+    rest = dict(rest_values(model, tuple(float(v) for v in p)))
     x = np.zeros(model.nx)
     for i, n in enumerate(names):
         if n in given:
@@ -394,7 +395,7 @@ def apex_state(model: Model, given: dict[str, float], p: np.ndarray) -> np.ndarr
 
 
 @functools.lru_cache(maxsize=256)
-def _rest_values(model: Model, p: tuple) -> dict[int, float]:
+def rest_values(model: Model, p: tuple) -> dict[int, float]:
     import sympy as sp
 
     vals = {sp.Symbol(n, real=True): v for n, v in zip(model.param_names, p)}

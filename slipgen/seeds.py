@@ -34,11 +34,11 @@ class Found:
 
 def search_box(model, pattern_prob, p: np.ndarray, fixes: dict, ranges: dict | None = None):
     """(names, lower, upper) of the sampled unknowns: free section states and controls."""
-    from .orbit import _rest_values
+    from .orbit import rest_values
 
     sc = model.scales(p)
     L, V = sc["length"], sc["velocity"]
-    rest = _rest_values(model, tuple(float(v) for v in p))
+    rest = rest_values(model, tuple(float(v) for v in p))
     names, lo, hi = [], [], []
     st = model.state_names
     fwd_rate = model.role("forward_rate")
