@@ -51,5 +51,8 @@ model.symmetry("mirror", legs={"F": "H"},
 model.gait("PR", "hop", summary="pronking in place (both leg pairs together, no pitch)",
            seed={"apex": {"y": 1.1}, "fix": {"y": 1.1}})
 model.gait("BD", "events:TD_F LO_F TD_H LO_H Apex",
-           summary="bounding: front stance, hind stance, one flight phase (no seed: "
-                   "`slipgen seed quad_bound --gait BD --fix y=1.2`)")
+           summary="bounding: front stance, hind stance, one flight phase",
+           # found by `slipgen seed quad_bound --gait BD --fix y=1.2 --samples 128`
+           seed={"apex": {"y": 1.2, "alpha_F": 0.2130748, "alpha_H": -0.01699858,
+                          "dx": 0.10958322, "dphi": -0.68379109, "dalpha_F": 0.11426186,
+                          "dalpha_H": 0.47104423}, "fix": {"y": 1.2}})

@@ -129,11 +129,22 @@ def show(name, latex, as_json, models_dir):
         if t.flight_rows is not None:
             terms[f"flight_rows_{t.leg.name}"] = t.flight_rows
             terms[f"flight_rhs_{t.leg.name}"] = t.flight_rhs
+    import shutil
+
+    def tidy(e):
+        """sin^2 + cos^2 = 1 and the like (trigsimp), entry by entry where it is cheap."""
+        if isinstance(e, sp.MatrixBase):
+            return e.applyfunc(tidy)
+        return sp.trigsimp(e) if sp.count_ops(e) < 150 else e
+
+    terms = {k: tidy(v) for k, v in terms.items()}
+    width = shutil.get_terminal_size((80, 24)).columns
     data = {"model": m.name, "q": [str(s) for s in m.q], "terms": {k: fmt(v) for k, v in
                                                                     terms.items()}}
     lines = [f"model {m.name}: q = ({', '.join(data['q'])})"]
     for k, v in data["terms"].items():
-        lines.append(f"\n{k} =\n{v}" if latex else f"\n{k} =\n{sp.pretty(terms[k], use_unicode=False)}")
+        lines.append(f"\n{k} =\n{v}" if latex else
+                     f"\n{k} =\n{sp.pretty(terms[k], use_unicode=False, num_columns=width)}")
     emit(data, as_json, "\n".join(lines))
 
 

@@ -393,3 +393,12 @@ def test_per_leg_controls_alongside(tmp_path, monkeypatch):
     assert orbit_solver(cm, "HP").resimulate(o) < 1e-9
     # the legs are alike, so in-phase hopping in place needs the same thrust in both
     assert abs(o.controls["l_thrust_L"] - 0.1) < 1e-8
+
+
+def test_show_simplifies_trigonometry_and_wraps(capsys, monkeypatch):
+    monkeypatch.setenv("COLUMNS", "80")
+    assert main(["show", "nc_hopper", "--json"]) == 0
+    T = json.loads(capsys.readouterr().out)["terms"]["T"]
+    assert "sin(alpha)**2" not in T and "dalpha**2*l**2*m_f/2" in T
+    assert main(["show", "nc_hopper"]) == 0
+    assert max(len(line) for line in capsys.readouterr().out.splitlines()) <= 80
