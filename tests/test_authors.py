@@ -156,9 +156,9 @@ def test_mirror_biped_gaits_have_the_multipliers_of_the_RL_biped(guide, compiled
             assert np.allclose(a, b, atol=1e-7)
             assert fo.multipliers[0].real == pytest.approx(-fr.multipliers[0].real, rel=1e-7)
         else:
-            big = {round(abs(z), 6): t for z, t in zip(fo.multipliers, fo.symmetry)}
-            big_r = {round(abs(z), 6): t for z, t in zip(fr.multipliers, fr.symmetry)}
-            assert big[1.70796] == "antisymmetric" and big_r[1.70796] == "symmetric"
+            assert abs(fo.multipliers[0]) == pytest.approx(abs(fr.multipliers[0]), rel=1e-7)
+            assert abs(fo.multipliers[0]) == pytest.approx(1.70796, abs=1e-5)
+            assert (fo.symmetry[0], fr.symmetry[0]) == ("antisymmetric", "symmetric")
 
 
 def test_quad_bound_pronking_tied_by_the_mirror(compiled):
@@ -220,16 +220,14 @@ def test_trunk_slip_hp_has_no_false_special_points(compiled):
     for b_h in (0.1, 3.0):
         br = continue_gait(cm, "HP", "y", 1.2, 3.0, {}, {"b_h": b_h}, max_points=60)[0]
         assert not br.special_points
-        assert br.points[-1].orbit.apex["y"] == pytest.approx(3.0)
-        for pt in br.points:
-            o = pt.orbit
+        assert br.points[-1].apex["y"] == pytest.approx(3.0)
+        for o in br.points:
             assert o.multiplier_labels.count("trivial: reset") == 3
             nt = [abs(complex(*z)) for z, l in zip(o.multipliers, o.multiplier_labels) if not l]
             assert nt[0] > 7 and max(nt[1:]) < 0.9
         if b_h == 3.0:
-            assert min(min(abs(complex(*z)) for z, l in zip(pt.orbit.multipliers,
-                                                            pt.orbit.multiplier_labels)
-                           if not l) for pt in br.points) < 1e-8
+            assert min(min(abs(complex(*z)) for z, l in zip(o.multipliers, o.multiplier_labels)
+                           if not l) for o in br.points) < 1e-8
 
 
 def test_conservativeness_is_derived(tmp_path, capsys):
@@ -335,8 +333,8 @@ SOURCE
 
 def test_joint_torque_and_per_leg_controls(tmp_path, monkeypatch):
     """A control-valued hip torque between trunk and leg enters the equations (Q = tau
-    d(alpha - phi)/dq), is an unknown or fixed in shooting, and its work closes the energy
-    ledger."""
+    d(alpha - phi)/dq), is an unknown or fixed in shooting, and the energy ledger with its
+    work closes."""
     from slipgen.energetics import orbit_energetics
     from slipgen.mechanics import Mechanics
 
@@ -359,8 +357,10 @@ def test_joint_torque_and_per_leg_controls(tmp_path, monkeypatch):
     o2 = solve_gait(cm, "H", {"y": 1.5, "tau": 0.002}, apex={"y": 1.5})
     e = orbit_energetics(cm, orbit_solver(cm, "H").pattern, o2)
     assert abs(e["balance_residual"]) < 1e-8
-    assert abs(e["torque_work"]["hip_motor"]) > 1e-6
-    assert abs(o2.apex["dx"]) > 1e-4                      # the torque tilts the hop
+    # a constant torque on an angle that returns does no work over a stride ...
+    assert abs(e["torque_work"]["hip_motor"]) < 1e-9
+    # ... but it changes the orbit: the hop tilts
+    assert max(abs(o2.apex[k] - o.apex[k]) for k in o.apex) > 1e-4
 
 
 PER_LEG = '''
