@@ -320,6 +320,12 @@ def test_actuated_hip_places_the_leg_for_forward_hopping(guide):
     o = found[0].orbit
     assert orbit_solver(cm, "H").resimulate(o) < 1e-8
     assert abs(o.controls["alpha_c"]) > 0.1 and o.apex["dx"] == 0.5
+    from slipgen.continuation import continue_gait
+
+    br = continue_gait(cm, "H", "y", 1.3, 1.5, {"dx": 0.5}, {}, seed=o, max_points=30)[0]
+    assert br.points[-1].apex["y"] == pytest.approx(1.5)
+    assert all(pt.apex["dx"] == pytest.approx(0.5) for pt in br.points)
+    assert len({round(pt.controls["alpha_c"], 6) for pt in br.points}) > 2
     # in place the servo target is 0 and the orbit is the symmetric hop
     o0 = solve_gait(cm, "H", {"y": 1.3, "dx": 0.0}, apex={"y": 1.3})
     assert abs(o0.controls["alpha_c"]) < 1e-9
