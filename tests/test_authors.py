@@ -337,7 +337,7 @@ SOURCE
 '''
 
 
-def test_joint_torque_and_per_leg_controls(tmp_path, monkeypatch):
+def test_joint_torque_as_a_control(tmp_path, monkeypatch):
     """A control-valued hip torque between trunk and leg enters the equations (Q = tau
     d(alpha - phi)/dq), is an unknown or fixed in shooting, and the energy ledger with its
     work closes."""
