@@ -64,6 +64,8 @@ class SolveDefaults(_Checked):
     floquet: bool = True
     check: bool = True
     energetics: bool = True      # the stride's energy ledger (energetics.py)
+    tol: float = 1e-9            # accuracy against the event-based re-simulation (relative)
+    step: float = 0.05           # shooting mesh step, in sqrt(l_0/g) (refined to meet tol)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -75,6 +77,8 @@ class ContinueDefaults(_Checked):
     ds_max: float = _opt(0.5, 0, open_lo=True)
     switch: bool = False
     limits: bool = True
+    tol: float = 1e-9            # accuracy against the event-based re-simulation (relative)
+    step: float = 0.05           # shooting mesh step, in sqrt(l_0/g) (refined to meet tol)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -89,6 +93,8 @@ class AtlasDefaults(_Checked):
     branch_points: int = _opt(120, 2)
     ds_max: float = _opt(0.05, 0, open_lo=True)
     limits: bool = True
+    tol: float = 1e-9            # accuracy against the event-based re-simulation (relative)
+    step: float = 0.05           # shooting mesh step, in sqrt(l_0/g) (refined to meet tol)
 
     def __post_init__(self):
         super().__post_init__()
@@ -179,8 +185,12 @@ def check_params(model, values: dict) -> list[float]:
 
 # -- the recipes ------------------------------------------------------------------------------
 
+RESIMULATION_TOL = 1e-6     # largest re-simulated periodicity residual, in units of l_0 / sqrt(g l_0)
+
+
 def solve(cm, gait: str, fixes: dict | None = None, params: dict | None = None, seed=None,
-          passive=None, opts: SolveDefaults = SOLVE):
+          passive=None, opts: SolveDefaults = SOLVE, apex: dict | None = None,
+          controls: dict | None = None):
     """A periodic orbit (from the gait's seed, an orbit `seed`, or by the two-stage transfer
     from a `passive` orbit), with its multipliers and re-simulation residual."""
     from .floquet import attach, floquet
@@ -190,17 +200,32 @@ def solve(cm, gait: str, fixes: dict | None = None, params: dict | None = None, 
         orbit, stage1 = transfer_from_passive(cm, gait, passive, fixes=fixes)
         orbit.stats["transfer_stage1"] = stage1
     else:
-        orbit = solve_gait(cm, gait, fixes, params, seed)
-    solver = orbit_solver(cm, gait)
+        orbit = solve_gait(cm, gait, fixes, params, seed, apex=apex, controls=controls,
+                           step=opts.step, accuracy=opts.tol)
+    solver = orbit_solver(cm, gait, step=opts.step, accuracy=opts.tol)
     if opts.floquet:
         attach(orbit, floquet(solver, orbit, "exact"))
     if opts.check:
         orbit.resimulation_residual = solver.resimulate(orbit)
+        _check_resimulation(cm, orbit)
     if opts.energetics:
         from .energetics import orbit_energetics
 
         orbit.energetics = orbit_energetics(cm, solver.pattern, orbit)
     return orbit
+
+
+def _check_resimulation(cm, orbit) -> None:
+    """A solved orbit that the event-based simulation does not repeat is no orbit: refused."""
+    from .errors import SolveError
+
+    sc = cm.model.scales(orbit.param_vector(cm.model))
+    tol = RESIMULATION_TOL * max(sc["length"], sc["velocity"])
+    if not orbit.resimulation_residual <= tol:
+        raise SolveError(f"the solved orbit does not re-simulate periodic: event-based "
+                         f"periodicity residual {orbit.resimulation_residual:.3g} > {tol:.3g} "
+                         f"(shooting residual {orbit.residual:.3g}, "
+                         f"{orbit.stats.get('iterations')} iterations)")
 
 
 def continue_(cm, gait: str, parameter: str, start: float, end: float,
@@ -215,7 +240,7 @@ def continue_(cm, gait: str, parameter: str, start: float, end: float,
     branches = continue_gait(cm, gait, parameter, start, end, fixes or {}, params or {},
                              seed=seed, max_points=opts.max_points, ds=opts.ds,
                              ds_max=opts.ds_max, switch=opts.switch, progress=progress,
-                             limits=opts.limits)
+                             limits=opts.limits, step=opts.step, accuracy=opts.tol)
     data = branches_document(cm.model.name, gait, parameter, branches)
     if command is not None:
         for br in data["branches"]:
@@ -232,7 +257,8 @@ def atlas(cm, gait: str | None, out_dir: Path, opts: AtlasDefaults = ATLAS,
     failures: list = []
     entries = build_atlas(cm, gait, (opts.y_min, opts.y_max), opts.depth, opts.max_points,
                           opts.branch_points, opts.ds_max, progress=progress,
-                          limits=opts.limits, out=Path(out_dir), failures=failures)
+                          limits=opts.limits, out=Path(out_dir), failures=failures,
+                          step=opts.step, accuracy=opts.tol)
     return write_atlas(entries, Path(out_dir), m.name, m.role("forward_rate"),
                        m.role("vertical"), failures)
 

@@ -25,6 +25,10 @@ from .simulate import Simulator
 SCHEMA = "slipgen.orbit/1"
 
 DEFAULT_STEP = 0.05       # DOP853 step, in units of the model's time scale sqrt(l/g)
+DEFAULT_ACCURACY = 1e-9   # the orbit against its event-based re-simulation, relative on the
+                          # section state: the shooting mesh is refined until it holds
+MAX_REFINEMENTS = 4
+MAX_REFINE = 16.0         # the mesh step is never divided by more than this
 DEFAULT_SEGMENTS = 0.5    # shooting segments per unit time scale (at least one per phase)
 STABLE_RATE = 0.6         # largest rho * h for the explicit scheme (DOP853 is stable to ~4)
 
@@ -86,7 +90,8 @@ class Orbit:
             raise ModelError(f"{source}: not an orbit file (schema {d.get('schema')!r}, "
                              f"expected {SCHEMA!r})")
         fields = {f.name: f for f in dataclasses.fields(cls)}
-        missing = [f for f in ("model", "gait", "params", "apex", "unknowns") if f not in d]
+        missing = [f.name for f in dataclasses.fields(cls) if f.name not in d
+                   and f.default is dataclasses.MISSING]
         if missing:
             raise ModelError(f"{source}: orbit file lacks {', '.join(missing)}")
         d = {"model_hash": "", "pattern": "", "controls": {}, "events": [], "period": 0.0,
@@ -144,8 +149,16 @@ class OrbitSolver:
 
     def __init__(self, cm: CompiledModel, gait: str, step: float = DEFAULT_STEP,
                  segments: float = DEFAULT_SEGMENTS, method: str = "dop853",
-                 free_params: tuple[str, ...] = (), pattern: HybridPattern | None = None):
+                 free_params: tuple[str, ...] = (), pattern: HybridPattern | None = None,
+                 accuracy: float = DEFAULT_ACCURACY):
+        if not (step > 0 and np.isfinite(step)):
+            raise ModelError(f"step must be positive and finite, got {step}")
+        if not (accuracy > 0 and np.isfinite(accuracy)):
+            raise ModelError(f"tolerance must be positive and finite, got {accuracy}")
         self.cm = cm
+        self.accuracy = accuracy
+        self.mesh_options = {"step": step, "accuracy": accuracy}   # for derived solvers
+        self.refine = 1.0          # the mesh step is step / refine (grows to meet accuracy)
         self.model = cm.model
         self.gait = gait
         self.pattern = pattern or gait_pattern(self.model, gait)
@@ -192,12 +205,13 @@ class OrbitSolver:
         """Steps per phase: h = step * sqrt(l/g), and no more than STABLE_RATE / rho where rho
         is the phase's fastest local rate (spectral radius of df/dx, from the last stride), so
         that stiff swing modes (the pantograph's foot) stay inside the explicit scheme's
-        stability region."""
+        stability region; divided by `refine` where the accuracy asks for a finer mesh."""
         ts = self.timescale(p)
         T = np.asarray(durations, float)
         h = np.full(T.size, self.step * ts)
         if self._rates is not None and len(self._rates) == T.size:
             h = np.minimum(h, STABLE_RATE / np.maximum(self._rates, 1e-12))
+        h = h / self.refine
         segs, steps = [], []
         for Tk, hk in zip(T, h):
             m = max(1, int(np.ceil(Tk / ts * self.segments)))
@@ -341,6 +355,69 @@ class OrbitSolver:
             self._problems[key] = Untied(prob)
         return self._problems[key]
 
+    def mesh_error(self, prob: ShootingProblem, w, p_fixed) -> float:
+        """|P_event(z) - P_mesh(z)| / max(1, |z|) on the section: the shooting mesh's error
+        against the event-based stride at 1e-12 (P_mesh(z) = z at a solution)."""
+        p = prob.full_params(w, p_fixed)
+        x0 = prob.start_state(np.asarray(w)[prob.i_z], p)
+        if 1e-12 not in self._checkers:
+            self._checkers[1e-12] = Simulator(self.cm, self.pattern, tol=1e-12)
+        end = prob.apply_swap(self._checkers[1e-12].stride(x0, p).end)
+        sec = prob.free_section
+        return float(np.max(np.abs(end[sec] - x0[sec])) / max(1.0, np.max(np.abs(x0[sec]))))
+
+    def refinement(self, err: float) -> float:
+        """Step division that should bring an 8th-order mesh error err below the accuracy
+        (1 where the step is already divided by MAX_REFINE: no finer mesh is tried)."""
+        f = min(8.0, max(1.5, 1.3 * (err / self.accuracy) ** (1 / 8)))
+        return float(max(1.0, min(f, MAX_REFINE / self.refine)))
+
+    def accurate(self, orbit: Orbit, fixes: dict[str, float]) -> Orbit:
+        """The orbit on a mesh fine enough that it meets the accuracy against its event-based
+        re-simulation: the mesh error is measured and, while too large, the step is divided
+        (8th-order error model) and the orbit solved again on the finer mesh."""
+        p = orbit.param_vector(self.model)
+        prob = self.problem_of(orbit)
+        w = np.array(orbit.unknowns, float)
+        try:
+            err = self.mesh_error(prob, w, p)
+        except SimulationError as e:
+            orbit.stats["mesh_error"] = None
+            orbit.stats["mesh_note"] = f"not checked: the event-based stride fails ({e})"
+            return orbit
+        n, last = 0, np.inf
+        while err > self.accuracy:
+            if err > 1e-4:          # not a mesh error: the event-based stride takes other events
+                raise SolveError(f"the event-based re-simulation does not follow this orbit "
+                                 f"(difference {err:.3g}): its events differ from the "
+                                 f"pattern's", orbit.stats)
+            if n == MAX_REFINEMENTS or err > 0.5 * last:
+                why = "" if n < MAX_REFINEMENTS else f" after {n} mesh refinements"
+                if err > 0.5 * last:
+                    why = (f": the error no longer falls with the mesh step after {n} "
+                           f"refinements (the event-based re-simulation's own error is "
+                           f"reached)")
+                raise SolveError(f"orbit does not meet the accuracy {self.accuracy:g} against "
+                                 f"its event-based re-simulation{why} (error {err:.3g})",
+                                 orbit.stats)
+            last = err
+            f = self.refinement(err)
+            if f == 1.0:
+                raise SolveError(f"orbit does not meet the accuracy {self.accuracy:g} against "
+                                 f"its event-based re-simulation with the mesh step divided by "
+                                 f"{MAX_REFINE:g} (error {err:.3g})", orbit.stats)
+            self.refine *= f
+            n += 1
+            x0 = orbit.apex_vector(self.model)
+            new_prob, w0 = self.from_state(x0, p)
+            stats = orbit.stats
+            orbit = self.solve(w0, new_prob, p, fixes)
+            orbit.stats.update(iterations_before_refinement=stats.get("iterations"))
+            err = self.mesh_error(new_prob, np.array(orbit.unknowns, float), p)
+        orbit.stats.update(mesh_error=err, mesh_refinements=n, accuracy=self.accuracy,
+                           step=self.step / self.refine)
+        return orbit
+
     def resimulate(self, orbit: Orbit, tol: float = 1e-12) -> float:
         """Max abs periodicity residual of the orbit re-simulated event-based at tight tolerance."""
         prob = self.problem_of(orbit)
@@ -349,7 +426,7 @@ class OrbitSolver:
         if tol not in self._checkers:
             self._checkers[tol] = Simulator(self.cm, self.pattern, tol=tol)
         st = self._checkers[tol].stride(x0, p)
-        xe = st.end[prob.swap]
+        xe = prob.apply_swap(st.end)
         return float(np.max(np.abs(xe[prob.section] - x0[prob.section])))
 
 
@@ -358,55 +435,102 @@ _SOLVERS: dict = {}
 
 def orbit_solver(cm: CompiledModel, gait: str, **options) -> OrbitSolver:
     """One OrbitSolver per (compiled model, gait, options) and process: the CasADi graphs and
-    Jacobians it builds are reused by every later solve."""
+    Jacobians it builds are reused by every later solve. step / accuracy of None are the
+    defaults."""
+    options = {k: v for k, v in options.items() if v is not None}
+    options.setdefault("step", DEFAULT_STEP)
+    options.setdefault("accuracy", DEFAULT_ACCURACY)
     key = (cm.key, cm.model.name, gait, tuple(sorted((k, str(v)) for k, v in options.items())))
     if key not in _SOLVERS:
         _SOLVERS[key] = OrbitSolver(cm, gait, **options)
     return _SOLVERS[key]
 
 
+def seed_document(d: dict, model: Model) -> tuple["Orbit | None", dict, dict]:
+    """A --seed file read as (orbit, apex, controls): an orbit file (with unknowns), or any
+    document with an apex state, such as `slipgen simulate --json` output (its starting apex,
+    parameters and controls) or a hand-made {"apex": {...}, "controls": {...}}."""
+    if not isinstance(d, dict):
+        raise ModelError(f"seed file is a JSON {type(d).__name__}, not an object")
+    if d.get("schema") == SCHEMA and "unknowns" in d:
+        orbit = Orbit.from_dict(d, "seed file")
+        if orbit.model == model.name:
+            orbit.check(model, "seed file")
+        return orbit, {}, {}
+    if d.get("model") not in (None, model.name):
+        raise ModelError(f"seed is of model {d.get('model')}, not {model.name}")
+    apex = d.get("apex")
+    if not isinstance(apex, dict):
+        raise ModelError("seed file has neither shooting unknowns (an orbit file) nor an "
+                         "\"apex\" state (simulate --json output, or {\"apex\": {...}, "
+                         "\"controls\": {...}})")
+    values = {**(d.get("params") or {}), **(d.get("controls") or {})}
+    for what, vals in (("apex", apex), ("params/controls", values)):
+        for k, v in vals.items():
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v):
+                raise ModelError(f"seed file: {what} value of {k!r} is not a finite number: "
+                                 f"{v!r}")
+    controls = {k: float(v) for k, v in values.items() if k in model.control_names}
+    return None, {k: float(v) for k, v in apex.items()}, controls
+
+
 def solve_gait(cm: CompiledModel, gait: str, fixes: dict[str, float] | None = None,
                params: dict[str, float] | None = None, seed: Orbit | None = None,
+               apex: dict[str, float] | None = None, controls: dict[str, float] | None = None,
                **options) -> Orbit:
-    """Solve a shipped gait from its seed (or from a given neighbouring orbit)."""
+    """Solve a gait (shipped, or an event list) from a neighbouring orbit `seed`, from an apex
+    state `apex` (simulated once for the event times), or from the gait's declared seed.
+    Without a --fix the gait's declared fix is used, else the apex height given."""
     model = cm.model
-    if gait not in model.gaits:
-        raise ModelError(f"unknown gait {gait!r} for model {model.name}; known: "
-                         f"{', '.join(model.gaits) or 'none'}")
     solver = orbit_solver(cm, gait, **options)
-    spec = model.gaits[gait]
-    fixes = dict(spec["seed"].get("fix", {})) if fixes is None else dict(fixes)
+    solver.refine = 1.0            # each solve starts from the default mesh step
+    spec = model.gaits.get(gait)
+    if spec is None and not gait.startswith("events:"):
+        gait_pattern(model, gait)               # raises: unknown gait
     overrides = dict(params or {})
     if seed is not None:
         base = {**seed.params, **seed.controls}
-        p = np.array(model.param_vector({**base, **overrides}), float)
+        p = np.array(model.param_vector({**base, **overrides, **(controls or {})}), float)
         prob = solver.problem_of(seed)
         w0 = np.array(seed.unknowns, float)
         w0[prob.i_u] = p[prob.free_idx]
+        default_fix = dict(spec["seed"].get("fix", {})) if spec and spec.get("seed") else \
+            dict(seed.fixes)
     else:
-        seed_spec = spec["seed"]
-        p = np.array(model.param_vector({**seed_spec.get("controls", {}), **overrides}), float)
-        x0 = apex_state(model, seed_spec["apex"], p)
+        if apex is None:
+            if spec is None or not spec.get("seed"):
+                raise ModelError(f"gait {gait} of model {model.name} has no seed: give --apex, "
+                                 f"--seed, or find one with `slipgen seed {model.name} --gait "
+                                 f"{gait}`")
+            apex = spec["seed"]["apex"]
+            controls = {**spec["seed"].get("controls", {}), **(controls or {})}
+        p = np.array(model.param_vector({**(controls or {}), **overrides}), float)
+        x0 = apex_state(model, apex, p)
         prob, w0 = solver.from_state(x0, p)
+        vert = model.role("vertical")
+        default_fix = dict(spec["seed"].get("fix", {})) if spec and spec.get("seed") else \
+            {vert: float(x0[model.state_names.index(vert)])}
+    fixes = default_fix if fixes is None else dict(fixes)
     # a fixed value that is also an unknown starts at its target
     for name, val in fixes.items():
         if name in prob.z_names:
             w0[prob.i_z.start + prob.z_names.index(name)] = val
         elif name in prob.free:
             w0[prob.i_u.start + prob.free.index(name)] = val
-    return solver.solve(w0, prob, p, fixes)
+    return solver.accurate(solver.solve(w0, prob, p, fixes), fixes)
 
 
 def apex_state(model: Model, given: dict[str, float], p: np.ndarray) -> np.ndarray:
-    """Full state from named values. Unnamed velocities and x, y are 0; an unnamed coordinate
-    with a spring acting on it directly starts at that spring's rest value (leg lengths at the
-    rest length, the pantograph's joints at their rest angles), other coordinates at 0."""
+    """Full state from named values. Unnamed velocities and the horizontal and vertical
+    coordinates are 0; an unnamed coordinate with a spring acting on it directly starts at that
+    spring's rest value with thrust off (leg lengths at the rest length, the pantograph's joints
+    at their rest angles, any other spring on a coordinate at its rest), others at 0."""
     names = model.state_names
     for k in given:
         if k not in names:
             raise ModelError(f"unknown state {k!r} for model {model.name}; "
                              f"states: {', '.join(names)}")
-    rest = dict(_rest_values(model, tuple(float(v) for v in p)))
+    rest = dict(rest_values(model, tuple(float(v) for v in p)))
     x = np.zeros(model.nx)
     for i, n in enumerate(names):
         if n in given:
@@ -417,7 +541,7 @@ def apex_state(model: Model, given: dict[str, float], p: np.ndarray) -> np.ndarr
 
 
 @functools.lru_cache(maxsize=256)
-def _rest_values(model: Model, p: tuple) -> dict[int, float]:
+def rest_values(model: Model, p: tuple) -> dict[int, float]:
     import sympy as sp
 
     vals = {sp.Symbol(n, real=True): v for n, v in zip(model.param_names, p)}
@@ -441,6 +565,16 @@ def transfer_from_passive(cm: CompiledModel, gait: str, passive: Orbit,
        Newton solves the square system.
     """
     model = cm.model
+    from .model import load_model
+
+    try:
+        source = load_model(passive.model)
+    except ModelError:
+        source = None
+    if source is not None and not source.conservative:
+        raise ModelError(f"--from-passive: model {passive.model} is not conservative ("
+                         f"{'; '.join(source.nonconservative_reasons())}): the transfer needs a "
+                         "passive gait whose energy is a first integral")
     solver = orbit_solver(cm, gait)
     spec = model.gaits.get(gait)
     if spec is None:
