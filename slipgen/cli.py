@@ -508,12 +508,13 @@ def seed_cmd(name, gait, fix, set_, range_, samples, max_orbits, random_seed, ou
     from .orbit import gait_pattern, orbit_solver
     from .seeds import seed_search
 
+    _output_path(out, "--out", directory=True)
     m = _load(name, models_dir)
     gait_pattern(m, gait)
     fixes = parse_pairs(fix, "--fix")
     params = parse_pairs(set_, "--set")
-    for k in params:
-        m.param(k)
+    jobs.check_fixes(m, fixes)
+    jobs.check_params(m, params)
     ranges = {}
     for r in range_:
         k, _, v = r.partition("=")
