@@ -133,7 +133,7 @@ CASES = [
     (["floquet", f"{I}/swapped.json"], 2, "do not match model nc_biped", None),
     (["floquet", f"{I}/nan_apex.json"], 2, "field 'apex' must be an object of finite", None),
     (["solve", "nc_biped", "--gait", "HP", "--fix", "y=1.5", "--seed", f"{I}/orbit.json"], 2,
-     "is an orbit of model nc_hopper, not nc_biped", None),
+     "of model nc_hopper, not nc_biped", None),
     (["simulate", "nc_biped", "--orbit", f"{I}/orbit.json"], 2, "not nc_biped", None),
     # output paths, before any work (item 5)
     (["solve", "nc_hopper", "--gait", "HP", "--fix", "y=1.5", "--out", f"{I}/afile/o.json"], 2,
