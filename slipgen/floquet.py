@@ -71,7 +71,16 @@ def monodromy_exact(solver: OrbitSolver, orbit: Orbit) -> np.ndarray:
     w = np.array(orbit.unknowns, float)
     p = orbit.param_vector(solver.model)
     _, _, JG, JZ = (np.array(a, float) for a in prob.stride_map_function(w, p))
-    return implicit_monodromy(prob, JG, JZ)
+    return on_chart(prob, w, p, implicit_monodromy(prob, JG, JZ))
+
+
+def on_chart(prob, w, p, M: np.ndarray) -> np.ndarray:
+    """The monodromy in the independent section states: M_i = (M B)_i with B = dz/dz_i the
+    section's tangent space (stance legs at the section fix three states each); M itself
+    when every section state is free."""
+    if not prob.stance0:
+        return M
+    return (M @ prob.chart(w, p))[prob.independent]
 
 
 def energy_gradient(solver: OrbitSolver, orbit: Orbit) -> np.ndarray | None:
@@ -97,12 +106,17 @@ def monodromy_fd(solver: OrbitSolver, orbit: Orbit, step: float = 1e-5,
     prob = solver.problem_of(orbit)
     p = orbit.param_vector(solver.model)
     sim = Simulator(solver.cm, solver.pattern, tol=tol)
+    w = np.array(orbit.unknowns, float)
+    z0 = w[prob.i_z]
 
-    def P(z):
+    def P(zi):
+        z = z0.copy()
+        z[prob.independent] = zi
+        z = prob.complete(z, w, p)         # stance legs at the section: feet on the ground
         st = sim.stride(prob.start_state(z, p), p)
-        return st.end[prob.swap][prob.free_section]
+        return st.end[prob.swap][prob.free_section][prob.independent]
 
-    return central_differences(P, np.array(orbit.unknowns, float)[prob.i_z], step)
+    return central_differences(P, z0[prob.independent], step)
 
 
 def classify(model, Mono: np.ndarray, energy_gradient: np.ndarray | None = None,
@@ -159,7 +173,8 @@ def floquet(solver: OrbitSolver, orbit: Orbit, method: str = "exact",
     dt = time.perf_counter() - t0
     mu, labels, stable = classify(solver.model, Mono, energy_gradient(solver, orbit))
     full = mu ** 2 if prob.pattern.symmetry == "swap" else None
-    return FloquetResult(method, Mono, mu, labels, stable, prob.z_names, dt, full_stride=full)
+    return FloquetResult(method, Mono, mu, labels, stable, prob.chart_names, dt,
+                         full_stride=full)
 
 
 def _floquet_tied(solver, orbit, prob, method, step, t0) -> FloquetResult:

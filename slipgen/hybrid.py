@@ -9,8 +9,11 @@ A phase is a mode (which feet are pinned, which legs have thrust on) and ends at
     apex:            body vertical velocity dy = 0, falling next       (the Poincare section)
 
 An event may name several legs that switch together (in-phase gaits). A pattern is written as
-its event list; the phases follow by applying the events in turn from the apex mode (all legs in
-flight, no thrust). Symmetry:
+its event list; the phases follow by applying the events in turn from the section's mode. The
+section (the body apex) may lie in any contact state: a leg is in stance there when its last
+event in the list is a touchdown or thrust (with 'swap': its partner's last event), so
+'events:TD_L LO_R Apex swap' is walking (apex in single stance on R, double support, no
+flight). Symmetry:
 
     'swap'  the pattern is a half stride; periodicity is x_end = S x_start with S swapping legs R
             and L (single-stance symmetric gaits, MODELS.md)
@@ -61,6 +64,11 @@ class HybridPattern:
     symmetry: str | None = None
     may_vanish: frozenset = frozenset()   # phases whose duration may be zero (a split event's
                                           # later legs: written '=TD_L' in an event list)
+
+    @property
+    def section_contact(self) -> frozenset:
+        """Legs in stance at the section (the body apex that starts the pattern)."""
+        return self.phases[0].contact
 
     @property
     def events(self) -> list[Event]:
@@ -128,10 +136,9 @@ class HybridPattern:
         duration: the later leg of a split simultaneous event).
         """
         legs = model.leg_names
-        contact: set = set()
-        thrust: set = set()
         phases = []
         vanish = set()
+        parsed = []
         for k, token in enumerate(events):
             if token.startswith("="):
                 if k == 0:
@@ -139,7 +146,12 @@ class HybridPattern:
                                      "the one before")
                 vanish.add(k)
                 token = token[1:]
-            ev = _parse_event(token, legs)
+            parsed.append((token, _parse_event(token, legs)))
+        if symmetry not in (None, "swap", "tied"):
+            raise ModelError(f"pattern {name}: unknown symmetry {symmetry!r}")
+        contact, thrust = section_mode([ev for _, ev in parsed], legs,
+                                       _partners(legs) if symmetry == "swap" else None)
+        for token, ev in parsed:
             phases.append(Phase(frozenset(contact), frozenset(thrust), ev))
             for leg in ev.legs:
                 if ev.kind == "touchdown":
@@ -160,13 +172,34 @@ class HybridPattern:
                     thrust.discard(leg)
         if not phases or phases[-1].end.kind != "apex":
             raise ModelError(f"pattern {name}: must end at Apex")
-        if contact:
-            raise ModelError(f"pattern {name}: legs {sorted(contact)} still in stance at apex")
-        if symmetry not in (None, "swap", "tied"):
-            raise ModelError(f"pattern {name}: unknown symmetry {symmetry!r}")
         if symmetry is not None:
             model.leg_swap()  # raises if the legs have no partners
         return cls(name, model, phases, symmetry, frozenset(vanish))
+
+
+def _partners(legs: list[str]) -> dict[str, str]:
+    """The leg exchanged with each leg by the half-stride swap (R <-> L)."""
+    pair = {"R": "L", "L": "R"}
+    return {leg: pair.get(leg, leg) for leg in legs}
+
+
+def section_mode(events: list[Event], legs: list[str],
+                 partner: dict[str, str] | None = None) -> tuple[set, set]:
+    """(contact, thrust) at the section, from each leg's last event in the list: touchdown ->
+    stance, thrust -> stance with thrust on, liftoff or none -> flight. For a half-stride
+    ('swap') the state of leg i at the start is that of its partner at the end."""
+    last: dict[str, str] = {}
+    for ev in events:
+        for leg in ev.legs:
+            last[leg] = ev.kind
+    contact, thrust = set(), set()
+    for leg in legs:
+        kind = last.get(partner[leg] if partner else leg)
+        if kind in ("touchdown", "thrust"):
+            contact.add(leg)
+        if kind == "thrust":
+            thrust.add(leg)
+    return contact, thrust
 
 
 def _parse_event(token: str, legs: list[str]) -> Event:

@@ -152,6 +152,13 @@ class Template:
         self.vertical: sp.Symbol | None = None
         self.forward: sp.Symbol | None = None
         self.gaits: dict[str, dict] = {}
+        self.swing_through = True
+
+    def swing_through_ground(self, allowed: bool) -> None:
+        """Whether the foot of a massless leg of fixed flight length may pass below the ground
+        in swing (default True, as the thesis section 3.3 and Gan et al.: only the pattern's
+        scheduled touchdown counts). Legs with a massive foot never may."""
+        self.swing_through = bool(allowed)
 
     # -- declarations -------------------------------------------------------------------------
     def coordinates(self, names: str) -> tuple[sp.Symbol, ...]:
@@ -281,6 +288,7 @@ class Model:
         self.gravity = tpl.gravity
         self.vertical = tpl.vertical
         self.forward = tpl.forward
+        self.swing_through = getattr(tpl, "swing_through", True)
         self._validate()
 
     # -- names ----------------------------------------------------------------------------------
@@ -380,12 +388,19 @@ class Model:
     def hash(self) -> str:
         return hashlib.sha256(self.source.encode()).hexdigest()[:16]
 
-    def held_in_flight(self) -> list[int]:
+    def swings_through_ground(self, leg_name: str) -> bool:
+        """May this leg's foot pass below the ground in swing (a massless leg of fixed
+        flight length, when the model allows it)?"""
+        leg = self.legs[self.leg_names.index(leg_name)]
+        return bool(self.swing_through and leg.massless and leg.flight_length is not None)
+
+    def held_in_flight(self, legs: Sequence[str] | None = None) -> list[int]:
         """State indices a massless leg holds fixed in flight (length and its rate; the angle
-        and its rate too for a fixed angle of attack): not coordinates of the apex section."""
+        and its rate too for a fixed angle of attack): not coordinates of the apex section.
+        legs: only these legs (those in flight at the section; default all)."""
         held = []
         for leg in self.legs:
-            if not leg.massless:
+            if not leg.massless or (legs is not None and leg.name not in legs):
                 continue
             coords = [leg.length] + ([leg.angle] if isinstance(leg.swing, SwingFixed) else [])
             for c in coords:

@@ -197,7 +197,10 @@ class OrbitSolver:
         return prob.guess_from_stride(stride, p, self._guessers[key])
 
     def from_state(self, x0: np.ndarray, p: np.ndarray):
-        """Problem and unknowns from an apex state by one event-based stride."""
+        """Problem and unknowns from an apex state by one event-based stride (a leg in
+        stance at the section first gets its foot on the ground: its dependent states are
+        solved from the foot constraints)."""
+        x0 = self.consistent_start(x0, p)
         try:
             stride = self.sim.stride(x0, p)
         except SimulationError as e:
@@ -207,6 +210,17 @@ class OrbitSolver:
         self.calibrate(stride, p)
         prob = self.problem(self.discretisation_for(T, p))
         return prob, self.guess(prob, stride, p)
+
+    def consistent_start(self, x0: np.ndarray, p: np.ndarray) -> np.ndarray:
+        """x0 with the feet of the legs in stance at the section on the ground, at rest."""
+        if not self.pattern.section_contact:
+            return np.asarray(x0, float)
+        P = len(self.pattern.phases)
+        prob = self.problem(Discretisation([1] * P, [4] * P, self.method))
+        w = np.zeros(prob.nw)
+        w[prob.i_u] = np.asarray(p, float)[prob.free_idx]
+        z = prob.complete(np.asarray(x0, float)[prob.free_section], w, p)
+        return np.array(prob.start_state(z, p), float).ravel()
 
     def solve(self, w0: np.ndarray, prob: ShootingProblem, p: np.ndarray,
               fixes: dict[str, float], tol: float = 1e-10, max_iter: int = 30) -> Orbit:
@@ -293,7 +307,9 @@ class OrbitSolver:
         p = orbit.param_vector(self.model)
         if tol not in self._checkers:
             self._checkers[tol] = Simulator(self.cm, self.pattern, tol=tol)
-        st = self._checkers[tol].stride(x0, p)
+        sim = self._checkers[tol]
+        sim.set_schedule(np.diff([0.0] + [e["time"] for e in orbit.events]))
+        st = sim.stride(x0, p)
         xe = st.end[prob.swap]
         return float(np.max(np.abs(xe[prob.section] - x0[prob.section])))
 

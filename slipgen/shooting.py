@@ -38,6 +38,7 @@ from .model import leg_index
 from .steps import compiled_steps, split_params
 
 FULLY_COMPRESSED = 0.01   # a stance leg shorter than this fraction of l_0 is fully compressed
+SWING_REPORT = "swing foot height"    # a margin reported, not enforced (swing through ground)
 
 @dataclasses.dataclass
 class Discretisation:
@@ -76,7 +77,9 @@ class ShootingProblem:
         names = m.state_names
         ix = m.q.index(m.forward)
         iy = m.q.index(m.vertical)
-        held = set(m.held_in_flight())
+        self.stance0 = [i for i, leg in enumerate(self.legs) if leg in pattern.section_contact]
+        held = set(m.held_in_flight([self.legs[i] for i in range(len(self.legs))
+                                     if i not in self.stance0]))
         self.section = [i for i in range(self.nx) if i not in (ix, self.n + iy) and i not in held]
         self.swap = m.leg_swap() if pattern.symmetry else list(range(self.nx))
         if pattern.symmetry == "tied":
@@ -92,10 +95,81 @@ class ShootingProblem:
         self.free_idx = [m.param_names.index(f) for f in self.free]
         self.scales = self.model.scales()
         self._last_summary = None
-        self.periodic_rows = list(self.free_section)
+        # a foot on the ground at the section: its height and velocity vanish there (three
+        # section rows per stance leg), and the periodicity rows of three of the leg's states
+        # are implied (the end state lies on the same constraint manifold)
+        self.dependent = self._dependent_states()
+        self.periodic_rows = [i for i in self.free_section if i not in self.dependent]
         if m.conservative:
             self.periodic_rows.remove(iy)  # implied by energy conservation
+        self.independent = [a for a, i in enumerate(self.free_section) if i not in self.dependent]
+        self.chart_names = [self.z_names[a] for a in self.independent]
         self._layout()
+
+    CONTACT_FIELDS = ("foot_y", "foot_dx", "foot_dy")
+
+    def _dependent_states(self) -> list[int]:
+        """Per stance leg at the section, three free section states (preferring the leg's
+        length, angle rate and length rate) whose columns of d(foot_y, foot_dx, foot_dy)/dx are
+        independent at a reference state (body at height l, legs vertical at rest length)."""
+        if not self.stance0:
+            return []
+        m = self.model
+        if self.pattern.symmetry == "tied":
+            raise ModelError("a tied pattern must start with its legs in flight")
+        names = m.state_names
+        x = np.zeros(self.nx)
+        L = self.scales["length"]
+        x[m.q.index(m.vertical)] = L
+        pref = {}
+        for leg in m.legs:
+            for role, c in (("length", leg.length), ("angle", leg.angle)):
+                if str(c) in names[:self.n]:
+                    pref[str(c)] = role
+                    if role == "length":
+                        x[names.index(str(c))] = L
+        p = np.array(m.param_vector(), float)
+        X = ca.MX.sym("x", self.nx)
+        lg = self.cm.functions["legs"](X, p)
+        body = {m.q.index(m.forward), m.q.index(m.vertical)}
+        body |= {self.n + i for i in list(body)}
+        chosen: list[int] = []
+        for i in self.stance0:
+            rows = ca.vertcat(*[lg[leg_index(i, f)] for f in self.CONTACT_FIELDS])
+            Jc = np.array(ca.Function("c", [X], [ca.jacobian(rows, X)])(x), float)
+            rank = {"length": 0, "d_angle": 1, "d_length": 2, "angle": 3}
+
+            def order(j):
+                n = names[j]
+                key = pref.get(n) if j < self.n else (
+                    "d_" + pref[n[1:]] if n[1:] in pref else None)
+                return rank.get(key, 4)
+            cands = sorted((j for j in self.free_section if j not in body and j not in chosen),
+                           key=order)
+            mine: list[int] = []
+            for j in cands:
+                trial = mine + [j]
+                if np.linalg.matrix_rank(Jc[:, trial], tol=1e-9) == len(trial):
+                    mine = trial
+                if len(mine) == len(self.CONTACT_FIELDS):
+                    break
+            if len(mine) < len(self.CONTACT_FIELDS):
+                raise ModelError(f"pattern {self.pattern.name}: cannot start with leg "
+                                 f"{self.legs[i]} in stance (its foot constraints are not "
+                                 "independent of the section states)")
+            chosen += mine
+        return chosen
+
+    def section_constraints(self, x0, p):
+        """Foot height and velocity of every leg in stance at the section (scaled)."""
+        lg = self.cm.functions["legs"](x0, p)
+        sc = self.scales
+        rows = []
+        for i in self.stance0:
+            rows += [lg[leg_index(i, "foot_y")] / sc["length"],
+                     lg[leg_index(i, "foot_dx")] / sc["velocity"],
+                     lg[leg_index(i, "foot_dy")] / sc["velocity"]]
+        return ca.vertcat(*rows) if rows else ca.MX(0, 1)
 
     def guard_scale(self, event) -> float:
         sc = self.scales
@@ -114,7 +188,8 @@ class ShootingProblem:
         self.i_u = slice(off, off + len(self.free))
         self.nw = off + len(self.free)
         self.n_internal = self.nx * (self.S - 1) + P      # continuity and guard rows
-        self.n_eq_base = self.n_internal + len(self.periodic_rows)
+        self.n_contact = len(self.CONTACT_FIELDS) * len(self.stance0)
+        self.n_eq_base = self.n_internal + len(self.periodic_rows) + self.n_contact
 
     def equation_names(self, fixes: list[str]) -> list[str]:
         names = []
@@ -129,6 +204,8 @@ class ShootingProblem:
         names += [f"guard {e}" for e in ev]
         st = self.model.state_names
         names += [f"periodicity {st[i]}" for i in self.periodic_rows]
+        names += [f"section contact {self.legs[i]}: {f}" for i in self.stance0
+                  for f in self.CONTACT_FIELDS]
         return names + [f"fix {f}" for f in fixes]
 
     def start_state(self, z, p):
@@ -145,7 +222,7 @@ class ShootingProblem:
                 parts.append(z[zi[names.index(names[i][:-2] + "_R")]])
             else:
                 parts.append(0.0 if lib is np else ca.MX(0))
-        mask = [1.0] * len(self.legs)
+        mask = [0.0 if i in self.stance0 else 1.0 for i in range(len(self.legs))]
         if lib is ca:
             return self.cm.functions["liftoff"](ca.vertcat(*parts), p, mask)
         return self.cm.call("liftoff", np.array(parts, float), p, mask)
@@ -176,12 +253,17 @@ class ShootingProblem:
 
         stance legs: length > 1% of the rest length (a fully compressed spring; polar
         coordinates are singular at l = 0), vertical contact force >= 0 (liftoff end excluded);
-        legs in flight of a one-leg pattern: foot height >= 0 (the touchdown end excluded).
+        legs in flight: foot height >= 0 (the touchdown end excluded) for a massless leg the
+        model does not let swing through the ground and for the foot of a one-leg pattern;
+        otherwise the foot height is reported ('swing foot height', SWING_REPORT), not
+        enforced (massless legs swinging through the ground; massive feet of multi-leg
+        patterns, unchecked as before: nc_biped's shipped RP swings its foot 0.19 l below).
         """
         c, s = phase.flags(self.legs)
         legs = self.cm.functions["legs"].map(X.shape[1])(X, p)
         out = []
         inner = X[:, :-1] if last_segment and X.shape[1] > 1 else X
+        lg = self.cm.functions["legs"].map(inner.shape[1])(inner, p) if inner.shape[1] else None
         for i, leg in enumerate(self.legs):
             if leg in phase.contact:
                 out.append(("leg length " + leg, legs[leg_index(i, "length"), :] /
@@ -190,11 +272,18 @@ class ShootingProblem:
                     lam = self.cm.mode("contact_force", c).map(inner.shape[1])(inner, p, s)
                     out.append(("contact force " + leg,
                                 lam[2 * i + 1, :] / self.scales["force"]))
-            elif len(self.legs) == 1 and inner.shape[1]:
-                lg = self.cm.functions["legs"].map(inner.shape[1])(inner, p)
-                out.append(("foot height " + leg, lg[leg_index(i, "foot_y"), :] /
-                            self.scales["length"]))
+            elif lg is not None:
+                out.append((f"{'foot height' if self._strict(leg) else SWING_REPORT} {leg}",
+                            lg[leg_index(i, "foot_y"), :] / self.scales["length"]))
         return out
+
+    def _strict(self, leg: str) -> bool:
+        """Is a foot below the ground in flight a violation for this leg?"""
+        m = self.model
+        if m.swings_through_ground(leg):
+            return False
+        massless = m.legs[self.legs.index(leg)].massless
+        return massless or len(self.legs) == 1
 
     def _path_margins(self, phase, X, p, last_segment):
         """The smallest margin of each path condition over one segment."""
@@ -212,6 +301,7 @@ class ShootingProblem:
         r = pf[split_params(self.np, tuple(self.free_idx))]        # fixed parameters
         x = self.start_state(z, p)
         x0 = x
+        iy = self.model.q.index(self.model.vertical)
         cont, guards, ends, margins = [], [], [], []
         segments, afters = [], []
         seg = 0
@@ -229,6 +319,12 @@ class ShootingProblem:
                 if last_in_phase:
                     guards.append(self.pattern.guard(self.cm, k, xe, p)
                                   / self.guard_scale(phase.end))
+                    if phase.end.kind == "apex" and phase.contact:
+                        # dy = 0 in stance may be the lowest point: the apex is a maximum
+                        c, s = phase.flags(self.legs)
+                        ddy = self.cm.mode("dynamics", c)(xe, p, s)[self.n + iy]
+                        margins.append((f"apex a maximum (body falling next) in phase {k + 1}",
+                                        -ddy / self.scales["gravity"]))
                     ends.append(xe)
                     xe = self.pattern.reset(self.cm, k, xe, p)
                     afters.append(xe)
@@ -244,8 +340,11 @@ class ShootingProblem:
         periodic = ca.vertcat(*[Sx[i] - x0[i] for i in self.periodic_rows])
         internal = ca.vertcat(*(cont + guards))
         section_end = ca.vertcat(*[Sx[i] for i in self.free_section])
-        energy = ca.sum1(self.cm.functions["energy"](x0, p, [0.0] * len(self.legs)))  # raw units
+        s0 = self.pattern.phases[0].flags(self.legs)[1]
+        energy = ca.sum1(self.cm.functions["energy"](x0, p, s0))  # raw units
+        contact = self.section_constraints(x0, p)
         return dict(w=w, pf=pf, p=p, x0=x0, internal=internal, periodic=periodic,
+                    contact=contact,
                     guards=ca.vertcat(*guards), section_end=section_end, energy=energy,
                     ends=ends, margins=margins, segments=segments, afters=afters,
                     x_final=x_final)
@@ -318,7 +417,7 @@ class ShootingProblem:
         """(v, R): internal rows, periodicity rows and one row per fix (value v[k])."""
         G = self._graph
         v = ca.MX.sym("v", len(fixes))
-        rows = [G["internal"], G["periodic"]]
+        rows = [G["internal"], G["periodic"], G["contact"]]
         if fixes:
             vs = [v[k] / self.scales["energy"] if f == "energy" else v[k]
                   for k, f in enumerate(fixes)]
@@ -347,6 +446,47 @@ class ShootingProblem:
         out = [G["internal"], G["section_end"]]
         J = [ca.jacobian(o, G["w"]) for o in out]
         return NumericFunction(ca.Function("stride_map", [G["w"], G["pf"]], out + J))
+
+    @cached_property
+    def _contact_function(self) -> NumericFunction:
+        G = self._graph
+        C = G["contact"]
+        return NumericFunction(ca.Function("contact", [G["w"], G["pf"]],
+                                           [C, ca.jacobian(C, G["w"])[:, self.i_z.start:
+                                                                     self.i_z.stop]]))
+
+    def chart(self, w, p_fixed) -> np.ndarray:
+        """B = dz/dz_i (nz x ni): the section's tangent space in the independent section
+        states z_i (all but the dependent states of stance legs, solved from the foot
+        constraints C(z) = 0: dz_d = -C_d^-1 C_i dz_i). The identity without stance legs."""
+        nz = len(self.free_section)
+        B = np.eye(nz)[:, self.independent]
+        if not self.stance0:
+            return B
+        _, Cz = self._contact_function(w, p_fixed)
+        Cz = np.asarray(Cz, float).reshape(self.n_contact, nz)
+        dep = [a for a in range(nz) if a not in self.independent]
+        B[dep, :] = -np.linalg.solve(Cz[:, dep], Cz[:, self.independent])
+        return B
+
+    def complete(self, z, w, p_fixed, tol: float = 1e-14) -> np.ndarray:
+        """Section unknowns z with the dependent states re-solved (Newton on the foot
+        constraints, the rest of w held): a consistent start near z."""
+        z = np.array(z, float)
+        if not self.stance0:
+            return z
+        nz = len(self.free_section)
+        dep = [a for a in range(nz) if a not in self.independent]
+        wk = np.array(w, float)
+        for _ in range(20):
+            wk[self.i_z] = z
+            C, Cz = self._contact_function(wk, p_fixed)
+            C = np.asarray(C, float).ravel()
+            if np.max(np.abs(C)) < tol:
+                break
+            Cz = np.asarray(Cz, float).reshape(self.n_contact, nz)
+            z[dep] -= np.linalg.solve(Cz[:, dep], C)
+        return z
 
     @cached_property
     def _summary_outputs(self) -> tuple[list[str], list]:
@@ -396,7 +536,20 @@ class ShootingProblem:
     def violations(self, w, p_fixed, tol: float = 1e-9) -> list[tuple[str, float]]:
         names, _ = self.summary_function
         vals = self.summary(w, p_fixed)[0]
-        return [(n, float(v)) for n, v in zip(names, vals) if v < -tol]
+        return [(n, float(v)) for n, v in zip(names, vals)
+                if v < -tol and not n.startswith(SWING_REPORT)]
+
+    def swing_depths(self, w, p_fixed) -> dict[str, float]:
+        """Per leg that swings through the ground on this orbit: the largest depth of its foot
+        below the ground in swing (in units of l), sampled at the RK nodes."""
+        names, _ = self.summary_function
+        vals = self.summary(w, p_fixed)[0]
+        out: dict[str, float] = {}
+        for n, v in zip(names, vals):
+            if n.startswith(SWING_REPORT) and v < 0:
+                leg = n[len(SWING_REPORT) + 1:].split(" ")[0]
+                out[leg] = max(out.get(leg, 0.0), -float(v))
+        return out
 
     @cached_property
     def _energy_gradient(self) -> NumericFunction:
@@ -406,7 +559,9 @@ class ShootingProblem:
             [ca.gradient(G["energy"], G["w"])[self.i_z.start:self.i_z.stop]]))
 
     def energy_gradient(self, w, p_fixed) -> np.ndarray:
-        return self._energy_gradient(w, p_fixed)
+        """dE(apex)/dz_i in the independent section states (the chart of `chart`)."""
+        g = np.asarray(self._energy_gradient(w, p_fixed), float).ravel()
+        return g @ self.chart(w, p_fixed) if self.stance0 else g
 
     # -- initial guesses -------------------------------------------------------------------------
     def guess_from_stride(self, stride, p_full: np.ndarray, sim) -> np.ndarray:

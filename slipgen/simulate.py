@@ -90,6 +90,25 @@ class Simulator:
         self._ts: float | None = None         # time scale sqrt(l / g), from the first stride
         self._event_names = pattern.event_names
         self._local = threading.local()
+        # touchdowns of legs whose swing may pass below the ground: only a crossing from above
+        # counts, after the phase's minimum time (set_schedule). A phase that may vanish (the
+        # later leg of a split event) keeps the strict rule: a start past its guard is a wrong
+        # event order, refused (symmetry.UntiedStrideMap relies on it)
+        # An apex in stance likewise: the body may first fall to its lowest point (dy crossing
+        # zero from below) before it rises to the apex.
+        self.through = [k not in pattern.may_vanish and (
+            (ph.end.kind == "touchdown" and
+             all(self.model.swings_through_ground(l) for l in ph.end.legs)) or
+            (ph.end.kind == "apex" and bool(ph.contact)))
+            for k, ph in enumerate(pattern.phases)]
+        self.min_time = [0.0] * len(pattern.phases)
+
+    def set_schedule(self, durations, fraction: float = 0.5) -> None:
+        """Follow a gait's schedule: a touchdown of a leg swinging through the ground counts
+        only after `fraction` of its phase's scheduled duration (the minimum swing time), so a
+        dip of the swing foot below the ground earlier in the phase is passed over."""
+        self.min_time = [fraction * float(T) if th and ph.end.kind == "touchdown" else 0.0
+                         for T, th, ph in zip(durations, self.through, self.pattern.phases)]
 
     @property
     def flows(self) -> list[PhaseFlow]:
@@ -150,13 +169,16 @@ class Simulator:
                     raise SimulationError(f"no {phase.end.name} event within t = {t_max:.3g} "
                                           f"(phase {k + 1} of {self.pattern.name})")
                 K = _chunk_size(expected - taken + 1)
-                Z, G, Gd, (j, e, lmin, E0, _) = fl.chunk(K, z, h, tol)
+                Z, G, Gd, (j, e, lmin, E0, e_all) = fl.chunk(K, z, h, tol)
                 if first:
-                    self._check_phase_start(k, phase, z, G[0])
+                    if not self.through[k]:
+                        self._check_phase_start(k, phase, z, G[0])
                     if k == 0:
                         E_start = E0
                     first = False
                 j = int(j)                  # steps before the one crossing the guard (K: none)
+                if self.through[k]:
+                    j, e = _crossing_from_above(G, K, t_phase, h, self.min_time[k]), e_all
                 if not e <= 1.0:
                     h *= MIN_FACTOR if not e < np.inf else max(MIN_FACTOR, SAFETY * e ** -0.125)
                     self._h[k] = min(self._h.get(k, h), h)
@@ -348,6 +370,15 @@ def _hermite_root(ga: float, gpa: float, gb: float, gpb: float, h: float) -> flo
     return s * h
 
 
+def _crossing_from_above(G, K: int, t0: float, h: float, t_min: float) -> int:
+    """Steps before the first step i of a chunk whose guard goes from > 0 to <= 0 and ends
+    at t0 + i h >= t_min (K: none)."""
+    for i in range(1, K + 1):
+        if G[i - 1] > 0 >= G[i] and t0 + i * h >= t_min:
+            return i - 1
+    return K
+
+
 def _chunk_size(wanted: int) -> int:
     """The smallest chunk holding `wanted` steps (the largest chunk if none does)."""
     for c in CHUNKS:
@@ -369,6 +400,24 @@ def mirrored(pattern: HybridPattern) -> HybridPattern:
             tokens.append(mark + ev.name.split("_")[0] + "_" + legs)
     return HybridPattern.from_events(pattern.model, pattern.name + "_mirrored", tokens,
                                      pattern.symmetry)
+
+
+def ground_forces(sim: Simulator, stride: Stride, p) -> np.ndarray:
+    """Vertical ground reaction force lambda_y of every leg at the stride's samples
+    (len(times) x legs; 0 for a leg in flight), from the contact forces of each sample's mode."""
+    legs = sim.legs
+    p = np.asarray(p, float)
+    out = np.zeros((len(stride.times), len(legs)))
+    for n, (x, k) in enumerate(zip(stride.states, stride.modes)):
+        phase = sim.pattern.phases[k]
+        if not phase.contact:
+            continue
+        c, s = phase.flags(legs)
+        lam = np.ravel(np.asarray(sim.cm.mode("contact_force", c)(x, p, s), float))
+        for i, leg in enumerate(legs):
+            if leg in phase.contact:
+                out[n, i] = lam[2 * i + 1]
+    return out
 
 
 def simulate_strides(cm: CompiledModel, pattern: HybridPattern, x0, p, strides: int = 1,

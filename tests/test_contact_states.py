@@ -1,0 +1,122 @@
+"""Gait discovery part 2 (issue 15): sections in any contact state and swing feet through the
+ground. Model: Gan et al.'s extended_slip_biped (k = 20, w^2 = 5, massless legs of flight length
+l_0). Walking: 'events:TD_L LO_R Apex swap' (apex at mid-stance of R, double support, no flight).
+"""
+import copy
+
+import numpy as np
+import pytest
+
+from slipgen.errors import ModelError, SimulationError, SolveError
+from slipgen.floquet import floquet
+from slipgen.hybrid import pattern_for
+from slipgen.orbit import OrbitSolver, apex_state, orbit_solver
+from slipgen.simulate import Simulator, ground_forces, mirrored, simulate_strides
+
+WALK = "events:TD_L LO_R Apex swap"
+
+
+def _walking(cm, dx=0.3):
+    m = cm.model
+    sv = orbit_solver(cm, WALK)
+    p = np.array(m.param_vector(), float)
+    x0 = apex_state(m, {"y": 0.97, "dx": 0.3, "dalpha_L": 1.1}, p)
+    prob, w0 = sv.from_state(x0, p)
+    return sv, sv.solve(w0, prob, p, {"dx": dx}), p
+
+
+@pytest.fixture(scope="module")
+def walking(compiled):
+    cm = compiled("extended_slip_biped")
+    return (cm,) + _walking(cm)
+
+
+def test_pattern_states_its_contact_set_at_the_section(compiled):
+    m = compiled("extended_slip_biped").model
+    assert pattern_for(m, WALK).section_contact == {"R"}
+    assert pattern_for(m, "events:LO_R TD_L Apex swap").section_contact == {"R"}
+    assert pattern_for(m, "events:TD_R LO_R Apex swap").section_contact == set()
+    assert pattern_for(m, "events:LO_L TD_R LO_R TD_L Apex").section_contact == {"L"}
+    with pytest.raises(ModelError, match="already in stance"):
+        pattern_for(m, "events:TD_R Apex")
+
+
+def test_walking_orbit_double_support_no_flight_periodic_with_multipliers(walking):
+    cm, sv, o, p = walking
+    m = cm.model
+    pat = sv.pattern
+    assert all(ph.contact for ph in pat.phases)                  # no flight phase
+    assert any(len(ph.contact) == 2 for ph in pat.phases)        # double support
+    assert o.apex["y"] < 1.0 and o.apex["dx"] == pytest.approx(0.3)
+    # the stance leg's foot is on the ground at rest at the section
+    lg = cm.call("legs", o.apex_vector(m), p)
+    assert abs(lg[1]) < 1e-12 and abs(lg[2]) < 1e-12 and abs(lg[3]) < 1e-12
+    assert sv.resimulate(o) < 1e-9                               # event-based, independent
+    T = np.diff([0.0] + [e["time"] for e in o.events])
+    st = Simulator(cm, pat, tol=1e-12).timed(o.apex_vector(m), p, T)   # timing-based
+    prob = sv.problem_of(o)
+    x0 = o.apex_vector(m)
+    assert np.max(np.abs(st.end[prob.swap][prob.section] - x0[prob.section])) < 1e-9
+    assert max(abs(g) for g in st.guard_residuals) < 1e-9
+    ex, fd = floquet(sv, o, "exact"), floquet(sv, o, "fd")
+    assert ex.states == ["y", "alpha_R", "alpha_L", "dx", "dalpha_L"]     # on the section
+    assert np.allclose(np.sort_complex(ex.multipliers), np.sort_complex(fd.multipliers),
+                       atol=1e-6)
+    assert ex.full_stride is not None and "trivial: energy" in ex.labels
+    assert ex.stable is False          # |mu| = 1.015: a complex pair just outside the circle
+    assert max(abs(mu) for mu, lab in zip(ex.multipliers, ex.labels) if not lab) == \
+        pytest.approx(1.015, abs=2e-3)
+
+
+def test_walking_vertical_ground_force_is_two_humped(walking):
+    """Leg L over its stance (TD_L in the first half stride, LO_L in the mirrored second):
+    the M shape of thesis Fig. 2.3, two humps above body weight around a dip at mid-stance."""
+    cm, sv, o, p = walking
+    strides = simulate_strides(cm, sv.pattern, o.apex_vector(cm.model), p, 1, max_step=0.005)
+    sims = [Simulator(cm, sv.pattern), Simulator(cm, mirrored(sv.pattern))]
+    t, F = [], []
+    for k, st in enumerate(strides):
+        t.append(st.times + (strides[0].period if k else 0.0))
+        F.append(ground_forces(sims[k], st, p))
+    t, F = np.concatenate(t), np.concatenate(F)
+    assert np.all(F > -1e-9)                                       # feet only push
+    L = F[:, 1]
+    on = np.flatnonzero(L > 0)
+    stance = L[on[0]:on[-1] + 1]
+    peaks = [i for i in range(1, stance.size - 1)
+             if stance[i] >= stance[i - 1] and stance[i] > stance[i + 1]]
+    assert len(peaks) == 2
+    dip = stance[peaks[0]:peaks[1]].min()
+    assert min(stance[peaks]) > 1.1 and dip < 0.65               # in units of m g
+    t_dip = t[on[0] + peaks[0] + int(np.argmin(stance[peaks[0]:peaks[1]]))]
+    assert t_dip == pytest.approx(strides[0].period, abs=0.01)    # at L's mid-stance apex
+
+
+def test_swing_foot_below_ground_accepted_strict_rule_refuses(walking):
+    cm, sv, o, p = walking
+    prob = sv.problem_of(o)
+    w = np.array(o.unknowns, float)
+    depth = prob.swing_depths(w, p)
+    assert depth["L"] > 0.02                  # the swing foot passes 3% of l_0 below ground
+    assert not prob.violations(w, p)
+    # the same orbit under the strict rule (as for a massive foot): refused, with the reason
+    strict = copy.copy(cm)
+    strict.model = copy.copy(cm.model)
+    strict.model.swing_through = False
+    sv2 = OrbitSolver(strict, WALK)
+    prob2 = sv2.problem_of(o)
+    bad = prob2.violations(w, p)
+    assert bad and bad[0][0].startswith("foot height L") and bad[0][1] < -0.02
+    with pytest.raises(SolveError, match="foot height L"):
+        sv2.solve(w, prob2, p, {"dx": 0.3})
+    with pytest.raises(SimulationError, match="not above the ground"):
+        Simulator(strict, sv2.pattern).stride(o.apex_vector(cm.model), p)
+
+
+def test_scheduled_touchdown_passes_over_an_early_dip(walking):
+    cm, sv, o, p = walking
+    sim = Simulator(cm, sv.pattern, tol=1e-12)
+    T = np.diff([0.0] + [e["time"] for e in o.events])
+    sim.set_schedule(T)
+    st = sim.stride(o.apex_vector(cm.model), p)
+    assert abs(st.events[0].time - o.events[0]["time"]) < 1e-9
