@@ -269,6 +269,9 @@ class OrbitSolver:
             what = "; ".join(f"{n} ({val:.3g})" for n, val in bad[:3])
             raise SolveError(f"solve converged after {res.iterations} iterations (residual "
                              f"{res.residual:.3g}) to a physically invalid orbit: {what}", stats)
+        depth = prob.swing_depths(w, p)
+        if depth:       # feet passing below the ground in swing, allowed for this model's legs
+            stats["swing_depth"] = depth
         return self.make_orbit(prob, w, p, names, v, stats)
 
     def make_orbit(self, prob, w, p_fixed, fix_names, fix_values, stats) -> Orbit:

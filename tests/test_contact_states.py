@@ -98,6 +98,7 @@ def test_swing_foot_below_ground_accepted_strict_rule_refuses(walking):
     w = np.array(o.unknowns, float)
     depth = prob.swing_depths(w, p)
     assert depth["L"] > 0.02                  # the swing foot passes 3% of l_0 below ground
+    assert o.stats["swing_depth"]["L"] == pytest.approx(depth["L"])     # reported, accepted
     assert not prob.violations(w, p)
     # the same orbit under the strict rule (as for a massive foot): refused, with the reason
     strict = copy.copy(cm)
@@ -120,3 +121,27 @@ def test_scheduled_touchdown_passes_over_an_early_dip(walking):
     sim.set_schedule(T)
     st = sim.stride(o.apex_vector(cm.model), p)
     assert abs(st.events[0].time - o.events[0]["time"]) < 1e-9
+
+
+def test_walking_family_continues_in_speed_to_its_physical_ends(walking):
+    """The walking family of extended_slip_biped over its speed range: at low speed the
+    mid-stance apex stops being a maximum (the body's path turns M-shaped), at high speed the
+    stance leg's force vanishes at mid-stance (apex height l_0)."""
+    from slipgen.continuation import Continuation, ContinuationOptions
+
+    cm, sv, o, p = walking
+    ends = {}
+    for to in (0.0, 1.0):
+        c = Continuation(sv, "dx", {}, p, ContinuationOptions(ds_max=0.05, max_points=60))
+        br = c.run(o, 0.3, to)
+        ends[to] = br
+        assert all(q.multipliers for q in br.points)
+        assert all(len(q.events) == 3 for q in br.points)
+    lo, hi = ends[0.0], ends[1.0]
+    assert "apex a maximum" in lo.stop_reason
+    assert "contact force" in hi.stop_reason
+    assert lo.points[-1].apex["dx"] == pytest.approx(0.216, abs=0.003)
+    assert hi.points[-1].apex["dx"] == pytest.approx(0.394, abs=0.003)
+    assert hi.points[-1].apex["y"] == pytest.approx(1.0, abs=2e-3)
+    # stable at the slow end (|mu| < 1 for every non-trivial multiplier), unstable at 0.3
+    assert lo.points[-1].stable is True and hi.points[-1].stable is False
