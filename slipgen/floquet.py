@@ -106,6 +106,7 @@ def monodromy_fd(solver: OrbitSolver, orbit: Orbit, step: float = 1e-5,
     prob = solver.problem_of(orbit)
     p = orbit.param_vector(solver.model)
     sim = Simulator(solver.cm, solver.pattern, tol=tol)
+    sim.set_schedule(np.diff([0.0] + [e["time"] for e in orbit.events]))
     w = np.array(orbit.unknowns, float)
     z0 = w[prob.i_z]
 

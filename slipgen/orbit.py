@@ -322,7 +322,9 @@ class OrbitSolver:
         x0 = prob.start_state(np.asarray(w)[prob.i_z], p)
         if 1e-12 not in self._checkers:
             self._checkers[1e-12] = Simulator(self.cm, self.pattern, tol=1e-12)
-        end = self._checkers[1e-12].stride(x0, p).end[prob.swap]
+        sim = self._checkers[1e-12]
+        sim.set_schedule(np.asarray(w)[prob.i_T])       # swing feet: the scheduled touchdown
+        end = sim.stride(x0, p).end[prob.swap]
         sec = prob.free_section
         return float(np.max(np.abs(end[sec] - x0[sec])) / max(1.0, np.max(np.abs(x0[sec]))))
 
