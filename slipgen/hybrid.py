@@ -195,6 +195,8 @@ def section_mode(events: list[Event], legs: list[str],
     contact, thrust = set(), set()
     for leg in legs:
         kind = last.get(partner[leg] if partner else leg)
+        if partner and partner[leg] not in last:
+            kind = last.get(leg)     # the partner keeps its state: so, by the swap, does leg
         if kind in ("touchdown", "thrust"):
             contact.add(leg)
         if kind == "thrust":

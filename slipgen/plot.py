@@ -27,6 +27,36 @@ def _stride_series(cm: CompiledModel, strides, p):
     return np.array(T), np.array(X), np.array(E)
 
 
+def plot_ground_forces(cm: CompiledModel, panels, path: str | Path) -> Path:
+    """Vertical ground reaction force of every leg and their sum over strides, one panel per
+    gait: panels = [(title, [(stride, simulator), ...], p)] (thesis Fig. 2.3: walking's M).
+    Forces in units of the body weight m_tot g."""
+    from .simulate import ground_forces
+
+    fig, axes = plt.subplots(1, len(panels), figsize=(5.5 * len(panels), 3.8), squeeze=False)
+    for ax, (title, strides, p) in zip(axes[0], panels):
+        weight = cm.model.scales(p)["force"]
+        t_off, T, F = 0.0, [], []
+        for st, sim in strides:
+            T.append(t_off + st.times)
+            F.append(ground_forces(sim, st, p) / weight)
+            t_off += st.period
+        T, F = np.concatenate(T), np.concatenate(F)
+        for i, leg in enumerate(cm.model.leg_names):
+            ax.plot(T, F[:, i], label=f"leg {leg}")
+        ax.plot(T, F.sum(axis=1), "k", lw=1.5, label="total")
+        ax.axhline(1.0, color="0.7", lw=0.8, ls="--")
+        ax.set_title(title, fontsize=10)
+        ax.set_xlabel("time [sqrt(l/g)]")
+        ax.set_ylabel("vertical ground force [m g]")
+        ax.legend(fontsize=8)
+    fig.tight_layout()
+    path = Path(path)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
 def plot_strides(cm: CompiledModel, strides, p, path: str | Path) -> Path:
     """Energies (kinetic, gravitational, elastic, total) and states over the strides."""
     T, X, E = _stride_series(cm, strides, p)

@@ -37,6 +37,9 @@ def test_pattern_states_its_contact_set_at_the_section(compiled):
     assert pattern_for(m, "events:LO_R TD_L Apex swap").section_contact == {"R"}
     assert pattern_for(m, "events:TD_R LO_R Apex swap").section_contact == set()
     assert pattern_for(m, "events:LO_L TD_R LO_R TD_L Apex").section_contact == {"L"}
+    # apex in double support (grounded running): R has no event in the half stride, so it
+    # keeps the state its partner L ends in
+    assert pattern_for(m, "events:LO_L TD_L Apex swap").section_contact == {"R", "L"}
     with pytest.raises(ModelError, match="already in stance"):
         pattern_for(m, "events:TD_R Apex")
 
