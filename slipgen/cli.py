@@ -210,6 +210,10 @@ def simulate(name, apex, set_, control, gait, orbit_file, strides, tol, plot, an
     p = np.array(m.param_vector({**params, **controls}), float)
     x0 = apex_state(m, start, p)
     cm = _compiled(m)
+    if pattern.section_contact:      # a foot in stance at the apex: on the ground, at rest
+        from .orbit import orbit_solver
+
+        x0 = orbit_solver(cm, pattern.spec).consistent_start(x0, p)
     result = simulate_strides(cm, pattern, x0, p, strides, tol)
     sims = [Simulator(cm, pattern, tol)]
     if pattern.symmetry == "swap":

@@ -404,12 +404,12 @@ def solve_gait(cm: CompiledModel, gait: str, fixes: dict[str, float] | None = No
                **options) -> Orbit:
     """Solve a shipped gait from its seed (or from a given neighbouring orbit)."""
     model = cm.model
-    if gait not in model.gaits:
+    if gait not in model.gaits and not (seed is not None and gait.startswith("events:")):
         raise ModelError(f"unknown gait {gait!r} for model {model.name}; known: "
-                         f"{', '.join(model.gaits) or 'none'}")
+                         f"{', '.join(model.gaits) or 'none'} (an event list needs --seed)")
     solver = orbit_solver(cm, gait, **options)
     solver.refine = 1.0            # each solve starts from the default mesh step
-    spec = model.gaits[gait]
+    spec = model.gaits.get(gait) or {"seed": {"fix": dict(seed.fixes)}}
     fixes = dict(spec["seed"].get("fix", {})) if fixes is None else dict(fixes)
     overrides = dict(params or {})
     if seed is not None:

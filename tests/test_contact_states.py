@@ -155,3 +155,38 @@ def test_walking_family_continues_in_speed_to_its_physical_ends(walking):
     assert hi.points[-1].apex["y"] == pytest.approx(1.0, abs=2e-3)
     # stable at the slow end (|mu| < 1 for every non-trivial multiplier), unstable at 0.3
     assert lo.points[-1].stable is True and hi.points[-1].stable is False
+
+
+def test_walking_through_the_command_line(walking, tmp_path, capsys):
+    """solve (an event list with --seed), floquet, continue and simulate (an apex in stance is
+    put on the foot constraint first) on the walking pattern."""
+    import json
+
+    from slipgen.cli import main
+
+    cm, sv, o, p = walking
+    seed = tmp_path / "walk.json"
+    seed.write_text(json.dumps(o.to_dict()))
+    out = tmp_path / "walk32.json"
+    assert main(["solve", "extended_slip_biped", "--gait", WALK, "--seed", str(seed),
+                 "--fix", "dx=0.32", "--out", str(out)]) == 0
+    orb = json.loads(out.read_text())
+    assert orb["apex"]["dx"] == pytest.approx(0.32) and orb["resimulation_residual"] < 1e-9
+    capsys.readouterr()
+    assert main(["floquet", str(out), "--json"]) == 0
+    fl = json.loads(capsys.readouterr().out)
+    assert fl["states"] == ["y", "alpha_R", "alpha_L", "dx", "dalpha_L"]
+    assert "full_stride_multipliers" in fl
+    br = tmp_path / "br.json"
+    assert main(["continue", "extended_slip_biped", "--gait", WALK, "--seed", str(seed),
+                 "--from", "dx=0.3", "--to", "dx=0.5", "--ds-max", "0.05",
+                 "--out", str(br)]) == 0
+    doc = json.loads(br.read_text())
+    assert "contact force" in doc["stop_reason"]
+    capsys.readouterr()
+    assert main(["simulate", "extended_slip_biped", "--gait", WALK, "--apex",
+                 "y=0.9695335,dx=0.3,dalpha_L=1.0913689", "--json"]) == 0
+    sim = json.loads(capsys.readouterr().out)
+    ev = sim["strides"][0]["events"]
+    assert [e["name"] for e in ev] == ["TD_L", "LO_R", "Apex"]
+    assert abs(ev[0]["time"] - o.events[0]["time"]) < 1e-5      # the 7-digit apex given
