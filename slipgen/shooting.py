@@ -302,6 +302,7 @@ class ShootingProblem:
         x = self.start_state(z, p)
         x0 = x
         iy = self.model.q.index(self.model.vertical)
+        apex_margin = None
         cont, guards, ends, margins = [], [], [], []
         segments, afters = [], []
         seg = 0
@@ -325,6 +326,8 @@ class ShootingProblem:
                         ddy = self.cm.mode("dynamics", c)(xe, p, s)[self.n + iy]
                         margins.append((f"apex a maximum (body falling next) in phase {k + 1}",
                                         -ddy / self.scales["gravity"]))
+                        if k == self.P - 1:
+                            apex_margin = margins[-1][1]
                     ends.append(xe)
                     xe = self.pattern.reset(self.cm, k, xe, p)
                     afters.append(xe)
@@ -344,7 +347,7 @@ class ShootingProblem:
         energy = ca.sum1(self.cm.functions["energy"](x0, p, s0))  # raw units
         contact = self.section_constraints(x0, p)
         return dict(w=w, pf=pf, p=p, x0=x0, internal=internal, periodic=periodic,
-                    contact=contact,
+                    contact=contact, apex_margin=apex_margin,
                     guards=ca.vertcat(*guards), section_end=section_end, energy=energy,
                     ends=ends, margins=margins, segments=segments, afters=afters,
                     x_final=x_final)
@@ -446,6 +449,17 @@ class ShootingProblem:
         out = [G["internal"], G["section_end"]]
         J = [ca.jacobian(o, G["w"]) for o in out]
         return NumericFunction(ca.Function("stride_map", [G["w"], G["pf"]], out + J))
+
+    @cached_property
+    def apex_margin_function(self) -> NumericFunction | None:
+        """(-ddy/g, its gradient in w) at the section apex when it lies in stance (it must be
+        a maximum), else None."""
+        G = self._graph
+        m = G["apex_margin"]
+        if m is None:
+            return None
+        return NumericFunction(ca.Function("apex_margin", [G["w"], G["pf"]],
+                                           [m, ca.gradient(m, G["w"])]))
 
     @cached_property
     def _contact_function(self) -> NumericFunction:

@@ -9,6 +9,8 @@ from ..orbit import Orbit
 from .problem import Branch, ContinuationOptions
 from .switching import SWITCHABLE, switch_parameter
 
+MAX_PATTERN_CHANGES = 6        # pattern changes followed in one continue_gait
+
 
 def continue_gait(cm, gait: str, parameter: str, start: float, end: float,
                   fixes: dict[str, float] | None = None, params: dict[str, float] | None = None,
@@ -49,9 +51,27 @@ def continue_gait(cm, gait: str, parameter: str, start: float, end: float,
         cont.on_point = lambda n: bar.update(1)
     main = cont.run(orbit0, start, end, label="main")
     branches = [main]
+    # across pattern changes the family goes on in the adjacent pattern, to the same end
+    piece, c = main, cont
+    lo, hi = min(start, end), max(start, end)
+    for _ in range(MAX_PATTERN_CHANGES):
+        sp = next((s for s in piece.special_points if s["type"] == "pattern_change"), None)
+        if sp is None or not piece.stop_reason.startswith("pattern change"):
+            break
+        try:
+            piece = c.follow_pattern_change(sp, f"past pattern change at {parameter}="
+                                            f"{sp['value']:.8g}", (lo, hi))
+        except (SolveError, SimulationError, np.linalg.LinAlgError) as e:
+            sp["switch_failed"] = str(e)
+            break
+        from . import Continuation
+        from ..orbit import orbit_solver as _os
+        c = Continuation(_os(cm, sp["new"], free_params=free) if free else _os(cm, sp["new"]),
+                         parameter, fixes, p, opt)
+        branches.append(piece)
     if switch:
         for sp in main.special_points:
-            if sp["type"] not in SWITCHABLE:
+            if sp["type"] not in SWITCHABLE or sp["type"] == "pattern_change":
                 continue
             label = f"from {sp['type']} at {parameter}={sp['value']:.6g}"
             try:

@@ -20,6 +20,7 @@ from ..errors import SimulationError
 from .. import __version__
 from ..newton import newton
 from ..orbit import Orbit
+from . import pattern_change
 from .problem import Branch, Point
 from .special_points import multiplier_jump
 
@@ -73,6 +74,7 @@ class PredictorCorrector:
         first = self.make_point(prob, w, t)
         pts = [self._record(first, self._mesh_error(prob, w))]
         specials: list[dict] = []
+        self.failed_changes: dict[str, str] = {}
         ds = self.opt.ds
         stop = "max_points reached"
         from ..deadline import check
@@ -80,6 +82,12 @@ class PredictorCorrector:
         while len(pts) < self.opt.max_points:
             check()
             cur = pts[-1]
+            if self.opt.pattern_changes:
+                key = pattern_change.ahead(cur.prob, cur.w, cur.t, ds, self.p)
+                if key is not None and key not in self.failed_changes:
+                    stop = self.pattern_change(cur, key, specials) or stop
+                    if stop.startswith("pattern change"):
+                        break
             res = self.correct(cur.prob, cur.w + ds * cur.t, cur.t, cur.J)
             if not res.converged:
                 ds /= 2
@@ -89,6 +97,12 @@ class PredictorCorrector:
                 continue
             w_new = res.w
             bad = cur.prob.violations(w_new, self.p) if self.opt.limits else []
+            if bad and self.opt.pattern_changes:
+                key = pattern_change.ahead(cur.prob, cur.w, cur.t, ds, self.p, w_new)
+                if key is not None and key not in self.failed_changes:
+                    stop = self.pattern_change(cur, key, specials) or stop
+                    if stop.startswith("pattern change"):
+                        break
             if bad:
                 if ds > self.opt.limit_step:    # approach the limit with shorter steps
                     ds /= 4
@@ -137,7 +151,49 @@ class PredictorCorrector:
                              "label": label, "fixes": self.fixes},
                       {"points": len(pts), "newton_iterations": self.n_newton,
                        "time_s": time.perf_counter() - t0,
-                       "points_per_second": len(pts) / max(time.perf_counter() - t0, 1e-9)})
+                       "points_per_second": len(pts) / max(time.perf_counter() - t0, 1e-9),
+                       **({"pattern_change_failures": dict(self.failed_changes)}
+                          if self.failed_changes else {})})
+
+    def pattern_change(self, cur: Point, key: str, specials: list) -> str | None:
+        """Locate the pattern change test `key` predicts from cur, build the adjacent pattern
+        and its orbit there (two Newton solves), record the special point; the branch's stop
+        reason, or None when it cannot be followed (the branch goes on to its limit)."""
+        from ..errors import ModelError, SimulationError, SolveError
+        from .problem import point_dict
+
+        prob = cur.prob
+        n0 = self.n_newton
+        try:
+            w = pattern_change.locate(self, prob, cur.w, cur.t, key)
+            n1 = self.n_newton
+            lam, _ = self.lam(prob, w)
+            ch = pattern_change.adjacent(prob, w, self.p, key)
+            p_full = prob.full_params(w, self.p)
+            new, nprob, w_new, t_new = pattern_change.start_in_new_pattern(self, ch, p_full,
+                                                                           lam)
+        except (SolveError, ModelError, SimulationError, np.linalg.LinAlgError) as e:
+            self.failed_changes[key] = str(e)
+            return None
+        pt = self.make_point(prob, w, self.tangent(prob, w, cur.t))
+        x_new = np.asarray(nprob.start_state(w_new[nprob.i_z], nprob.full_params(w_new, self.p)),
+                           float).ravel()
+        sec = nprob.section
+        mismatch = float(np.max(np.abs(x_new[sec] - ch.x0_new[sec])))
+        lam_new, _ = new.lam(nprob, w_new)
+        specials.append({
+            "type": "pattern_change", "switch": "pattern", "test": ch.test, "kind": ch.kind,
+            "old": ch.old, "new": ch.new, "parameter": self.parameter, "value": lam,
+            "new_value": lam_new, "mismatch": mismatch,
+            "apex": pt.orbit.apex, "controls": pt.orbit.controls,
+            "multipliers": pt.orbit.multipliers, "stable": pt.orbit.stable,
+            "unknowns": [float(v) for v in w], "tangent": [float(v) for v in pt.t],
+            "discretisation": prob.disc.to_dict(), "orbit": point_dict(pt.orbit),
+            "solves": 2, "newton_iterations": [n1 - n0, self.n_newton - n1],
+            "new_unknowns": [float(v) for v in w_new],
+            "new_tangent": [float(v) for v in t_new],
+            "new_discretisation": nprob.disc.to_dict()})
+        return f"pattern change to {ch.new} at {self.parameter} = {lam:.10g}"
 
     def _remesh(self, pt: Point) -> Point:
         """Re-discretise when the phase durations have drifted from the mesh's step size, or

@@ -30,6 +30,7 @@ class ContinuationOptions:
     limits: bool = True          # stop at physical limits (off: the thesis's unchecked search)
     limit_step: float = 1e-3     # a limit ends the branch once steps this short still cross it
     max_mu_jump: float = 0.3     # largest change of a non-trivial multiplier in one step
+    pattern_changes: bool = True  # locate pattern changes (pattern_change.py) and stop there
 
 
 @dataclasses.dataclass

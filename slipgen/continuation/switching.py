@@ -18,7 +18,7 @@ from ..errors import SolveError
 from ..shooting import Discretisation
 from .problem import Branch
 
-SWITCHABLE = {"branch_point", "period_doubling", "symmetry_breaking"}
+SWITCHABLE = {"branch_point", "period_doubling", "symmetry_breaking", "pattern_change"}
 
 
 def switch_parameter(model, parameter: str) -> str:
@@ -115,12 +115,33 @@ class BranchSwitching:
             E = embed(orders)
         return cont, new_prob, w_new, t_new
 
+    def follow_pattern_change(self, special: dict, label: str = "",
+                              bounds: tuple[float, float] = (-1e3, 1e3)) -> Branch:
+        """The family past a pattern change, in the new pattern (pattern_change.py), from the
+        orbit solved there, its new phase growing; in this branch's quantity."""
+        from ..orbit import orbit_solver
+        from . import Continuation
+
+        free = tuple(self.solver.free_params)
+        solver = orbit_solver(self.solver.cm, special["new"], free_params=free) if free else \
+            orbit_solver(self.solver.cm, special["new"])
+        prob = solver.problem(Discretisation(**special["new_discretisation"]))
+        cont = Continuation(solver, self.parameter, self.fixes, self.p, self.opt)
+        w = np.array(special["new_unknowns"], float)
+        t = np.array(special["new_tangent"], float)
+        start = cont.make_point(prob, w, t)
+        lam, g = cont.lam(prob, w)
+        to = bounds[1] if float(g @ t) >= 0 else bounds[0]
+        return cont.run(start.orbit, lam, to, t, label)
+
     def switch(self, special: dict, parameter: str, label: str) -> list[Branch]:
         """The branches leaving a special point: both ways from a branch point (in
         `parameter`), one way into the new pattern from symmetry breaking or period doubling
         (in this branch's quantity)."""
         from . import Continuation
 
+        if special["switch"] == "pattern":
+            return [self.follow_pattern_change(special, label)]
         if special["switch"] == "same":
             prob = self.solver.problem(Discretisation(**special["discretisation"]))
             c2 = Continuation(self.solver, parameter, self.fixes, self.p, self.opt)

@@ -1,0 +1,73 @@
+"""Pattern changes along a branch (issue 15 item 3). Gan's biped galloping with the legs'
+touchdowns apart ('events:TD_R TD_L LO_R LO_L Apex', no symmetry): faster, its double support
+(TD_L -> LO_R) shrinks to zero and TD_L moves past LO_R (a flight phase appears); slower, the
+two touchdowns come together and swap order."""
+import numpy as np
+import pytest
+
+from slipgen.continuation import continue_gait
+from slipgen.orbit import apex_state, orbit_solver
+
+GALLOP = "events:TD_R TD_L LO_R LO_L Apex"
+
+
+@pytest.fixture(scope="module")
+def gallop(compiled):
+    cm = compiled("extended_slip_biped")
+    m = cm.model
+    p = np.array(m.param_vector(), float)
+    sv = orbit_solver(cm, GALLOP)
+    x0 = apex_state(m, {"y": 1.2, "dx": 1.5, "alpha_R": 0.2, "alpha_L": -0.2,
+                        "dalpha_L": 1.0}, p)
+    prob, w0 = sv.from_state(x0, p)
+    return cm, sv.solve(w0, prob, p, {"dx": 1.5})
+
+
+@pytest.fixture(scope="module")
+def continued(gallop):
+    cm, o = gallop
+    return {to: continue_gait(cm, GALLOP, "dx", 1.5, to, seed=o, ds_max=0.1, max_points=80)
+            for to in (4.0, 0.5)}
+
+
+def _times(o):
+    return np.array([e["time"] for e in o.events])
+
+
+@pytest.mark.parametrize("to,new,value", [
+    (4.0, "events:TD_R LO_R TD_L LO_L Apex", 2.5666841),
+    (0.5, "events:TD_L TD_R LO_R LO_L Apex", 0.9492044)])
+def test_branch_continues_past_a_pattern_change(gallop, continued, to, new, value):
+    cm, o = gallop
+    assert o.events[1]["name"] == "TD_L" and 0.1 < np.diff(_times(o))[1] < 0.3
+    branches = continued[to]
+    main, past = branches[0], branches[1]
+    assert main.stop_reason.startswith("pattern change to " + new)
+    sp = next(s for s in main.special_points if s["type"] == "pattern_change")
+    assert sp["old"] == GALLOP and sp["new"] == new and sp["kind"] == "reordered"
+    assert sp["value"] == pytest.approx(value, abs=1e-6)
+    assert sp["solves"] == 2                               # locate + the new pattern's orbit
+    assert abs(sp["new_value"] - sp["value"]) < 1e-8 and sp["mismatch"] < 1e-8
+    # the orbits either side at the change point: the same motion, the two events at one time
+    a, b = sp["orbit"], past.points[0]
+    assert max(abs(a["apex"][k] - b.apex[k]) for k in a["apex"]) < 1e-8
+    assert np.max(np.abs(np.sort(_times(b)) - np.sort([e["time"] for e in a["events"]]))) \
+        < 1e-8
+    k = int(sp["test"][1:])
+    assert abs(a["events"][k]["time"] - a["events"][k - 1]["time"]) < 1e-10
+    # past it, in the new pattern: the vanished phase grows again (the events in new order)
+    assert past.gait == new and len(past.points) > 3
+    assert np.diff(_times(past.points[3]))[k] > 1e-3
+    lam = [q.apex["dx"] for q in past.points]
+    assert (lam[3] - value) * (to - 1.5) > 0                  # on the far side of the change
+    assert past.points[3].multipliers
+
+
+def test_a_change_that_cannot_be_followed_is_recorded_and_the_branch_goes_on(continued):
+    """Past the first change (flight appears), R's stance shrinks to nothing (its touchdown
+    grazes: TD_R and LO_R of one leg meet); no adjacent family is found there, the attempt is
+    recorded and the branch ends at the physical limit."""
+    past = continued[4.0][1]
+    assert "T1" in past.stats.get("pattern_change_failures", {})
+    assert past.stop_reason.startswith("physical limit: duration of phase 2")
+    assert past.points[-1].apex["dx"] == pytest.approx(3.3415, abs=2e-3)
