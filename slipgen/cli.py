@@ -8,7 +8,6 @@ job that failed), 2 bad input (checked before any work: names, values, files, ou
 """
 from __future__ import annotations
 
-import os
 import sys
 from pathlib import Path
 
@@ -348,6 +347,10 @@ def simulate(name, apex, set_, control, gait, orbit_file, strides, tol, plot, an
     p = np.array(jobs.check_params(m, {**params, **controls}), float)
     x0 = apex_state(m, start, p)
     cm = _compiled(m)
+    if pattern.section_contact:      # a foot in stance at the apex: on the ground, at rest
+        from .orbit import orbit_solver
+
+        x0 = orbit_solver(cm, pattern.spec).consistent_start(x0, p)
     failure = None
     try:
         result = simulate_strides(cm, pattern, x0, p, strides, tol)
