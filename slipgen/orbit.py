@@ -123,8 +123,14 @@ class Orbit:
         return cls(**{k: v for k, v in d.items() if k in fields})
 
     def check(self, model: Model, source: str = "orbit file") -> None:
-        """The orbit's names fit `model`: its gait, every state and every parameter."""
-        if self.gait not in model.gaits:
+        """The orbit's names fit `model`: its gait (a shipped one, or an event list the model's
+        legs can follow), every state and every parameter."""
+        if self.gait.startswith("events:"):
+            try:
+                gait_pattern(model, self.gait)
+            except ModelError as e:
+                raise ModelError(f"{source}: {e}") from None
+        elif self.gait not in model.gaits:
             raise ModelError(f"{source}: gait {self.gait!r} is not a gait of model "
                              f"{model.name} (known: {', '.join(model.gaits) or 'none'})")
         for what, have, need in (("apex states", set(self.apex), set(model.state_names)),
