@@ -13,6 +13,14 @@ from .codegen import CompiledModel  # noqa: E402
 from .model import leg_index  # noqa: E402
 
 
+
+def _save(fig, path: str | Path) -> Path:
+    """Write the figure (110 dpi) and close it."""
+    path = Path(path)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
 def _stride_series(cm: CompiledModel, strides, p):
     legs = cm.model.leg_names
     T, X, E = [], [], []
@@ -51,10 +59,7 @@ def plot_ground_forces(cm: CompiledModel, panels, path: str | Path) -> Path:
         ax.set_ylabel("vertical ground force [m g]")
         ax.legend(fontsize=8)
     fig.tight_layout()
-    path = Path(path)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _save(fig, path)
 
 
 def _event_labels(marks: list[tuple[float, str]], gap: float) -> list[tuple[float, str]]:
@@ -98,10 +103,7 @@ def plot_strides(cm: CompiledModel, strides, p, path: str | Path) -> Path:
     for a in axes[1:]:
         a.legend(fontsize=8, ncol=3)
     fig.tight_layout()
-    path = Path(path)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _save(fig, path)
 
 
 def animate_strides(cm: CompiledModel, strides, p, path: str | Path, fps: int = 25) -> Path:
@@ -218,10 +220,7 @@ def plot_branches(branches, path: str | Path, title: str = "", forward: str = "d
                  "o branch point, s symmetry breaking, d period doubling, x other",
                  fontsize=9)
     fig.subplots_adjust(left=0.03, right=0.98, wspace=0.3, top=0.85, bottom=0.12)
-    path = Path(path)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _save(fig, path)
 
 
 def plot_cost_of_transport(named_branches, path: str | Path, title: str = "") -> Path | None:
@@ -252,7 +251,4 @@ def plot_cost_of_transport(named_branches, path: str | Path, title: str = "") ->
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
     fig.tight_layout()
-    path = Path(path)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _save(fig, path)

@@ -2,21 +2,7 @@
 translate.py (sympy -> CasADi), dynamics.py (the KKT assembly, impact and liftoff maps, the
 model's functions) and build.py (C, compiler, cache).
 
-Every function takes the state x = (q, qd), the parameter vector p (parameters then controls, in
-declaration order) and, where it matters, 0/1 thrust flags per leg s. The contact set is part of
-the function: one function per set of pinned feet ("mode" bits, one per leg: dynamics_10 has
-leg 1 pinned and leg 2 free), so that CasADi sees the KKT system's structure (a flight mode
-needs only M's solve).
-
-    dynamics_<mode>(x, p, s)      -> xdot = (qd, qdd)
-    contact_force_<mode>(x, p, s) -> lambda (2 per leg, zero for legs not in contact)
-    impact_<mode>(x, p)           -> x+ after touchdown into that contact set (impulse map 3.11)
-    liftoff(x, p, m)          -> x+ after legs in mask m lift off (massless legs: held length)
-    legs(x, p)                -> per leg: foot x, foot y, foot dx, foot dy, length, rate, angle
-    energy(x, p, s)           -> (kinetic, gravitational, elastic)
-    damping_power(x, p)       -> d(qd) . qd  (dissipated power, >= 0)
-
-The KKT assembly and the impact map are described in dynamics.py.
+The functions each model library holds, and their arguments, are listed in dynamics.py.
 """
 from __future__ import annotations
 
