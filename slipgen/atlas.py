@@ -40,6 +40,8 @@ from .jobs import ATLAS
 from .shooting import Discretisation
 
 IN_PLACE = 1e-6          # |dx| below this (in sqrt(g l_0)) is in place
+SAME_ORBIT = 1e-4        # special points whose apex states and controls differ by less than
+                         # this (relative, max norm) are one orbit (located to 1e-6 in y)
 
 
 @dataclasses.dataclass
@@ -151,17 +153,66 @@ def _special_key(parent: str, sp: dict) -> str:
     return f"{parent}|{sp['type']}|{sp.get('switch')}|{sp['parameter']}={sp['value']:.6f}"
 
 
+class OrbitIndex:
+    """The orbits at which families were already switched from, by branch: a special point
+    on another branch at the same orbit (the point a family was born at, seen again from the
+    family itself, or from its leg mirror image) leads back into families already followed."""
+
+    def __init__(self, model):
+        self.model = model
+        try:
+            self.mirror = model.leg_symmetry() if len(model.legs) > 1 else None
+        except SlipgenError:
+            self.mirror = None
+        self.items: list[tuple[np.ndarray, str, str]] = []
+
+    def vector(self, sp: dict) -> np.ndarray:
+        m = self.model
+        apex = sp.get("apex") or {}
+        return np.array([apex.get(n, np.nan) for n in m.state_names] +
+                        [(sp.get("controls") or {}).get(n, 0.0) for n in m.control_names],
+                        float)
+
+    def _same(self, a, b) -> bool:
+        d = np.abs(a - b)
+        return bool(np.all(np.isfinite(d)) and
+                    np.max(d) <= SAME_ORBIT * max(1.0, float(np.max(np.abs(a)))))
+
+    def find(self, sp: dict, branch: str) -> str | None:
+        """What an earlier switch at the same orbit on another branch was ('B at y = v')."""
+        x = self.vector(sp)
+        n = len(self.model.state_names)
+        xs = [x]
+        if self.mirror is not None:
+            xs.append(np.r_[self.mirror.apply(x[:n]), x[n:]])
+        for v, b, what in self.items:
+            if b != branch and any(self._same(v, y) for y in xs):
+                return what
+        return None
+
+    def add(self, sp: dict, branch: str) -> None:
+        self.items.append((self.vector(sp), branch,
+                           f"{sp['type']} on {branch} at {sp['parameter']} = "
+                           f"{sp['value']:.6g}"))
+
+
 def build_atlas(cm, gait: str | None = None, y_range: tuple[float, float] | None = None,
                 depth: int = ATLAS.depth, max_points: int = ATLAS.max_points,
                 branch_points: int = ATLAS.branch_points, ds_max: float = ATLAS.ds_max,
                 progress: bool = False, limits: bool = True, out: Path | None = None,
                 failures: list | None = None, step: float | None = None,
-                accuracy: float | None = None) -> list[AtlasEntry]:
-    """Every family reachable from the in-place gaits (or `gait`), to `depth` switches.
-    With `out`, each branch is written when finished and branches found there are reused."""
+                accuracy: float | None = None, skipped: list | None = None
+                ) -> list[AtlasEntry]:
+    """Every family reachable from the in-place gaits (or `gait`), to `depth` switches; an
+    in-place family found on the way is searched like a start (its switches count from 1).
+    A special point at the orbit of one already switched at on another branch is not
+    switched at again (listed in `skipped`). With `out`, each branch is written when finished
+    and branches found there are reused."""
     m = cm.model
     mesh = {"step": step, "accuracy": accuracy}
     failures = [] if failures is None else failures
+    skipped = [] if skipped is None else skipped
+    seen = OrbitIndex(m)
     done = _load_done(out) if out is not None else {}
     starts = [gait] if gait else in_place_gaits(m)
     vert = m.role("vertical")
@@ -200,9 +251,9 @@ def build_atlas(cm, gait: str | None = None, y_range: tuple[float, float] | None
                 continue
             entry = AtlasEntry(unique(g), main, None, None, {"pattern": g}, key)
             record(entry)
-        queue.append((entry, g, 1))
+        queue.append((entry, g, 1, False))
     while queue:
-        parent, g, level = queue.pop(0)
+        parent, g, level, promoted = queue.pop(0)
         if level > depth:
             continue
         solver = _solver_of(cm, parent.branch, mesh)
@@ -216,11 +267,18 @@ def build_atlas(cm, gait: str | None = None, y_range: tuple[float, float] | None
                                           "there (largest multiplier above 1e4)"})
                 continue
             key = _special_key(parent.name, sp)
+            earlier = seen.find(sp, parent.name)
+            if earlier is not None:
+                skipped.append({"from": parent.name, "type": sp["type"],
+                                "parameter": sp["parameter"], "value": sp["value"],
+                                "reason": f"the orbit of {earlier}, switched at already"})
+                continue
+            seen.add(sp, parent.name)
             if key in done:
                 entry = done[key]
                 used[entry.name.split(".")[0]] = used.get(entry.name.split(".")[0], 0) + 1
                 entries.append(entry)
-                queue.append((entry, g, level + 1))
+                queue.append((entry, g, *_next_level(entry, level, promoted)))
                 continue
             try:
                 br = _switch(cm, solver, parent.branch, sp, branch_points, ds_max, limits)
@@ -237,8 +295,17 @@ def build_atlas(cm, gait: str | None = None, y_range: tuple[float, float] | None
             entry = AtlasEntry(unique(gait_name(m, new_solver.pattern.name, cls)), br,
                                parent.name, sp, cls, key)
             record(entry)
-            queue.append((entry, g, level + 1))
+            queue.append((entry, g, *_next_level(entry, level, promoted)))
     return entries
+
+
+def _next_level(entry: AtlasEntry, level: int, promoted: bool) -> tuple[int, bool]:
+    """(switching level, promoted) of a new family: an in-place family found on the way (legs
+    in opposition, ...) is searched like a start, once per line of descent; any other family
+    one level deeper."""
+    if entry.classification.get("in_place") and not promoted:
+        return 1, True
+    return level + 1, promoted
 
 
 def _solver_of(cm, br: Branch, mesh: dict | None = None):
@@ -341,10 +408,12 @@ def stable_ranges(b: Branch, name: str) -> str:
 
 
 def write_atlas(entries: list[AtlasEntry], out: Path, model_name: str,
-                forward: str = "dx", vertical: str = "y", failures: list | None = None) -> dict:
+                forward: str = "dx", vertical: str = "y", failures: list | None = None,
+                skipped: list | None = None) -> dict:
     """Branch files, summary.json/.md (a row per family, then the families that could not be
-    followed, with the reason) and the figure; `forward`/`vertical` name the model's forward
-    rate and vertical coordinate (the summary's dx and y columns)."""
+    followed, with the reason, and the special points not switched at because their orbit was
+    switched at already) and the figure; `forward`/`vertical` name the model's forward rate
+    and vertical coordinate (the summary's dx and y columns)."""
     from .plot import plot_branches
 
     out.mkdir(parents=True, exist_ok=True)
@@ -385,9 +454,16 @@ def write_atlas(entries: list[AtlasEntry], out: Path, model_name: str,
                f"{f.get('type', 'start')} {f.get('parameter', '')}"
                f"{'' if f.get('value') is None else ' = %.6g' % f['value']} | "
                f"{f['error'].replace('|', '/')} |" for f in failures]
+    skipped = skipped or []
+    if skipped:
+        md += ["", "## Special points not switched at (their orbit was switched at already)",
+               "", "| on | at | why |", "|---|---|---|"]
+        md += [f"| {k['from']} | {k['type']} {k['parameter']} = {k['value']:.6g} | "
+               f"{k['reason']} |" for k in skipped]
     (out / "summary.md").write_text("\n".join(md) + "\n")
     write_json(out / "summary.json", {"schema": "slipgen.atlas/1", "model": model_name,
-                                      "branches": rows, "failures": failures})
+                                      "branches": rows, "failures": failures,
+                                      "skipped": skipped})
     cot = None
     if entries:
         from .plot import plot_cost_of_transport
@@ -397,5 +473,6 @@ def write_atlas(entries: list[AtlasEntry], out: Path, model_name: str,
                       names=[e.name for e in entries])
         cot = plot_cost_of_transport([(e.name, e.branch) for e in entries],
                                      out / "cost_of_transport.png", model_name)
-    return {"branches": rows, "failures": failures, "directory": str(out),
+    return {"branches": rows, "failures": failures, "skipped": skipped,
+            "directory": str(out),
             "cost_of_transport_figure": str(cot) if cot else None}

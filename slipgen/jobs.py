@@ -255,12 +255,13 @@ def atlas(cm, gait: str | None, out_dir: Path, opts: AtlasDefaults = ATLAS,
 
     m = cm.model
     failures: list = []
+    skipped: list = []
     entries = build_atlas(cm, gait, (opts.y_min, opts.y_max), opts.depth, opts.max_points,
                           opts.branch_points, opts.ds_max, progress=progress,
                           limits=opts.limits, out=Path(out_dir), failures=failures,
-                          step=opts.step, accuracy=opts.tol)
+                          step=opts.step, accuracy=opts.tol, skipped=skipped)
     return write_atlas(entries, Path(out_dir), m.name, m.role("forward_rate"),
-                       m.role("vertical"), failures)
+                       m.role("vertical"), failures, skipped)
 
 
 def design(out_dir: Path, opts: DesignDefaults = DESIGN, progress: bool = False) -> dict:

@@ -411,6 +411,8 @@ class OrbitSolver:
             orbit.stats["mesh_note"] = f"not checked: the event-based stride fails ({e})"
             return orbit
         n, last = 0, np.inf
+        if self.accuracy < err <= 1e-4:
+            orbit, err = self._polished(orbit, prob, p, fixes, err)
         while err > self.accuracy:
             if err > 1e-4:          # not a mesh error: the event-based stride takes other events
                 raise SolveError(f"the event-based re-simulation does not follow this orbit "
@@ -439,9 +441,24 @@ class OrbitSolver:
             orbit = self.solve(w0, new_prob, p, fixes)
             orbit.stats.update(iterations_before_refinement=stats.get("iterations"))
             err = self.mesh_error(new_prob, np.array(orbit.unknowns, float), p)
+            if self.accuracy < err <= 1e-4:
+                orbit, err = self._polished(orbit, new_prob, p, fixes, err)
         orbit.stats.update(mesh_error=err, mesh_refinements=n, accuracy=self.accuracy,
                            step=self.step / self.refine)
         return orbit
+
+    def _polished(self, orbit: Orbit, prob, p, fixes, err: float) -> tuple[Orbit, float]:
+        """The orbit solved on the same mesh to a residual near round-off (1e-13), if that
+        brings it closer to its event-based re-simulation: on an unstable orbit the solve's
+        tolerance (1e-10), carried through the stride, is most of that difference; it is not
+        a mesh error, and a finer mesh does not reduce it."""
+        try:
+            new = self.solve(np.array(orbit.unknowns, float), prob, p, fixes, tol=1e-13,
+                             max_iter=4)
+            e = self.mesh_error(prob, np.array(new.unknowns, float), p)
+        except (SolveError, SimulationError):
+            return orbit, err
+        return (new, e) if e < err else (orbit, err)
 
     def resimulate(self, orbit: Orbit, tol: float = 1e-12) -> float:
         """Max abs periodicity residual of the orbit re-simulated event-based at tight tolerance."""

@@ -14,6 +14,7 @@ from __future__ import annotations
 import time
 
 import numpy as np
+import scipy.linalg
 
 from ..errors import SimulationError
 
@@ -22,13 +23,14 @@ from ..newton import newton
 from ..orbit import Orbit
 from . import pattern_change
 from .problem import Branch, Point
-from .special_points import multiplier_jump
+from .special_points import ILL_CONDITIONED, multiplier_jump
 
 FLOOR_FACTOR = 100.0   # a point whose mesh error finer steps no longer reduce (the event-based
                        # re-simulation's own error) is kept up to this multiple of the tolerance
 FLOOR_SKIP = 10        # points after such a floor before refinement is tried again
 NOT_A_MESH_ERROR = 1e-4   # a larger difference from the event-based stride is not the mesh's
                           # (the stride takes other events): no refinement is tried
+POLISH_ITER = 3           # chord steps past the corrector's tolerance, towards round-off
 
 
 class PredictorCorrector:
@@ -53,16 +55,53 @@ class PredictorCorrector:
                      feasible=prob.feasible, fun_r=fun_r,
                      J0=None if J0 is None else np.vstack([J0, t]))
         self.n_newton += res.iterations
+        res.fun_r = fun_r
         return res
+
+    def polish(self, prob, res):
+        """A converged Newton result iterated on towards round-off: chord steps with its last
+        Jacobian, kept while each at least halves max |R| (POLISH_ITER at most). On an unstable
+        orbit the corrector's tolerance (1e-10), carried through the stride (multipliers of
+        1e2-1e4), is most of the orbit's difference from its event-based re-simulation; that is
+        not a mesh error, and a finer mesh does not reduce it. Used where the mesh error check
+        fails, before any refinement."""
+        w, J = res.w, res.jacobian
+        if J is None or J.shape[0] != J.shape[1]:
+            return w
+        try:
+            lu = scipy.linalg.lu_factor(J, check_finite=True)
+        except (ValueError, np.linalg.LinAlgError):
+            return w
+        R = np.asarray(res.fun_r(w), float).ravel()
+        n = float(np.max(np.abs(R)))
+        for _ in range(POLISH_ITER):
+            w_try = w - scipy.linalg.lu_solve(lu, R)
+            if not prob.feasible(w_try):
+                break
+            R_try = np.asarray(res.fun_r(w_try), float).ravel()
+            n_try = float(np.max(np.abs(R_try)))
+            if not n_try <= 0.5 * n:
+                break
+            w, R, n = w_try, R_try, n_try
+        return w
+
+    def _accurate_w(self, prob, res):
+        """res.w, polished when it misses the accuracy against the event-based stride."""
+        err = self._mesh_error(prob, res.w)
+        if err is not None and self.solver.accuracy < err < NOT_A_MESH_ERROR:
+            return self.polish(prob, res)
+        return res.w
 
     def solve_at(self, prob, w0, value: float):
         """Newton with the continuation quantity fixed at `value` (start, end, remeshing)."""
         fixes = {**self.fixes, self.parameter: value}
         F = self.solver.residual(prob, list(fixes))
+        Fr = self.solver.residual_only(prob, list(fixes))
         v = [fixes[k] for k in fixes]
         res = newton(lambda w: F(w, self.p, v), w0, tol=self.opt.tol, max_iter=30,
                      feasible=prob.feasible)
         self.n_newton += res.iterations
+        res.fun_r = lambda w: Fr(w, self.p, v)
         return res
 
     # -- the main loop ----------------------------------------------------------------------------
@@ -98,7 +137,7 @@ class PredictorCorrector:
                     stop = f"step size below {self.opt.ds_min} (corrector failed: {res.message})"
                     break
                 continue
-            w_new = res.w
+            w_new = self._accurate_w(cur.prob, res)
             bad = cur.prob.violations(w_new, self.p) if self.opt.limits else []
             if bad and self.opt.pattern_changes:
                 key = pattern_change.ahead(cur.prob, cur.w, cur.t, ds, self.p, w_new)
@@ -137,11 +176,16 @@ class PredictorCorrector:
             err = new.orbit.stats.get("mesh_error")
             floor = new.orbit.stats.get("mesh_floor", False)
             if err is not None and err > self.solver.accuracy * (FLOOR_FACTOR if floor else 1):
-                stop = (f"accuracy: the mesh error {err:.3g} stays above "
-                        f"{self.solver.accuracy:g} after refinement" if err < 1e-3 else
-                        f"accuracy: the event-based re-simulation leaves this orbit (error "
+                mu = max((abs(complex(*m)) for m in new.orbit.multipliers or []), default=0.0)
+                stop = (f"accuracy: the event-based re-simulation leaves this orbit (error "
                         f"{err:.3g}): its events do not follow the pattern's (a swing foot "
-                        f"through the ground, an apex in stance)")
+                        f"through the ground, an apex in stance)" if err >= 1e-3 else
+                        f"accuracy: ill-conditioned stride map (largest multiplier {mu:.3g}): "
+                        f"round-off alone, carried through the stride, keeps the orbit "
+                        f"{err:.3g} from its event-based re-simulation (tolerance "
+                        f"{self.solver.accuracy:g})" if mu > ILL_CONDITIONED else
+                        f"accuracy: the mesh error {err:.3g} stays above "
+                        f"{self.solver.accuracy:g} after refinement")
                 break
             pts.append(new)
             if self.on_point is not None:
@@ -258,11 +302,12 @@ class PredictorCorrector:
         res = self.solve_at(new_prob, w0, pt.lam)
         if not res.converged:
             return None
-        t = self.tangent(new_prob, res.w, None, 1.0)
+        w = self._accurate_w(new_prob, res)
+        t = self.tangent(new_prob, w, None, 1.0)
         # keep the direction of travel in the continuation parameter
-        if np.sign(self.lam(new_prob, res.w)[1] @ t) != np.sign(pt.tests["fold"]):
+        if np.sign(self.lam(new_prob, w)[1] @ t) != np.sign(pt.tests["fold"]):
             t = -t
-        return self.make_point(new_prob, res.w, t)
+        return self.make_point(new_prob, w, t)
 
     def _mesh_error(self, prob, w) -> float | None:
         try:
