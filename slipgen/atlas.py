@@ -201,13 +201,15 @@ def build_atlas(cm, gait: str | None = None, y_range: tuple[float, float] | None
                 branch_points: int = ATLAS.branch_points, ds_max: float = ATLAS.ds_max,
                 progress: bool = False, limits: bool = True, out: Path | None = None,
                 failures: list | None = None, step: float | None = None,
-                accuracy: float | None = None, skipped: list | None = None
-                ) -> list[AtlasEntry]:
+                accuracy: float | None = None, skipped: list | None = None,
+                workers: int = 1) -> list[AtlasEntry]:
     """Every family reachable from the in-place gaits (or `gait`), to `depth` switches; an
     in-place family found on the way is searched like a start (its switches count from 1).
     A special point at the orbit of one already switched at on another branch is not
     switched at again (listed in `skipped`). With `out`, each branch is written when finished
-    and branches found there are reused."""
+    and branches found there are reused. The families of one switching level are independent:
+    with workers > 1 they are computed on that many forked processes (same results, in the
+    same order, to the tolerances: each starts from the state at its level's start)."""
     m = cm.model
     mesh = {"step": step, "accuracy": accuracy}
     failures = [] if failures is None else failures
@@ -236,6 +238,13 @@ def build_atlas(cm, gait: str | None = None, y_range: tuple[float, float] | None
             print(f"  {entry.name}:{src} {len(b.points)} points, stopped: {b.stop_reason}",
                   file=sys.stderr)
 
+    failed = (SlipgenError, np.linalg.LinAlgError, ValueError)
+
+    def main_task(g):
+        return lambda: _main_branch(cm, g, vert, lo, hi, max_points, ds_max, limits, mesh)
+
+    todo = [g for g in starts if f"main|{g}" not in done]
+    results = dict(zip(todo, _run_wave([main_task(g) for g in todo], workers, failed)))
     queue = []
     for g in starts:
         key = f"main|{g}"
@@ -244,59 +253,120 @@ def build_atlas(cm, gait: str | None = None, y_range: tuple[float, float] | None
             used[entry.name] = used.get(entry.name, 0) + 1
             entries.append(entry)
         else:
-            try:
-                main = _main_branch(cm, g, vert, lo, hi, max_points, ds_max, limits, mesh)
-            except (SlipgenError, np.linalg.LinAlgError) as e:
-                failures.append({"family": g, "from": None, "error": str(e)})
+            ok, main = results[g]
+            if not ok:
+                failures.append({"family": g, "from": None, "error": main})
                 continue
             entry = AtlasEntry(unique(g), main, None, None, {"pattern": g}, key)
             record(entry)
-        queue.append((entry, g, 1, False))
-    while queue:
-        parent, g, level, promoted = queue.pop(0)
-        if level > depth:
-            continue
-        solver = _solver_of(cm, parent.branch, mesh)
-        for sp in parent.branch.special_points:
-            if sp["type"] not in SWITCHABLE:
+        queue.append((entry, 1, False))
+
+    def switch_task(parent, sp):
+        def run():
+            solver = _solver_of(cm, parent.branch, mesh)
+            br = _switch(cm, solver, parent.branch, sp, branch_points, ds_max, limits)
+            return br, classify_branch(cm, _solver_of(cm, br, mesh), br, sp)
+        return run
+
+    while queue:            # one wave per switching level: its families are independent
+        wave, queue = queue, []
+        slots = []          # in order: a family read back, or a switch to run
+        for parent, level, promoted in wave:
+            if level > depth:
                 continue
-            if not sp.get("reliable", True):
-                failures.append({"family": None, "from": parent.name, "type": sp["type"],
-                                 "parameter": sp["parameter"], "value": sp["value"],
-                                 "error": "not followed: the stride map is ill-conditioned "
-                                          "there (largest multiplier above 1e4)"})
-                continue
-            key = _special_key(parent.name, sp)
-            earlier = seen.find(sp, parent.name)
-            if earlier is not None:
-                skipped.append({"from": parent.name, "type": sp["type"],
-                                "parameter": sp["parameter"], "value": sp["value"],
-                                "reason": f"the orbit of {earlier}, switched at already"})
-                continue
-            seen.add(sp, parent.name)
-            if key in done:
-                entry = done[key]
+            for sp in parent.branch.special_points:
+                if sp["type"] not in SWITCHABLE:
+                    continue
+                where = {"from": parent.name, "type": sp["type"],
+                         "parameter": sp["parameter"], "value": sp["value"]}
+                if not sp.get("reliable", True):
+                    failures.append({"family": None, **where,
+                                     "error": "not followed: the stride map is ill-conditioned "
+                                              "there (largest multiplier above 1e4)"})
+                    continue
+                earlier = seen.find(sp, parent.name)
+                if earlier is not None:
+                    skipped.append({**where,
+                                    "reason": f"the orbit of {earlier}, switched at already"})
+                    continue
+                seen.add(sp, parent.name)
+                key = _special_key(parent.name, sp)
+                slots.append((parent, sp, key, level, promoted, done.get(key)))
+        tasks = [switch_task(parent, sp) for parent, sp, _, _, _, d in slots if d is None]
+        results = iter(_run_wave(tasks, workers, failed))
+        for parent, sp, key, level, promoted, entry in slots:
+            if entry is not None:
                 used[entry.name.split(".")[0]] = used.get(entry.name.split(".")[0], 0) + 1
                 entries.append(entry)
-                queue.append((entry, g, *_next_level(entry, level, promoted)))
-                continue
-            try:
-                br = _switch(cm, solver, parent.branch, sp, branch_points, ds_max, limits)
-                new_solver = _solver_of(cm, br, mesh)
-                cls = classify_branch(cm, new_solver, br, sp)
-            except (SlipgenError, np.linalg.LinAlgError, ValueError) as e:
-                failures.append({"family": None, "from": parent.name, "type": sp["type"],
-                                 "parameter": sp["parameter"], "value": sp["value"],
-                                 "error": str(e)})
-                if progress:
-                    print(f"  (from {parent.name} at {sp['parameter']} = {sp['value']:.5g}: "
-                          f"{e})", file=sys.stderr)
-                continue
-            entry = AtlasEntry(unique(gait_name(m, new_solver.pattern.name, cls)), br,
-                               parent.name, sp, cls, key)
-            record(entry)
-            queue.append((entry, g, *_next_level(entry, level, promoted)))
+            else:
+                ok, value = next(results)
+                if not ok:
+                    failures.append({"family": None, "from": parent.name, "type": sp["type"],
+                                     "parameter": sp["parameter"], "value": sp["value"],
+                                     "error": value})
+                    if progress:
+                        print(f"  (from {parent.name} at {sp['parameter']} = "
+                              f"{sp['value']:.5g}: {value})", file=sys.stderr)
+                    continue
+                br, cls = value
+                entry = AtlasEntry(unique(gait_name(m, br.gait, cls)), br, parent.name, sp,
+                                   cls, key)
+                record(entry)
+            queue.append((entry, *_next_level(entry, level, promoted)))
     return entries
+
+
+_WAVE: list = []            # the tasks of the running wave (forked workers inherit them)
+
+
+def _wave_task(i: int, failed: tuple):
+    try:
+        return True, _WAVE[i]()
+    except failed as e:
+        return False, str(e)
+
+
+def _run_wave(tasks: list, workers: int, failed: tuple) -> list[tuple[bool, object]]:
+    """(True, result) or (False, the error's message) of each task, in order; with workers > 1
+    on forked processes, which inherit everything computed so far (nothing is pickled on the
+    way in: the tasks are closures over this process's objects; the results come back
+    pickled). A worker that dies fails its task, with the reason."""
+    global _WAVE
+    if workers <= 1 or len(tasks) <= 1:
+        out = []
+        for t in tasks:
+            try:
+                out.append((True, t()))
+            except failed as e:
+                out.append((False, str(e)))
+        return out
+    import multiprocessing as mp
+    import os
+    from concurrent.futures import ProcessPoolExecutor
+
+    from .batch import _worker_init
+
+    _WAVE = tasks
+    pool = ProcessPoolExecutor(max_workers=min(workers, len(tasks)),
+                               mp_context=mp.get_context("fork"), initializer=_worker_init,
+                               initargs=(os.getpid(),))
+    try:
+        futs = [pool.submit(_wave_task, i, failed) for i in range(len(tasks))]
+        out = []
+        for f in futs:
+            try:
+                out.append(f.result())
+            except Exception as e:      # a worker that died (killed, out of memory)
+                out.append((False, f"worker died: {type(e).__name__}: {e}"))
+        pool.shutdown(wait=True)
+        return out
+    except BaseException:
+        pool.shutdown(wait=False, cancel_futures=True)
+        for child in mp.active_children():
+            child.terminate()
+        raise
+    finally:
+        _WAVE = []
 
 
 def _next_level(entry: AtlasEntry, level: int, promoted: bool) -> tuple[int, bool]:

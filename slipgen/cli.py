@@ -8,6 +8,7 @@ job that failed), 2 bad input (checked before any work: names, values, files, ou
 """
 from __future__ import annotations
 
+import os
 import sys
 from pathlib import Path
 
@@ -682,12 +683,15 @@ def continue_cmd(name, gait, from_, to, fix, set_, seed_file, max_points, ds, ds
 @click.option("--ds-max", default=ATLAS.ds_max, show_default=True, type=FINITE)
 @click.option("--ignore-limits", is_flag=True,
               help="do not stop at physical limits (negative contact force, ...)")
+@click.option("--workers", default=None, type=click.IntRange(1, 64),
+              help="processes computing one switching level's families at once "
+                   "[default: the machine's cores, at most 4]")
 @tol_opt
 @step_opt
 @json_opt
 @models_opt
 def atlas(name, gait, out_dir, depth, y_min, y_max, max_points, branch_points, ds_max,
-          ignore_limits, tol, mesh_step, as_json, models_dir):
+          ignore_limits, workers, tol, mesh_step, as_json, models_dir):
     """A gait family and every family bifurcating from it, classified and named."""
     _output_path(out_dir, "--out", directory=True)
     m = _load(name, models_dir)
@@ -699,7 +703,8 @@ def atlas(name, gait, out_dir, depth, y_min, y_max, max_points, branch_points, d
                               "ds_max": ds_max, "limits": not ignore_limits,
                               **mesh_fields(tol, mesh_step)})
     cm = _compiled(m)
-    info = jobs.atlas(cm, gait, Path(out_dir), opts, progress=not as_json)
+    workers = workers or min(4, os.cpu_count() or 1)
+    info = jobs.atlas(cm, gait, Path(out_dir), opts, progress=not as_json, workers=workers)
     text = (Path(out_dir) / "summary.md").read_text() + f"\nwrote {out_dir}/"
     emit(info, as_json, text)
 

@@ -153,7 +153,8 @@ def animate_strides(cm: CompiledModel, strides, p, path: str | Path, fps: int = 
     return path
 
 
-SPECIAL_MARKERS = {"branch_point": "o", "symmetry_breaking": "s", "period_doubling": "d"}
+SPECIAL_MARKERS = {"branch_point": "o", "symmetry_breaking": "s", "period_doubling": "d",
+                   "pattern_change": "^"}
 ROUND_OFF = 1e-9
 
 
@@ -170,11 +171,13 @@ def plot_branches(branches, path: str | Path, title: str = "", forward: str = "d
     round-off about zero on every branch is drawn as exactly zero."""
     from mpl_toolkits.mplot3d import Axes3D  # noqa: F401
 
-    fig = plt.figure(figsize=(13, 4.5))
+    many = len(branches) > 10
+    fig = plt.figure(figsize=(15 if many else 13, 4.5 + (len(branches) // 12) * 0.4 * many))
     ax3 = fig.add_subplot(1, 3, 1, projection="3d")
     ax2 = fig.add_subplot(1, 3, 2)
     axm = fig.add_subplot(1, 3, 3)
-    colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    colors = plt.rcParams["axes.prop_cycle"].by_key()["color"] if not many else \
+        [plt.get_cmap("tab20")(i) for i in range(20)]
     for k, br in enumerate(branches):
         col = colors[k % len(colors)]
         pts = br.points
@@ -200,6 +203,8 @@ def plot_branches(branches, path: str | Path, title: str = "", forward: str = "d
             ax3.plot(Xs, Ys, As, ls, color=col)
             ax2.plot(Ys, Cs, ls, color=col)
         ax2.plot([], [], "-", color=col, label=label)
+        if many:        # the family's name at its far end, on the projection
+            ax3.text(X[-1], Y[-1], A[-1], label, fontsize=5, color=col)
         axm.semilogy(Y, mu, ".-", ms=3, color=col)
         for sp in br.special_points:
             ax3.scatter(_denoise(np.array([sp["apex"].get(dxn, 0.0)])),
@@ -212,14 +217,20 @@ def plot_branches(branches, path: str | Path, title: str = "", forward: str = "d
     ax2.set_xlabel(f"apex height {vertical}")
     ax2.set_ylabel(ctrl if branches and next(iter(branches[0].points[0].controls), None)
                    else "energy")
-    ax2.legend(fontsize=7)
+    if many:
+        fig.legend(*ax2.get_legend_handles_labels(), loc="lower center", fontsize=7,
+                   ncol=min(12, len(branches)), frameon=False)
+    else:
+        ax2.legend(fontsize=7)
     axm.axhline(1, color="k", lw=0.8)
     axm.set_xlabel(f"apex height {vertical}")
     axm.set_ylabel("max |non-trivial multiplier|")
     fig.suptitle((title + "\n" if title else "") + "solid: stable, dashed: unstable; "
-                 "o branch point, s symmetry breaking, d period doubling, x other",
-                 fontsize=9)
-    fig.subplots_adjust(left=0.03, right=0.98, wspace=0.3, top=0.85, bottom=0.12)
+                 "o branch point, s symmetry breaking, d period doubling, ^ pattern change, "
+                 "x other", fontsize=9)
+    rows = -(-len(branches) // 12) if many else 0
+    fig.subplots_adjust(left=0.03, right=0.98, wspace=0.3, top=0.85,
+                        bottom=0.12 + 0.05 * rows)
     return _save(fig, path)
 
 

@@ -98,3 +98,19 @@ def test_branch_figure_axes_have_no_round_off_noise():
     assert np.all(_denoise(np.array([1e-16, -3e-14, 2e-12])) == 0)
     v = np.array([0.0, 0.3, 1e-16])
     assert np.array_equal(_denoise(v), v)
+
+
+def test_families_of_one_level_on_two_processes_are_the_ones_found_on_one(compiled):
+    """The atlas's switching levels run on forked workers: the same families, named the same,
+    in the same order, the same orbits (to the continuation's tolerances)."""
+    import numpy as np
+
+    cm = compiled("extended_slip_biped")
+    kw = dict(depth=1, max_points=30, branch_points=8, ds_max=0.05)
+    one = build_atlas(cm, "HP", (1.15, 1.3), workers=1, **kw)
+    two = build_atlas(cm, "HP", (1.15, 1.3), workers=2, **kw)
+    assert len(one) >= 4 and [e.name for e in one] == [e.name for e in two]
+    for a, b in zip(one, two):
+        assert len(a.branch.points) == len(b.branch.points)
+        xa, xb = (np.array(list(e.branch.points[-1].apex.values())) for e in (a, b))
+        assert np.max(np.abs(xa - xb)) < 1e-6

@@ -168,3 +168,47 @@ def test_fast_forward_hopping_agrees_with_an_independent_integration(compiled):
         x0 = o.apex_vector(m)
         end = ref.stride(x0, o.param_vector(m))[0]
         assert np.max(np.abs(end[prob.section] - x0[prob.section])) < 1e-8
+
+
+# -- degenerate points (several multipliers crossing at one point) ----------------------------
+
+def test_new_direction_removes_the_old_branchs_share_of_a_larger_null_space():
+    from slipgen.continuation.switching import new_direction, null_space
+    from slipgen.errors import SolveError
+
+    rng = np.random.default_rng(1)
+    Q = np.linalg.qr(rng.normal(size=(6, 6)))[0]
+    J = np.diag([3.0, 2.0, 1.0, 0.0, 0.0]) @ np.eye(5, 6) @ Q.T     # null space: Q[:, 3:]
+    N = null_space(J)
+    assert len(N) == 3
+    t = new_direction(N, [Q[:, 3], Q[:, 4] + 0.1 * Q[:, 3]], "test")
+    assert abs(abs(t @ Q[:, 5]) - 1) < 1e-12                          # the one new direction
+    with pytest.raises(SolveError, match="leaving 2 new"):            # two: not guessed
+        new_direction(N, [Q[:, 3]], "test")
+
+
+def test_at_the_triple_point_each_switch_follows_its_own_new_family(hp_branch):
+    """HP at y = 1 + pi^2/(8 w^2): a branch point, a period doubling and an antisymmetric -1 at
+    one orbit. In the two-stride pattern the null space is 3-D (the old tangent, the branch
+    point's direction, the doubling's); the period-doubled family leaves along the third, so it
+    is not the branch point's family written twice: one stride of its orbit is not periodic."""
+    from slipgen.continuation import Continuation, ContinuationOptions
+
+    cm, br = hp_branch
+    at = [s for s in br.special_points if abs(s["value"] - Y_BRANCH) < 1e-6]
+    assert {(s["type"], s["switch"]) for s in at} >= {
+        ("branch_point", "same"), ("period_doubling", "repeat"),
+        ("symmetry_breaking", "untie_swap")}
+    sp = next(s for s in at if s["type"] == "period_doubling")
+    solver = orbit_solver(cm, "HP")
+    m = cm.model
+    p = br.points[0].param_vector(m)
+    cont = Continuation(solver, "y", {}, p, ContinuationOptions(max_points=12, ds_max=0.05))
+    (new,) = cont.switch(sp, "dx", "test")
+    o = new.points[-1]
+    two = orbit_solver(cm, new.gait)
+    assert two.resimulate(o, tol=1e-12) < 1e-8
+    one = Simulator(cm, OrbitSolver(cm, "HP").pattern).stride(o.apex_vector(m),
+                                                               o.param_vector(m))
+    sec = two.problem_of(o).section
+    assert np.max(np.abs(one.end[sec] - o.apex_vector(m)[sec])) > 1e-4

@@ -19,6 +19,37 @@ from ..shooting import Discretisation
 from .problem import Branch
 
 SWITCHABLE = {"branch_point", "period_doubling", "symmetry_breaking", "pattern_change"}
+DEGENERATE = 1e-9       # singular values of J below this (relative to its largest) span its
+                        # null space (a located crossing's own one is always counted)
+
+
+def null_space(J: np.ndarray, least: int = 2) -> np.ndarray:
+    """Orthonormal rows spanning the null space of J (n-1 x n at a regular point): the right
+    singular vectors of the singular values below DEGENERATE s_max, at least `least` of them
+    (two at a special point: its own crossing)."""
+    _, s, Vt = np.linalg.svd(J)
+    k = J.shape[1] - J.shape[0] + int(np.sum(s < DEGENERATE * s[0]))
+    return Vt[-max(least, k):]
+
+
+def new_direction(N: np.ndarray, old: list[np.ndarray], where: str) -> np.ndarray:
+    """The unit vector of span(N) orthogonal to the old branch's directions `old` (its tangent
+    and, where its own system is singular too, its null vectors). At a degenerate point (several
+    multipliers crossing at once) N is larger and the old directions take their share; where
+    none or more than one direction is left there is no single new family: SolveError."""
+    C = np.array([N @ (v / np.linalg.norm(v)) for v in old])
+    _, sc, Wt = np.linalg.svd(C)
+    r = int(np.sum(sc > 0.5))           # old directions lying in the null space
+    free = Wt[r:]
+    if len(free) != 1:
+        raise SolveError(f"degenerate point ({where}): the null space has dimension {len(N)}, "
+                         f"{r} of its directions are the old branch's, leaving {len(free)} new "
+                         f"ones" + (" (several families cross here; not followed)"
+                                    if len(free) > 1 else ""))
+    t = N.T @ free[0]
+    t /= np.linalg.norm(t)
+    # a sign independent of the SVD's (and of round-off between mirror-image components)
+    return -t if t @ np.sqrt(np.arange(1.0, t.size + 1)) < 0 else t
 
 
 def switch_parameter(model, parameter: str) -> str:
@@ -40,11 +71,7 @@ class BranchSwitching:
         w = np.array(special["unknowns"], float)
         t_old = np.array(special["tangent"], float)
         _, J = self.residual(prob, w)
-        _, s, Vt = np.linalg.svd(J)
-        N = Vt[-2:]                      # two-dimensional null space at the branch point
-        c = N @ t_old
-        t_new = N.T @ np.array([-c[1], c[0]])
-        t_new /= np.linalg.norm(t_new)
+        t_new = new_direction(null_space(J), [t_old], f"branch point of {prob.pattern.name}")
         return [(w, t_new), (w, -t_new)]
 
     def run_from(self, prob, w, t, lam_bounds, label="") -> Branch:
@@ -78,12 +105,20 @@ class BranchSwitching:
                 return Embedding.repeat(prob)
             return Embedding.untie(prob, orders, "swap" if kind == "untie_swap" else None)
 
+        _, J_old = self.residual(prob, w)
+        N_old = null_space(J_old, least=1)
+        # the old branch's directions: its tangent and, where its own system is singular at
+        # this point too (a branch point coinciding), the rest of its null space
+        old = [t_old] + (list(N_old) if len(N_old) > 1 else [])
         E = embed()
         for attempt in range(2):
             w_new = E.unknowns(w, self.p)
             h = 1e-6
-            t_emb = (E.unknowns(w + h * t_old, self.p) - E.unknowns(w - h * t_old, self.p)) / (
-                2 * h)
+
+            def embedded(v):
+                return (E.unknowns(w + h * v, self.p) - E.unknowns(w - h * v, self.p)) / (2 * h)
+
+            t_emb = embedded(t_old)
             free = tuple(f for f in self.solver.free_params)
             mesh = self.solver.mesh_options
             solver = orbit_solver(self.solver.cm, E.prob.pattern.spec, free_params=free,
@@ -92,11 +127,8 @@ class BranchSwitching:
             new_prob = solver.problem(E.prob.disc)
             cont = Continuation(solver, self.parameter, self.fixes, self.p, self.opt)
             _, J = cont.residual(new_prob, w_new)
-            _, _, Vt = np.linalg.svd(J)
-            N = Vt[-2:]
-            c = N @ (t_emb / np.linalg.norm(t_emb))
-            t_new = N.T @ np.array([-c[1], c[0]])
-            t_new /= np.linalg.norm(t_new)
+            t_new = new_direction(null_space(J), [t_emb] + [embedded(v) for v in old[1:]],
+                                  f"{special['type']} into {new_prob.pattern.name}")
             vanish = sorted(new_prob.pattern.may_vanish)
             if not vanish:
                 break
