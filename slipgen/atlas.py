@@ -319,11 +319,19 @@ def build_atlas(cm, gait: str | None = None, y_range: tuple[float, float] | None
 _WAVE: list = []            # the tasks of the running wave (forked workers inherit them)
 
 
-def _wave_task(i: int, failed: tuple):
+def _attempt(task, failed: tuple) -> tuple[bool, object]:
+    """(True, result), or (False, why): the error's message, or for an error of no expected
+    kind (a defect in slipgen) its type too, so one family's defect does not end the atlas."""
     try:
-        return True, _WAVE[i]()
+        return True, task()
     except failed as e:
         return False, str(e)
+    except Exception as e:      # noqa: BLE001 - recorded with its type, the atlas goes on
+        return False, f"internal error ({type(e).__name__}: {e})"
+
+
+def _wave_task(i: int, failed: tuple):
+    return _attempt(_WAVE[i], failed)
 
 
 def _run_wave(tasks: list, workers: int, failed: tuple) -> list[tuple[bool, object]]:
@@ -333,13 +341,7 @@ def _run_wave(tasks: list, workers: int, failed: tuple) -> list[tuple[bool, obje
     pickled). A worker that dies fails its task, with the reason."""
     global _WAVE
     if workers <= 1 or len(tasks) <= 1:
-        out = []
-        for t in tasks:
-            try:
-                out.append((True, t()))
-            except failed as e:
-                out.append((False, str(e)))
-        return out
+        return [_attempt(t, failed) for t in tasks]
     import multiprocessing as mp
     import os
     from concurrent.futures import ProcessPoolExecutor

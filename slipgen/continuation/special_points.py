@@ -137,11 +137,18 @@ class SpecialPoints:
                  ("period_doubling", "repeat"),
                  "anti_plus_one": ("symmetry_breaking", "untie"),
                  "anti_minus_one": ("symmetry_breaking", "untie_swap")}
+        located = {}
         for key, (kind, switch) in kinds.items():
             if key not in a.tests or key not in b.tests:
                 continue
             if np.sign(a.tests[key]) * np.sign(b.tests[key]) < 0:
-                sp = self._locate(a, b, key) if self.opt.locate else b
+                # a multiplier through +1 is the fold or branch point in the same step (the
+                # stride map's Jacobian minus I is singular there): that point, not located
+                # twice
+                same = next((located[k] for k in ("branch_point", "fold")
+                             if key == "mu_plus_one" and k in located), None)
+                sp = same or (self._locate(a, b, key) if self.opt.locate else b)
+                located[key] = sp
                 o = sp.orbit
                 # the old branch's direction through the point: the bracket's secant (at a
                 # branch point the null space is 2-D, so an SVD tangent there is ambiguous)
@@ -179,6 +186,8 @@ class SpecialPoints:
             if not res.converged:
                 break
             mid = self.make_point(prob, res.w, self.tangent(prob, res.w, a.t))
+            if key not in mid.tests:     # undefined there (a kink of the untied map): as far
+                break                    # as it goes
             fm = mid.tests[key]
             if np.sign(fm) == np.sign(f_lo):
                 s_lo, lo_pt, f_lo = s, mid, fm
