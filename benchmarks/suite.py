@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import tempfile
+import os
 import time
 from pathlib import Path
 
@@ -461,12 +462,16 @@ def discovery_section(quick: bool):
                     max_points=ATLAS.max_points, branch_points=ATLAS.branch_points)
         what = "slipgen atlas extended_slip_biped (defaults: every in-place gait)"
     failures: list = []
+    workers = min(4, os.cpu_count() or 1)           # as the command line's default
+    load0 = os.getloadavg()[0]
     t0 = time.perf_counter()
-    entries = build_atlas(cm, None if not quick else "HP", failures=failures, **args)
+    entries = build_atlas(cm, None if not quick else "HP", failures=failures, workers=workers,
+                          **args)
     dt = time.perf_counter() - t0
+    load = f"load average {load0:.1f} -> {os.getloadavg()[0]:.1f}"
     pts = sum(len(e.branch.points) for e in entries)
-    rows.append([what, f"{dt:.1f} s", "-", "-", f"{len(entries)} families, {pts} points",
-                 f"{len(failures)} not followed"])
+    rows.append([f"{what}, {workers} workers ({load})", f"{dt:.1f} s", "-", "-",
+                 f"{len(entries)} families, {pts} points", f"{len(failures)} not followed"])
     return ("Discovery (extended_slip_biped)",
             ["what", "time", "reduced", "ratio", "found", "failures"], rows,
             "Goals: full-state monodromy at most 2x the reduced one; the default atlas within "

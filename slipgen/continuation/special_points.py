@@ -147,8 +147,12 @@ class SpecialPoints:
                 # twice
                 same = next((located[k] for k in ("branch_point", "fold")
                              if key == "mu_plus_one" and k in located), None)
-                sp = same or (self._locate(a, b, key) if self.opt.locate else b)
-                located[key] = sp
+                self.located_to = abs(b.lam - a.lam)
+                if same:
+                    sp, self.located_to = same
+                else:
+                    sp = self._locate(a, b, key) if self.opt.locate else b
+                located[key] = (sp, self.located_to)
                 o = sp.orbit
                 # the old branch's direction through the point: the bracket's secant (at a
                 # branch point the null space is 2-D, so an SVD tangent there is ambiguous)
@@ -160,6 +164,7 @@ class SpecialPoints:
                             "multiplier": {"mu_plus_one": 1, "anti_plus_one": 1}.get(
                                 key, -1 if "minus" in key else None),
                             "parameter": self.parameter, "value": sp.lam,
+                            "located_to": float(self.located_to),
                             "apex": o.apex, "controls": o.controls,
                             "multipliers": o.multipliers, "stable": o.stable,
                             "unknowns": [float(v) for v in sp.w],
@@ -174,9 +179,14 @@ class SpecialPoints:
         lo_pt, hi_pt = a, b
         f_lo, f_hi = a.tests[key], b.tests[key]
         side = 0
+        stalled = 0
         for _ in range(40):
-            if abs(hi_pt.lam - lo_pt.lam) < self.opt.locate_tol and \
-                    (key != "fold" or s_hi - s_lo < 1e-8):
+            width = abs(hi_pt.lam - lo_pt.lam)
+            if width < self.opt.locate_tol and (key != "fold" or s_hi - s_lo < 1e-8):
+                break
+            if stalled == 3:
+                # the corrector lands on the same two orbits whatever s is (near a branch
+                # point the arclength plane cuts both crossing families): as far as it goes
                 break
             s = s_hi - f_hi * (s_hi - s_lo) / (f_hi - f_lo) if f_hi != f_lo else 0.5 * (
                 s_lo + s_hi)
@@ -189,6 +199,12 @@ class SpecialPoints:
             if key not in mid.tests:     # undefined there (a kink of the untied map): as far
                 break                    # as it goes
             fm = mid.tests[key]
+            if not (min(lo_pt.lam, hi_pt.lam) < mid.lam < max(lo_pt.lam, hi_pt.lam)) or \
+                    abs(mid.lam - lo_pt.lam) < 0.05 * width or \
+                    abs(mid.lam - hi_pt.lam) < 0.05 * width:
+                stalled += 1
+            else:
+                stalled = 0
             if np.sign(fm) == np.sign(f_lo):
                 s_lo, lo_pt, f_lo = s, mid, fm
                 if side == -1:
@@ -199,6 +215,7 @@ class SpecialPoints:
                 if side == 1:
                     f_lo /= 2
                 side = 1
+        self.located_to = abs(hi_pt.lam - lo_pt.lam)
         return hi_pt if abs(hi_pt.tests.get(key, 1)) < abs(lo_pt.tests.get(key, 1)) else lo_pt
 
 
