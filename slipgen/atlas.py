@@ -334,6 +334,38 @@ def _wave_task(i: int, failed: tuple):
     return _attempt(_WAVE[i], failed)
 
 
+def _worker_init(parent: int) -> None:
+    """A batch worker's set-up (Ctrl-C to the parent alone, end with it), and OpenBLAS on one
+    thread: its threads busy-wait, and two workers each with a BLAS thread on two cores (the
+    matrices here are 100 x 100) spent most of their time in exec_blas."""
+    from .batch import _worker_init as batch_init
+
+    batch_init(parent)
+    single_threaded_blas()
+
+
+def single_threaded_blas() -> None:
+    """Set every OpenBLAS this process has loaded (numpy's, scipy's) to one thread."""
+    import ctypes
+
+    try:
+        with open("/proc/self/maps") as f:
+            libs = {line.split()[-1] for line in f if "openblas" in line.lower()}
+    except OSError:
+        return
+    for path in sorted(libs):
+        try:
+            lib = ctypes.CDLL(path)
+        except OSError:
+            continue
+        for name in ("scipy_openblas_set_num_threads64_", "scipy_openblas_set_num_threads",
+                     "openblas_set_num_threads64_", "openblas_set_num_threads"):
+            fn = getattr(lib, name, None)
+            if fn is not None:
+                fn(1)
+                break
+
+
 def _run_wave(tasks: list, workers: int, failed: tuple) -> list[tuple[bool, object]]:
     """(True, result) or (False, the error's message) of each task, in order; with workers > 1
     on forked processes, which inherit everything computed so far (nothing is pickled on the
@@ -345,8 +377,6 @@ def _run_wave(tasks: list, workers: int, failed: tuple) -> list[tuple[bool, obje
     import multiprocessing as mp
     import os
     from concurrent.futures import ProcessPoolExecutor
-
-    from .batch import _worker_init
 
     _WAVE = tasks
     pool = ProcessPoolExecutor(max_workers=min(workers, len(tasks)),
