@@ -34,7 +34,7 @@ import numpy as np
 from .continuation import Branch, Continuation, ContinuationOptions, continue_gait, \
     switch_parameter
 from .continuation.switching import SWITCHABLE
-from .errors import SimulationError, SlipgenError
+from .errors import SimulationError, SlipgenError, SolveError
 from .io import read_json, write_json
 from .jobs import ATLAS
 from .shooting import Discretisation
@@ -459,7 +459,18 @@ def _switch(cm, solver, parent: Branch, sp: dict, max_points: int, ds_max: float
     if ix is not None:       # the forward-moving direction (the backward one is its mirror)
         starts.sort(key=lambda wt: -wt[1][prob.i_z.start + ix])
     w, t = starts[0]
-    return c2.run_from(prob, w, t, (-1e3, 1e3), label=label)
+    try:
+        return c2.run_from(prob, w, t, (-1e3, 1e3), label=label)
+    except SolveError as e:
+        # a pattern with a zero-duration phase (feet landing together) can follow only the
+        # direction in which that phase grows: the backward family, mirror image of the
+        # forward one with the other leg first
+        first = str(e)
+    w, t = starts[1]
+    try:
+        return c2.run_from(prob, w, t, (-1e3, 1e3), label=label)
+    except SolveError as e:
+        raise SolveError(f"forward: {first}; backward: {e}") from None
 
 
 def _write_branch(out: Path, e: AtlasEntry) -> None:
