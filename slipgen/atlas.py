@@ -56,7 +56,8 @@ class AtlasEntry:
 
 def classify_branch(cm, solver, br: Branch, bifurcation: dict | None = None) -> dict:
     """Footfalls, travel, swing oscillations per stride and retraction, from an orbit a quarter
-    along the branch (near its bifurcation, where the family's character is set)."""
+    along the branch (near its bifurcation, where the family's character is set; an in-place
+    family may start moving further on, past another bifurcation)."""
     from .simulate import Simulator
 
     m = cm.model
@@ -67,7 +68,7 @@ def classify_branch(cm, solver, br: Branch, bifurcation: dict | None = None) -> 
     fwd = m.role("forward_rate")
     dx = float(o.apex.get(fwd, 0.0)) if fwd else 0.0
     out = {"pattern": pattern.spec, "dx_mid": dx, "y_mid": o.apex[m.role("vertical")],
-           "in_place": bool(max(abs(v) for v in br.values(fwd)) < IN_PLACE) if fwd else True}
+           "in_place": bool(abs(dx) < IN_PLACE)}
     td: dict[str, float] = {}
     for ev, rec in zip(pattern.events, o.events):
         if ev.kind == "touchdown":
