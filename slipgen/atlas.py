@@ -205,7 +205,9 @@ def build_atlas(cm, gait: str | None = None, y_range: tuple[float, float] | None
                 accuracy: float | None = None, skipped: list | None = None,
                 workers: int = 1) -> list[AtlasEntry]:
     """Every family reachable from the in-place gaits (or `gait`), to `depth` switches; an
-    in-place family found on the way is searched like a start (its switches count from 1).
+    in-place family found on the way is searched like a start (its switches count from 1), and
+    a family goes on past its pattern changes at any depth (the piece in the adjacent pattern
+    is the same family, not a switch).
     A special point at the orbit of one already switched at on another branch is not
     switched at again (listed in `skipped`). With `out`, each branch is written when finished
     and branches found there are reused. The families of one switching level are independent:
@@ -273,11 +275,11 @@ def build_atlas(cm, gait: str | None = None, y_range: tuple[float, float] | None
         wave, queue = queue, []
         slots = []          # in order: a family read back, or a switch to run
         for parent, level, promoted in wave:
-            if level > depth:
-                continue
             for sp in parent.branch.special_points:
                 if sp["type"] not in SWITCHABLE:
                     continue
+                if level > depth and sp["type"] != "pattern_change":
+                    continue        # a family goes on past its pattern changes at any depth
                 where = {"from": parent.name, "type": sp["type"],
                          "parameter": sp["parameter"], "value": sp["value"]}
                 if not sp.get("reliable", True):
@@ -313,7 +315,8 @@ def build_atlas(cm, gait: str | None = None, y_range: tuple[float, float] | None
                 entry = AtlasEntry(unique(gait_name(m, br.gait, cls)), br, parent.name, sp,
                                    cls, key)
                 record(entry)
-            queue.append((entry, *_next_level(entry, level, promoted)))
+            queue.append((entry, *(_next_level(entry, level, promoted)
+                                   if sp["type"] != "pattern_change" else (level, promoted))))
     return entries
 
 
