@@ -342,7 +342,7 @@ def _worker_init(parent: int) -> None:
     """A batch worker's set-up (Ctrl-C to the parent alone, end with it), and OpenBLAS on one
     thread: its threads busy-wait, and two workers each with a BLAS thread on two cores (the
     matrices here are 100 x 100) spent most of their time in exec_blas."""
-    from .batch import _worker_init as batch_init
+    from .batch import worker_init as batch_init
 
     batch_init(parent)
     single_threaded_blas()

@@ -526,7 +526,7 @@ def _die_with_parent(parent: int) -> None:
     threading.Thread(target=watch, daemon=True).start()
 
 
-def _worker_init(parent: int) -> None:
+def worker_init(parent: int) -> None:
     import signal
 
     # Ctrl-C reaches the whole process group: the parent alone handles it (and ends us)
@@ -549,7 +549,7 @@ def _run_local(todo, workers: int, done, timing: dict) -> None:
     # (and so copy) every page they share with this process
     gc.freeze()
     pool = ProcessPoolExecutor(max_workers=min(workers, len(todo)), mp_context=ctx,
-                               initializer=_worker_init, initargs=(os.getpid(),))
+                               initializer=worker_init, initargs=(os.getpid(),))
     try:
         futs = {pool.submit(run_chunk, [(j.spec, str(path)) for j, path, _ in chunk]): chunk
                 for chunk in _chunks(todo, workers)}
