@@ -147,6 +147,20 @@ def test_every_continuation_point_meets_the_tolerance(compiled):
     assert len(errs) > 5 and max(errs) <= 5e-11
 
 
+def test_a_corrector_residual_is_iterated_away_not_refined(compiled):
+    """With the corrector's tolerance loosened to 1e-6 its residual, carried through the
+    stride, is the points' whole difference from the event-based re-simulation: iterated on
+    towards round-off on the same mesh, every point meets 1e-9 without a finer mesh (the
+    'mesh error floor' of unstable families was this)."""
+    cm = compiled("nc_hopper")
+    ref = continue_gait(cm, "HP", "y", 1.3, 2.0, max_points=15)[0]
+    br = continue_gait(cm, "HP", "y", 1.3, 2.0, max_points=15, tol=1e-6)[0]
+    assert br.stop_reason.startswith("parameter bound") and len(br.points) == len(ref.points)
+    assert max(o.stats["mesh_error"] for o in br.points) <= 1e-9
+    assert {tuple(o.discretisation["steps"]) for o in br.points} == \
+        {tuple(o.discretisation["steps"]) for o in ref.points}
+
+
 def test_fast_forward_hopping_agrees_with_an_independent_integration(compiled):
     """Gan's biped hopping forward (from HP's branch point at y = 1.614) up to dx ~ 5: every
     point meets 1e-9 against the event-based stride, and sampled orbits agree with scipy's
