@@ -6,7 +6,9 @@ switching): a branch point of the same pattern (forward direction; the backward 
 mirror image), symmetry breaking (a tied gait's antisymmetric multiplier through +1 or -1: the
 untied pattern, or the untied half stride; a half-stride multiplier through -1: the full
 stride), period doubling (two strides as one). Each new family is searched again, to a chosen
-depth. A family that cannot be followed (corrector, simulation or a physical stop at its
+depth (an in-place family found on the way like a start; past a pattern change at any depth),
+one switching level at a time, its families on forked workers; a special point at an orbit
+already switched at on another branch is skipped. A family that cannot be followed (corrector, simulation or a physical stop at its
 start) is recorded with the reason and the atlas goes on; branch files are written as they are
 finished, and a second run on the same directory keeps them (it resumes).
 
