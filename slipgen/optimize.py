@@ -526,6 +526,12 @@ class GaitNLP:
         if self.hessian == "exact":
             opts["ipopt.hessian_approximation"] = "exact"
         nlp = {"x": N["X"], "f": N["f"], "g": N["g"]}
+        n_eq = int(np.sum(np.asarray(N["lbg"]) == np.asarray(N["ubg"])))
+        n_free = int(np.sum(np.asarray(N["lbx"]) < np.asarray(N["ubx"])))
+        if n_eq > n_free:       # IPOPT would refuse it (too few degrees of freedom)
+            raise ModelError(f"gait {self.gait}: the fixes leave nothing to optimize "
+                             f"({n_eq} equality constraints on {n_free} free unknowns); "
+                             f"drop a --fix or --free a parameter")
         try:
             S = ca.nlpsol("optimize", "ipopt", nlp, opts)
         except RuntimeError as e:
