@@ -403,7 +403,7 @@ class GaitNLP:
             prob = self._problem(disc)
             events = [_Time(float(t)) for t in np.cumsum(T)]
             try:
-                w2 = prob.guess_from_stride(_Timed(x0, events), p, solver.sim)
+                w2 = solver.guess(prob, _Timed(x0, events), p)
             except SimulationError:
                 continue
             b.prob, b.w0, b.pf, changed = prob, w2, p, True
