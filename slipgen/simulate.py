@@ -33,6 +33,7 @@ from .hybrid import Event, HybridPattern, Phase
 from .model import leg_index
 
 SAFETY, MIN_FACTOR, MAX_FACTOR = 0.9, 0.2, 10.0       # step-size controller (Hairer & Wanner)
+MAX_PHASE_STEPS = 200_000      # a phase needing more is refused, not crawled through
 
 
 @dataclasses.dataclass
@@ -144,7 +145,17 @@ class Simulator:
 
     # -- event-based ------------------------------------------------------------------------------
     def stride(self, x0, p) -> Stride:
-        """One pass through the pattern from x0 (an apex state), events located to tolerance."""
+        """One pass through the pattern from x0 (an apex state), events located to tolerance.
+        A stride that fails leaves the step sizes as they were before it (a step shrunk on a
+        bad state must not slow every later stride)."""
+        h_before, steps_before = dict(self._h), dict(self._steps)
+        try:
+            return self._stride(x0, p)
+        except BaseException:
+            self._h, self._steps = h_before, steps_before
+            raise
+
+    def _stride(self, x0, p) -> Stride:
         x, p = self._check_inputs(x0, p)
         flows = self.flows
         flows[0].ws.p[:] = p
@@ -170,6 +181,10 @@ class Simulator:
                 if t_phase > t_max:
                     raise SimulationError(f"no {phase.end.name} event within t = {t_max:.3g} "
                                           f"(phase {k + 1} of {self.pattern.name})")
+                if taken > MAX_PHASE_STEPS:
+                    raise SimulationError(f"no {phase.end.name} event within {MAX_PHASE_STEPS} "
+                                          f"steps (phase {k + 1} of {self.pattern.name}, "
+                                          f"t = {t + t_phase:.6g}, step {h:.3g})")
                 K = _chunk_size(expected - taken + 1)
                 Z, G, Gd, (j, e, lmin, E0, e_all) = fl.chunk(K, z, h, tol)
                 if first:

@@ -84,3 +84,23 @@ def test_invalid_starts_fail_cleanly(compiled):
         sim.stride(apex_state(cm.model, {"y": 3.0}, soft), soft)
     with pytest.raises(SimulationError, match="negative duration"):
         sim.timed(apex_state(cm.model, {"y": 1.5}, p), p, [1.0, -0.1, 0.5, 0.5])
+
+
+def test_a_failed_stride_leaves_the_step_sizes_as_they_were(compiled):
+    """A wild state shrinks the flight step 2e5-fold before it fails (dalpha = 1e4): the next
+    good stride must take the steps it took before, not crawl (it once stalled a solve)."""
+    cm = compiled("nc_hopper")
+    pat = pattern_for(cm.model, "hop")
+    p = cm.params()
+    sim = Simulator(cm, pat)
+    good = apex_state(cm.model, {"y": 1.5}, p)
+    sim.stride(good, p)                 # calibrates the step of each phase
+    first = sim.stride(good, p)
+    steps, h = dict(sim._steps), dict(sim._h)
+    for wild in ({"y": 1.5, "dalpha": 1e4}, {"y": 1.5, "dx": 1e3}):
+        with pytest.raises(SimulationError):
+            sim.stride(apex_state(cm.model, wild, p), p)
+        assert sim._h == h
+    again = sim.stride(good, p)
+    assert sim._steps == steps
+    np.testing.assert_array_equal(again.end, first.end)
