@@ -159,7 +159,7 @@ def _expand(n: int, spec: dict) -> list[dict]:
 
 
 def _validate(n: int, s: dict) -> None:
-    from .model import load_model
+    from .codegen import open_model as load_model
 
     def fail(field, msg):
         raise JobFileError(f"job {n} ({s.get('command', '?')} {s.get('model', '?')}): "
@@ -289,10 +289,9 @@ def run_job(spec: dict, result_path: str) -> dict:
 
 
 def _execute(spec: dict, result_path: Path) -> dict:
-    from .codegen import compile_model
-    from .model import load_model
+    from .codegen import compile_model, open_model
 
-    m = load_model(spec["model"])
+    m = open_model(spec["model"])
     cm = compile_model(m)
     cmd = spec["command"]
     params = {**(spec.get("set") or {}), **(spec.get("control") or {})}
@@ -441,8 +440,7 @@ def _counts(records, total):
 def _prewarm(todo) -> None:
     """Load each model and build each gait's shooting functions once, before forking: the
     workers inherit them (fork copies memory; nothing is pickled)."""
-    from .codegen import compile_model
-    from .model import load_model
+    from .codegen import compile_model, open_model as load_model
 
     seen = set()
     for j, _, _ in todo:

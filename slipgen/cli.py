@@ -45,6 +45,14 @@ def emit(data, as_json: bool, text: str | None = None) -> None:
 
 
 def _load(name: str, models_dir: tuple[str, ...] = ()):
+    """The model for the numeric commands: its cached description when valid (no sympy)."""
+    from .codegen import open_model
+
+    return open_model(name, models_dir)
+
+
+def _template(name: str, models_dir: tuple[str, ...] = ()):
+    """The executed template (sympy), for the commands that derive or build."""
     from .model import load_model
 
     return load_model(name, models_dir)
@@ -72,11 +80,12 @@ def cli():
 @models_opt
 def models(as_json, models_dir):
     """List the templates (name, dof, legs, summary, gaits)."""
-    from .model import available_models, load_model_file
+    from .codegen import open_model
+    from .modelinfo import available_models
 
     rows = []
     for path in available_models(models_dir).values():
-        m = load_model_file(path)
+        m = open_model(str(path))
         rows.append({"name": m.name, "dof": m.nq, "legs": m.leg_names, "summary": m.summary,
                      "gaits": list(m.gaits), "parameters": m.param_names,
                      "controls": m.control_names, "file": str(path)})
@@ -98,7 +107,7 @@ def generate(names, opt, as_json, models_dir):
     names = names or tuple(available_models(models_dir))
     out = []
     for name in names:
-        m = _load(name, models_dir)
+        m = _template(name, models_dir)
         cm = CompiledModel(m, options_at_level(opt))
         out.append({"model": m.name, "library": str(cm.library), "built": cm.built,
                     "timings_s": cm.timings, "key": cm.key})
@@ -118,7 +127,7 @@ def show(name, latex, as_json, models_dir):
 
     from .mechanics import Mechanics
 
-    m = _load(name, models_dir)
+    m = _template(name, models_dir)
     me = Mechanics(m)
     fmt = sp.latex if latex else sp.sstr
     terms = {"M": me.M, "b": me.b, "dUe_dq": me.dUe, "d": me.damping,

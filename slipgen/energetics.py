@@ -29,65 +29,27 @@ import numpy as np
 from .calls import NumericFunction
 from .codegen import CompiledModel
 from .hybrid import HybridPattern
+from .modelinfo import info
 from .simulate import Simulator, mirrored
 
 GAUSS_NODES = 6          # Gauss-Legendre nodes per panel
 PANEL = 0.1              # panel length, in units of the time scale sqrt(l_0 / g)
 
 
-@functools.lru_cache(maxsize=32)
-def _model_constants(model, p: tuple) -> tuple[float, float]:
-    """(m_tot, g) at the parameter values: the sum of the declared masses and the gravity."""
-    import sympy as sp
-
-    vals = {sp.Symbol(n, real=True): v for n, v in zip(model.param_names, p)}
-    mass = sum((pm.mass for pm in model.point_masses), sp.Integer(0)) + \
-        sum((b.mass for b in model.rigid_bodies), sp.Integer(0))
-    return float(sp.sympify(mass).subs(vals)), float(sp.sympify(model.gravity).subs(vals))
-
-
 def model_constants(model, p) -> tuple[float, float]:
-    return _model_constants(model, tuple(float(v) for v in p))
-
-
-_POWER: dict = {}
+    """(m_tot, g) at the parameter values: the sum of the declared masses and the gravity."""
+    sc = model.scales(p)
+    return sc["mass"], sc["gravity"]
 
 
 def damper_powers(cm: CompiledModel) -> NumericFunction:
-    """P(x, p) -> the power b_i (ds_i/dt)^2 dissipated by each declared damper."""
-    key = (cm.key, cm.model.name)
-    if key not in _POWER:
-        import sympy as sp
-
-        from .codegen import to_casadi
-
-        m = cm.model
-        x = ca.SX.sym("x", m.nx)
-        p = ca.SX.sym("p", len(m.params))
-        table = {s: x[i] for i, s in enumerate(m.q + m.qd)}
-        table.update({sp.Symbol(n, real=True): p[i] for i, n in enumerate(m.param_names)})
-        cache: dict = {}
-        out = []
-        for d in m.dampers:
-            rate = sum(sp.diff(d.coordinate, q) * qd for q, qd in zip(m.q, m.qd))
-            out.append(to_casadi(d.coefficient * rate ** 2, table, cache))
-        P = ca.vertcat(*out) if out else ca.SX(0, 1)
-        _POWER[key] = NumericFunction(ca.Function("damper_power", [x, p], [P]))
-    return _POWER[key]
+    """P(x, p) -> the power b_i (ds_i/dt)^2 dissipated by each declared damper (compiled)."""
+    return cm.numeric("damper_powers")
 
 
 def switch_controls(model) -> dict[str, list[str]]:
     """Per leg, the controls in the rest values of the springs its thrust switch changes."""
-    out = {}
-    controls = set(model.control_names)
-    for leg in model.legs:
-        names = set()
-        for s in model.springs:
-            syms = {str(v) for v in s.rest.free_symbols}
-            if str(leg.thrust) in syms:
-                names |= syms & controls
-        out[leg.name] = sorted(names)
-    return out
+    return info(model).switch_controls
 
 
 def _energy(cm, x, p, s) -> float:
@@ -204,17 +166,9 @@ def orbit_energetics(cm: CompiledModel, pattern: HybridPattern, orbit, tol: floa
 
 
 def _mass_and_gravity(cm: CompiledModel, p):
-    """(m_tot, g) as expressions of the parameter vector p (from the model's declarations)."""
-    import sympy as sp
-
-    from .codegen import to_casadi
-
-    m = cm.model
-    table = {sp.Symbol(n, real=True): p[i] for i, n in enumerate(m.param_names)}
-    mass = sum((pm.mass for pm in m.point_masses), sp.Integer(0)) + \
-        sum((b.mass for b in m.rigid_bodies), sp.Integer(0))
-    cache: dict = {}
-    return to_casadi(mass, table, cache), to_casadi(m.gravity, table, cache)
+    """(m_tot, g) as expressions of the parameter vector p (the compiled `constants`)."""
+    c = cm.functions["constants"](p)
+    return c[0], c[1]
 
 
 def stride_expressions(prob) -> dict:

@@ -35,7 +35,7 @@ from . import hybrid
 from .codegen import CompiledModel, build_libraries, cache_dir, load_library, source_hash
 from .errors import CodegenError
 from .hybrid import HybridPattern
-from .model import leg_index
+from .modelinfo import leg_index
 
 CHUNKS = (1, 2, 4, 8, 16)        # steps per chunk function
 NEWTON_ITERATIONS = 3

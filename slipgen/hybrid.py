@@ -22,7 +22,7 @@ import dataclasses
 import re
 
 from .errors import ModelError
-from .model import Model, leg_index
+from .modelinfo import NumericModel as Model, leg_index
 
 _SHORT = {"TD": "touchdown", "Thrust": "thrust", "LO": "liftoff", "Apex": "apex"}
 _LONG = {v: k for k, v in _SHORT.items()}

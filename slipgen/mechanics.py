@@ -20,6 +20,7 @@ from functools import cached_property
 import sympy as sp
 
 from .model import Leg, Model, SwingFixed, SwingSpring
+from .modelinfo import template
 
 
 def _tidy(e: sp.Expr) -> sp.Expr:
@@ -50,6 +51,7 @@ class Mechanics:
     """All symbolic terms of a model. Heavy terms are computed on first use and cached."""
 
     def __init__(self, model: Model):
+        model = template(model)
         self.model = model
         self.q = sp.Matrix(model.q)
         self.qd = sp.Matrix(model.qd)

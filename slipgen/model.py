@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
-import math
 import importlib.util
 import re
 import sys
@@ -28,27 +27,9 @@ from typing import Sequence
 import sympy as sp
 
 from .errors import ModelError
-
-LENGTH_SCALE = "l_0"   # the parameter that sets a model's length unit (1 when it has none)
+from .modelinfo import LEG_FIELDS, LENGTH_SCALE, NumericModel, Parameter, leg_index  # noqa: F401
 
 NAME_RE = re.compile(r"^[A-Za-z][A-Za-z0-9_]*$")
-
-
-@dataclasses.dataclass(frozen=True)
-class Parameter:
-    """A named model constant (kind 'parameter') or a control input (kind 'control')."""
-
-    name: str
-    default: float
-    unit: str
-    doc: str
-    kind: str = "parameter"
-    lower: float | None = None
-    upper: float | None = None
-
-    @property
-    def symbol(self) -> sp.Symbol:
-        return sp.Symbol(self.name, real=True)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -101,15 +82,6 @@ class SwingFixed:
     """Flight law of Blickhan's SLIP: the leg is put at a fixed angle at liftoff and held."""
 
     angle: sp.Expr
-
-
-# What the generated `legs(x, p)` function returns for each leg, in this order, leg after leg.
-LEG_FIELDS = ("foot_x", "foot_y", "foot_dx", "foot_dy", "length", "length_rate", "angle")
-
-
-def leg_index(i: int, field: str) -> int:
-    """Row of `field` of leg i in the output of the generated `legs` function."""
-    return len(LEG_FIELDS) * i + LEG_FIELDS.index(field)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -258,7 +230,7 @@ class Template:
         return Model(self, source)
 
 
-class Model:
+class Model(NumericModel):
     """A validated template: symbols, parameters and elements, ready for mechanics/codegen."""
 
     def __init__(self, tpl: Template, source: str):
@@ -283,21 +255,7 @@ class Model:
         self.forward = tpl.forward
         self._validate()
 
-    # -- names ----------------------------------------------------------------------------------
-    @property
-    def nq(self) -> int:
-        return len(self.q)
-
-    @property
-    def nx(self) -> int:
-        return 2 * len(self.q)
-
-    @property
-    def state_names(self) -> list[str]:
-        if getattr(self, "_state_names", None) is None:
-            self._state_names = [str(s) for s in self.q + self.qd]
-        return list(self._state_names)
-
+    # -- names (the rest in modelinfo.NumericModel) -------------------------------------------
     def role(self, role: str) -> str | None:
         """The state named by its role: 'forward' / 'vertical' (the body's horizontal and
         vertical coordinates), 'forward_rate' / 'vertical_rate' (their velocities); None when
@@ -311,70 +269,9 @@ class Model:
         return self.state_names[self.q.index(c) + (self.nq if rate else 0)]
 
     @property
-    def param_names(self) -> list[str]:
-        return [p.name for p in self.params]
-
-    @property
-    def control_names(self) -> list[str]:
-        return [p.name for p in self.params if p.kind == "control"]
-
-    @property
-    def leg_names(self) -> list[str]:
-        return [l.name for l in self.legs]
-
-    @property
     def conservative(self) -> bool:
         """No damper and no control: total energy is a first integral of every stride."""
         return not self.dampers and not self.control_names
-
-    def param(self, name: str) -> Parameter:
-        for p in self.params:
-            if p.name == name:
-                return p
-        raise ModelError(f"unknown parameter {name!r} for model {self.name}; "
-                         f"known: {', '.join(self.param_names)}")
-
-    def default_params(self) -> dict[str, float]:
-        return {p.name: p.default for p in self.params}
-
-    def scales(self, params: Sequence[float] | None = None,
-               length: float | None = None) -> dict[str, float]:
-        """Units at parameters p (declaration order; the defaults if None): length L (l_0, or
-        `length`), gravity g, total mass M, time sqrt(L/g), velocity sqrt(g L), force M g and
-        energy M g L."""
-        p = [p.default for p in self.params] if params is None else [float(v) for v in params]
-        key = (tuple(p), length)
-        cache = self.__dict__.setdefault("_scales_cache", {})
-        if key not in cache:
-            if len(cache) > 256:
-                cache.clear()
-            names = self.param_names
-            vals = {sp.Symbol(n, real=True): v for n, v in zip(names, p)}
-            mass = sum((pm.mass for pm in self.point_masses), sp.Integer(0)) + \
-                sum((b.mass for b in self.rigid_bodies), sp.Integer(0))
-            M = float(sp.sympify(mass).subs(vals))
-            g = float(sp.sympify(self.gravity).subs(vals))
-            if length is not None:
-                L = float(length)
-            else:
-                L = p[names.index(LENGTH_SCALE)] if LENGTH_SCALE in names else 1.0
-            cache[key] = {"length": L, "gravity": g, "mass": M,
-                          "time": math.sqrt(L / max(g, 1e-12)), "velocity": math.sqrt(g * L),
-                          "force": M * g, "energy": M * g * L}
-        return dict(cache[key])
-
-    def param_vector(self, overrides: dict[str, float] | None = None) -> list[float]:
-        """Parameter values in declaration order, with named overrides checked and bounded."""
-        values = self.default_params()
-        for k, v in (overrides or {}).items():
-            p = self.param(k)
-            v = float(v)
-            if p.lower is not None and v < p.lower:
-                raise ModelError(f"parameter {k}={v} is below its lower bound {p.lower}")
-            if p.upper is not None and v > p.upper:
-                raise ModelError(f"parameter {k}={v} is above its upper bound {p.upper}")
-            values[k] = v
-        return [values[n] for n in self.param_names]
 
     @property
     def hash(self) -> str:
@@ -445,39 +342,36 @@ class Model:
 
 # -- loading ------------------------------------------------------------------------------------
 
-_BUILTIN_DIR = Path(__file__).resolve().parent / "models"
-
-
-def builtin_models_dir() -> Path:
-    """The shipped templates: slipgen/models is the installed location of the repo's models/."""
-    if _BUILTIN_DIR.is_dir():
-        return _BUILTIN_DIR
-    return Path(__file__).resolve().parent.parent / "models"
-
-
-def model_dirs(extra: Sequence[str | Path] = ()) -> list[Path]:
-    import os
-
-    dirs = [Path(p) for p in extra]
-    env = os.environ.get("SLIPGEN_MODELS_PATH", "")
-    dirs += [Path(p) for p in env.split(os.pathsep) if p]
-    dirs.append(builtin_models_dir())
-    return dirs
-
-
-def available_models(extra: Sequence[str | Path] = ()) -> dict[str, Path]:
-    found: dict[str, Path] = {}
-    for d in model_dirs(extra):
-        if not d.is_dir():
-            continue
-        for f in sorted(d.glob("*.py")):
-            if f.name.startswith("_"):
-                continue
-            found.setdefault(f.stem, f)
-    return found
-
+from .modelinfo import available_models, builtin_models_dir, model_dirs  # noqa: E402,F401
 
 _LOADED: dict[tuple[str, str], Model] = {}
+
+
+def _sha(path: Path) -> str | None:
+    try:
+        return hashlib.sha256(path.read_bytes()).hexdigest()
+    except OSError:
+        return None
+
+
+def _local_modules(root: Path, before: set, module) -> dict[str, str]:
+    """{file: sha256} of the modules under the model file's directory that it imported (new
+    ones are dropped from sys.modules again, so the next load executes and records them)."""
+    out = {}
+    referenced = {id(v) for v in vars(module).values()}
+    referenced |= {id(sys.modules.get(getattr(v, "__module__", None) or ""))
+                   for v in vars(module).values()}
+    for name, mod in list(sys.modules.items()):
+        f = getattr(mod, "__file__", None)
+        if not f or (name in before and id(mod) not in referenced):
+            continue
+        fp = Path(f).resolve()
+        if root not in fp.parents:
+            continue
+        out[str(fp)] = _sha(fp)
+        if name not in before:
+            sys.modules.pop(name, None)
+    return dict(sorted(out.items()))
 
 
 def load_model_file(path: str | Path) -> Model:
@@ -488,11 +382,14 @@ def load_model_file(path: str | Path) -> Model:
     except OSError as e:
         raise ModelError(f"cannot read model file {path}: {e.strerror}") from None
     key = (str(path.resolve()), hashlib.sha256(source.encode()).hexdigest())
-    if key in _LOADED:
+    if key in _LOADED and all(_sha(Path(f)) == h for f, h in _LOADED[key].dependencies.items()):
         return _LOADED[key]
     mod_name = f"slipgen_model_{path.stem}_{key[1][:8]}"
     spec = importlib.util.spec_from_file_location(mod_name, path)
     module = importlib.util.module_from_spec(spec)
+    root = path.resolve().parent
+    before = set(sys.modules)
+    sys.path.insert(0, str(root))           # a model file may import helpers beside it
     try:
         spec.loader.exec_module(module)
     except ModelError as e:
@@ -508,6 +405,9 @@ def load_model_file(path: str | Path) -> Model:
         raise ModelError(f"{where}: {type(e).__name__}: {e}") from None
     finally:
         sys.modules.pop(mod_name, None)
+        if sys.path and sys.path[0] == str(root):
+            del sys.path[0]
+        dependencies = _local_modules(root, before, module)
     tpl = getattr(module, "model", None)
     if not isinstance(tpl, Template):
         raise ModelError(f"{path}: defines no `model = Template(...)`")
@@ -517,16 +417,13 @@ def load_model_file(path: str | Path) -> Model:
         raise ModelError(f"{path}: {e}") from None
     model.doc = (module.__doc__ or "").strip()
     model.source_path = path
+    model.dependencies = dependencies
     _LOADED[key] = model
     return model
 
 
 def load_model(name_or_path: str, extra_dirs: Sequence[str | Path] = ()) -> Model:
     """Load a template by name (searching user dirs, then the shipped ones) or by file path."""
-    if name_or_path.endswith(".py") or "/" in name_or_path:
-        return load_model_file(name_or_path)
-    models = available_models(extra_dirs)
-    if name_or_path not in models:
-        raise ModelError(f"unknown model {name_or_path!r}; known models: "
-                         f"{', '.join(sorted(models))}")
-    return load_model_file(models[name_or_path])
+    from .modelinfo import model_path
+
+    return load_model_file(model_path(name_or_path, extra_dirs))

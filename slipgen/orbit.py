@@ -17,7 +17,7 @@ from .calls import NumericFunction
 from .codegen import CompiledModel
 from .errors import ModelError, SimulationError, SolveError
 from .hybrid import HybridPattern, pattern_for
-from .model import Model
+from .modelinfo import NumericModel as Model
 from .newton import newton
 from .shooting import Discretisation, ShootingProblem
 from .simulate import Simulator
@@ -363,15 +363,7 @@ def apex_state(model: Model, given: dict[str, float], p: np.ndarray) -> np.ndarr
 
 @functools.lru_cache(maxsize=256)
 def _rest_values(model: Model, p: tuple) -> dict[int, float]:
-    import sympy as sp
-
-    vals = {sp.Symbol(n, real=True): v for n, v in zip(model.param_names, p)}
-    vals.update({leg.thrust: 0 for leg in model.legs})
-    out = {}
-    for s in model.springs:
-        if s.coordinate in model.q and s.coordinate not in (model.forward, model.vertical):
-            out[model.q.index(s.coordinate)] = float(sp.sympify(s.rest).subs(vals))
-    return out
+    return model.rest_values(p)
 
 
 def transfer_from_passive(cm: CompiledModel, gait: str, passive: Orbit,

@@ -10,7 +10,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from .codegen import CompiledModel  # noqa: E402
-from .model import leg_index  # noqa: E402
+from .modelinfo import leg_index  # noqa: E402
 
 
 def _stride_series(cm: CompiledModel, strides, p):

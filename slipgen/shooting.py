@@ -34,7 +34,7 @@ from .calls import NumericFunction
 from .codegen import CompiledModel
 from .errors import ModelError
 from .hybrid import HybridPattern
-from .model import leg_index
+from .modelinfo import leg_index
 from .steps import compiled_steps, split_params
 
 FULLY_COMPRESSED = 0.01   # a stance leg shorter than this fraction of l_0 is fully compressed

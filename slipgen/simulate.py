@@ -30,7 +30,7 @@ from .deadline import check
 from .errors import SimulationError
 from .flow import CHUNKS, PhaseFlow, build_flows
 from .hybrid import HybridPattern, Phase
-from .model import leg_index
+from .modelinfo import leg_index
 
 SAFETY, MIN_FACTOR, MAX_FACTOR = 0.9, 0.2, 10.0       # step-size controller (Hairer & Wanner)
 

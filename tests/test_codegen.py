@@ -164,10 +164,16 @@ def _copy_model(directory, text_change=""):
     return f
 
 
-def test_cache_key_changes_with_model_source_and_options(tmp_path):
+def test_cache_key_follows_the_compiled_declarations_and_options(tmp_path):
+    """The library's key changes with what is compiled (a declaration, the options), not with
+    comments, texts or gaits and seeds."""
     m1 = load_model(str(_copy_model(tmp_path / "a")))
-    m2 = load_model(str(_copy_model(tmp_path / "b", "\n# any edit changes the hash\n")))
-    assert build_key(m1, {}) != build_key(m2, {})
+    m2 = load_model(str(_copy_model(tmp_path / "b", "\n# a comment compiles to nothing\n")))
+    m3 = load_model(str(_copy_model(tmp_path / "c", '\nmodel.gait("run2", "hop", seed={"apex": '
+                                                    '{"y": 1.0}})\n')))
+    m4 = load_model(str(_copy_model(tmp_path / "d", '\nmodel.damper("d", m, x)\n')))
+    assert build_key(m1, {}) == build_key(m2, {}) == build_key(m3, {})
+    assert build_key(m1, {}) != build_key(m4, {})
     assert build_key(m1, {"cflags": ["-O1"]}) != build_key(m1, {"cflags": ["-O2"]})
     assert build_key(m1, {}) == build_key(load_model(str(tmp_path / "a" / "myslip.py")), {})
 

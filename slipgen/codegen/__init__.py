@@ -21,14 +21,24 @@ The KKT assembly and the impact map are described in dynamics.py.
 from __future__ import annotations
 
 from .build import (DEFAULT_OPTIONS, CompiledModel, build_key, build_libraries, cache_dir,
-                    compile_model, load_library, options_at_level, run_compiler,
+                    compile_model, load_library, open_model, options_at_level, run_compiler,
                     source_hash)
-from .dynamics import (COMMON_FUNCTIONS, MODE_FUNCTIONS, SymbolicFunctions, function_names,
-                       mode_bits)
-from .translate import matrix_to_casadi, to_casadi
+from .names import COMMON_FUNCTIONS, MODE_FUNCTIONS, function_names, mode_bits
+
+_SYMPY = {"SymbolicFunctions": "dynamics", "matrix_to_casadi": "translate",
+          "to_casadi": "translate"}
+
+
+def __getattr__(name):
+    """The sympy-side names, imported when first used (the warm path never does)."""
+    if name in _SYMPY:
+        import importlib
+
+        return getattr(importlib.import_module(f".{_SYMPY[name]}", __name__), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 __all__ = ["COMMON_FUNCTIONS", "DEFAULT_OPTIONS", "MODE_FUNCTIONS", "CompiledModel",
            "SymbolicFunctions", "build_key", "build_libraries", "cache_dir", "compile_model",
            "function_names", "load_library", "matrix_to_casadi", "mode_bits",
-           "options_at_level", "run_compiler",
+           "open_model", "options_at_level", "run_compiler",
            "source_hash", "to_casadi"]

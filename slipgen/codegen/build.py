@@ -1,5 +1,12 @@
 """CasADi SX -> C -> shared library loaded with casadi.external, cached by content hash (the
-model file's text, the versions, the code generator's own source and the build options)."""
+model's compiled declarations, the versions, the code generator's own source and the build
+options), and the warm path: a model's description (modelinfo.py) stored per model file, so a
+command on a cached model imports no sympy and does not execute the model file.
+
+The description is valid while the model file's text, the texts of the local modules it
+imported, slipgen's version and the describing code are unchanged; the library is valid while
+its key (which leaves out gaits, seeds, texts and parameter values) is. Editing a seed thus
+re-executes the model file once and compiles nothing."""
 from __future__ import annotations
 
 import hashlib
@@ -18,8 +25,8 @@ import numpy as np
 from .. import __version__
 from ..calls import NumericFunction
 from ..errors import CodegenError
-from ..model import Model
-from .dynamics import SymbolicFunctions, function_names, mode_bits
+from ..modelinfo import ModelInfo, NumericModel, info, model_path, template
+from .names import function_names, mode_bits
 
 DEFAULT_OPTIONS = {"cflags": ["-O1", "-fPIC", "-shared"], "compiler": "gcc"}
 
@@ -41,7 +48,8 @@ def _codegen_fingerprint() -> str:
     """Hash of the code generator's source: every module of this package (sorted by name),
     then mechanics.py and model.py, each prefixed by its name."""
     here = Path(__file__).resolve().parent
-    files = sorted(here.glob("*.py")) + [here.parent / "mechanics.py", here.parent / "model.py"]
+    files = sorted(here.glob("*.py")) + [here.parent / n for n in ("mechanics.py", "model.py",
+                                                                  "modelinfo.py")]
     h = hashlib.sha256()
     for f in files:
         h.update(f.name.encode() + b"\0")
@@ -49,9 +57,16 @@ def _codegen_fingerprint() -> str:
     return h.hexdigest()
 
 
-def build_key(model: Model, options: dict) -> str:
+@lru_cache(maxsize=None)
+def codegen_fingerprint() -> str:
+    return _codegen_fingerprint()
+
+
+def build_key(model: NumericModel, options: dict) -> str:
+    """The library's key: the model's compiled content (modelinfo.content_hash), versions, the
+    code generator's source and the options."""
     h = hashlib.sha256()
-    for part in (model.source, __version__, ca.__version__, _codegen_fingerprint(),
+    for part in (info(model).content, __version__, ca.__version__, codegen_fingerprint(),
                  json.dumps(options, sort_keys=True)):
         h.update(part.encode())
         h.update(b"\0")
@@ -65,9 +80,12 @@ def _sha_file(path: Path) -> str:
 class CompiledModel:
     """A model's compiled functions (casadi.external) plus the symbolic ones for checking."""
 
-    def __init__(self, model: Model, options: dict | None = None, directory: Path | None = None,
-                 verbose: bool = False):
-        self.model = model
+    def __init__(self, model: NumericModel, options: dict | None = None,
+                 directory: Path | None = None, verbose: bool = False):
+        self.model = info(model)                       # the numeric side's view (no sympy)
+        self._source = None if isinstance(model, ModelInfo) else model
+        if self._source is not None:
+            store_description(model)
         self.options = {**DEFAULT_OPTIONS, **(options or {})}
         self.key = build_key(model, self.options)
         self.directory = Path(directory) if directory else cache_dir()
@@ -82,9 +100,18 @@ class CompiledModel:
         self.functions = self._load_or_build()
 
     @property
-    def symbolic(self) -> SymbolicFunctions:
+    def source_model(self):
+        """The template (model.Model, sympy): executed from its file when first needed."""
+        if self._source is None:
+            self._source = template(self.model)
+        return self._source
+
+    @property
+    def symbolic(self):
         if self._symbolic is None:
-            self._symbolic = SymbolicFunctions(self.model)
+            from .dynamics import SymbolicFunctions
+
+            self._symbolic = SymbolicFunctions(self.source_model)
         return self._symbolic
 
     def _valid_cache(self) -> bool:
@@ -179,11 +206,15 @@ class CompiledModel:
     def params(self, overrides: dict | None = None) -> np.ndarray:
         return np.array(self.model.param_vector(overrides), dtype=float)
 
-    def call(self, name: str, *args) -> np.ndarray:
-        """functions[name](*args) as a flat array, through a buffered call (calls.py)."""
+    def numeric(self, name: str) -> NumericFunction:
+        """functions[name] behind a buffered call (calls.py), made once."""
         if name not in self._numeric:
             self._numeric[name] = NumericFunction(self.functions[name])
-        return np.ravel(self._numeric[name](*args))
+        return self._numeric[name]
+
+    def call(self, name: str, *args) -> np.ndarray:
+        """functions[name](*args) as a flat array, through a buffered call (calls.py)."""
+        return np.ravel(self.numeric(name)(*args))
 
     def mode(self, name: str, c) -> ca.Function:
         """The compiled `name` function of the contact set c (flags per leg)."""
@@ -265,10 +296,92 @@ def options_at_level(level: str) -> dict:
     return {"cflags": [level if f.startswith("-O") else f for f in DEFAULT_OPTIONS["cflags"]]}
 
 
-def compile_model(model: Model, options: dict | None = None) -> CompiledModel:
-    """Load (or build) a model's library once per process."""
+def compile_model(model: NumericModel, options: dict | None = None) -> CompiledModel:
+    """Load (or build) a model's library once per process (a template or its description)."""
     opts = {**DEFAULT_OPTIONS, **(options or {})}
     key = (model.name, build_key(model, opts))
     if key not in _COMPILED:
         _COMPILED[key] = CompiledModel(model, opts)
     return _COMPILED[key]
+
+
+# -- the warm path: descriptions stored per model file ----------------------------------------
+
+def _description_path(path: Path) -> Path:
+    where = hashlib.sha256(str(path.resolve()).encode()).hexdigest()[:12]
+    return cache_dir() / "models" / f"{path.stem}_{where}.json"
+
+
+def _stamp() -> dict:
+    return {"slipgen": __version__, "describer": codegen_fingerprint()}
+
+
+def store_description(model) -> None:
+    """Write a template's description beside the libraries (atomically; best effort: a
+    read-only cache only costs the next command the model file's execution)."""
+    if model.source_path is None:
+        return
+    d = info(model).data
+    doc = {**_stamp(), "source_sha256": hashlib.sha256(model.source.encode()).hexdigest(),
+           "info": d}
+    target = _description_path(Path(model.source_path))
+    try:
+        old = json.loads(target.read_text())
+        if old == json.loads(json.dumps(doc)):
+            return
+    except (OSError, ValueError):
+        pass
+    try:
+        target.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=".desc.", dir=target.parent)
+        with os.fdopen(fd, "w") as f:
+            json.dump(doc, f)
+        os.chmod(tmp, 0o644)
+        os.replace(tmp, target)
+    except (OSError, TypeError, ValueError):
+        pass
+
+
+def _sha_or_none(path: str) -> str | None:
+    try:
+        return _sha_file(Path(path))
+    except OSError:
+        return None
+
+
+def cached_description(path: Path) -> ModelInfo | None:
+    """The stored description of the model file at path, if it is still valid."""
+    try:
+        doc = json.loads(_description_path(path).read_text())
+        source = path.read_bytes()
+    except (OSError, ValueError):
+        return None
+    if not isinstance(doc, dict) or any(doc.get(k) != v for k, v in _stamp().items()):
+        return None
+    if doc.get("source_sha256") != hashlib.sha256(source).hexdigest():
+        return None
+    try:
+        data = doc["info"]
+        if any(_sha_or_none(f) != h for f, h in data["dependencies"].items()):
+            return None
+        mi = ModelInfo(data)
+    except (KeyError, TypeError, ValueError, AttributeError):
+        return None
+    if mi.source_path is None or mi.source_path.resolve() != path.resolve():
+        return None
+    return mi
+
+
+def open_model(name_or_path: str, extra_dirs=()) -> NumericModel:
+    """A model by name or path for the numeric side: its stored description when valid (no
+    sympy, no execution of the model file), else the executed template (described and stored
+    for the next time)."""
+    path = model_path(name_or_path, extra_dirs)
+    mi = cached_description(path)
+    if mi is not None:
+        return mi
+    from ..model import load_model_file
+
+    m = load_model_file(path)
+    store_description(m)
+    return m

@@ -13,6 +13,8 @@ needs only M's solve).
     legs(x, p)                -> per leg: foot x, foot y, foot dx, foot dy, length, rate, angle
     energy(x, p, s)           -> (kinetic, gravitational, elastic)
     damping_power(x, p)       -> d(qd) . qd  (dissipated power, >= 0)
+    damper_powers(x, p)       -> b_i (ds_i/dt)^2 per declared damper (their sum is d . qd)
+    constants(p)              -> (total mass, gravity)
 
 qdd and lambda solve the KKT system (C = diag of the contact flags, two per leg)
 
@@ -34,22 +36,9 @@ import sympy as sp
 
 from ..mechanics import Mechanics
 from ..model import LEG_FIELDS, Model
+from ..modelinfo import template
+from .names import COMMON_FUNCTIONS, MODE_FUNCTIONS, function_names, mode_bits  # noqa: F401
 from .translate import matrix_to_casadi, to_casadi
-
-MODE_FUNCTIONS = ("dynamics", "contact_force", "impact")
-COMMON_FUNCTIONS = ("liftoff", "legs", "energy", "damping_power")
-
-
-def mode_bits(c) -> str:
-    """'10' for contact flags (1, 0): the suffix of a mode function's name."""
-    return "".join("1" if float(v) > 0.5 else "0" for v in c)
-
-
-def function_names(n_legs: int) -> list[str]:
-    import itertools
-
-    modes = ["".join(b) for b in itertools.product("01", repeat=n_legs)]
-    return [f"{f}_{m}" for f in MODE_FUNCTIONS for m in modes] + list(COMMON_FUNCTIONS)
 
 # -- symbolic CasADi functions ----------------------------------------------------------------
 
@@ -57,6 +46,7 @@ class SymbolicFunctions:
     """The model's CasADi SX functions (evaluated in CasADi's virtual machine)."""
 
     def __init__(self, model: Model, mech: Mechanics | None = None):
+        model = template(model)
         self.model = model
         self.mech = mech or Mechanics(model)
         n, L = model.nq, len(model.legs)
@@ -222,6 +212,18 @@ class SymbolicFunctions:
                                   ["x", "p", "s"], ["energy"])
         F["damping_power"] = ca.Function("damping_power", [x, p],
                                          [ca.dot(P["d"], qd)], ["x", "p"], ["power"])
+        powers = []
+        for d in mdl.dampers:
+            rate = sum(sp.diff(d.coordinate, q) * v for q, v in zip(mdl.q, mdl.qd))
+            powers.append(self.cx(d.coefficient * rate ** 2))
+        F["damper_powers"] = ca.Function("damper_powers", [x, p],
+                                         [ca.vertcat(*powers) if powers else ca.SX(0, 1)],
+                                         ["x", "p"], ["powers"])
+        mass = sum((pm.mass for pm in mdl.point_masses), sp.Integer(0)) + \
+            sum((b.mass for b in mdl.rigid_bodies), sp.Integer(0))
+        F["constants"] = ca.Function("constants", [p], [ca.vertcat(self.cx(mass),
+                                                                    self.cx(mdl.gravity))],
+                                     ["p"], ["mass_gravity"])
         return F
 
     def mode(self, name: str, c) -> ca.Function:

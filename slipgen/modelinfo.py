@@ -1,0 +1,389 @@
+"""What the numeric side knows of a model, without sympy: names, roles, parameters, legs, gaits.
+
+`describe(model)` reduces a template (model.py, sympy) to plain data; `ModelInfo(data)` answers
+the numeric questions from it (state names, roles, parameter vectors, scales, leg swap, held
+states). The data is stored beside a model's compiled library (codegen/build.py), so a command
+on a cached model neither imports sympy nor executes the model file. Expressions the numeric
+side evaluates (total mass, gravity, the rest values of non-leg springs) are kept as text in
+the parameters and evaluated with `evaluate` (checked against sympy when described).
+"""
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import math
+from pathlib import Path
+from typing import Sequence
+
+from .errors import ModelError
+
+LENGTH_SCALE = "l_0"   # the parameter that sets a model's length unit (1 when it has none)
+
+# What the generated `legs(x, p)` function returns for each leg, in this order, leg after leg.
+LEG_FIELDS = ("foot_x", "foot_y", "foot_dx", "foot_dy", "length", "length_rate", "angle")
+
+ROLES = ("forward", "vertical", "forward_rate", "vertical_rate")
+FORMAT = 1          # of the described data; part of the metadata's validity
+
+
+def leg_index(i: int, field: str) -> int:
+    """Row of `field` of leg i in the output of the generated `legs` function."""
+    return len(LEG_FIELDS) * i + LEG_FIELDS.index(field)
+
+
+@dataclasses.dataclass(frozen=True)
+class Parameter:
+    """A named model constant (kind 'parameter') or a control input (kind 'control')."""
+
+    name: str
+    default: float
+    unit: str
+    doc: str
+    kind: str = "parameter"
+    lower: float | None = None
+    upper: float | None = None
+
+    @property
+    def symbol(self):
+        import sympy as sp
+
+        return sp.Symbol(self.name, real=True)
+
+
+@dataclasses.dataclass(frozen=True)
+class LegInfo:
+    """A leg as the numeric side sees it: its name and the names of its coordinates."""
+
+    name: str
+    massless: bool
+    length: str
+    angle: str
+    thrust: str
+
+
+@dataclasses.dataclass(frozen=True)
+class DamperInfo:
+    name: str
+
+
+def evaluate(code: str, names: Sequence[str], values: Sequence[float]) -> float:
+    """The value of an expression written by sympy's Python printer (math module) at the
+    named values."""
+    env = {"math": math, "float": float, "abs": abs}
+    env.update(zip(names, (float(v) for v in values)))
+    return float(eval(code, {"__builtins__": {}}, env))   # noqa: S307 (our own printer's text)
+
+
+class NumericModel:
+    """The numeric interface shared by a template (model.Model) and its description."""
+
+    name: str
+    params: list
+    q: list
+    qd: list
+
+    @property
+    def nq(self) -> int:
+        return len(self.q)
+
+    @property
+    def nx(self) -> int:
+        return 2 * len(self.q)
+
+    @property
+    def state_names(self) -> list[str]:
+        if getattr(self, "_state_names", None) is None:
+            self._state_names = [str(s) for s in self.q + self.qd]
+        return list(self._state_names)
+
+    @property
+    def param_names(self) -> list[str]:
+        return [p.name for p in self.params]
+
+    @property
+    def control_names(self) -> list[str]:
+        return [p.name for p in self.params if p.kind == "control"]
+
+    @property
+    def leg_names(self) -> list[str]:
+        return [l.name for l in self.legs]
+
+    def param(self, name: str) -> Parameter:
+        for p in self.params:
+            if p.name == name:
+                return p
+        raise ModelError(f"unknown parameter {name!r} for model {self.name}; "
+                         f"known: {', '.join(self.param_names)}")
+
+    def default_params(self) -> dict[str, float]:
+        return {p.name: p.default for p in self.params}
+
+    def param_vector(self, overrides: dict[str, float] | None = None) -> list[float]:
+        """Parameter values in declaration order, with named overrides checked and bounded."""
+        values = self.default_params()
+        for k, v in (overrides or {}).items():
+            p = self.param(k)
+            v = float(v)
+            if p.lower is not None and v < p.lower:
+                raise ModelError(f"parameter {k}={v} is below its lower bound {p.lower}")
+            if p.upper is not None and v > p.upper:
+                raise ModelError(f"parameter {k}={v} is above its upper bound {p.upper}")
+            values[k] = v
+        return [values[n] for n in self.param_names]
+
+    def _expressions(self) -> dict:
+        return info(self)._expressions()      # a template: from its description
+
+    def scales(self, params: Sequence[float] | None = None,
+               length: float | None = None) -> dict[str, float]:
+        """Units at parameters p (declaration order; the defaults if None): length L (l_0, or
+        `length`), gravity g, total mass M, time sqrt(L/g), velocity sqrt(g L), force M g and
+        energy M g L."""
+        p = [p.default for p in self.params] if params is None else [float(v) for v in params]
+        key = (tuple(p), length)
+        cache = self.__dict__.setdefault("_scales_cache", {})
+        if key not in cache:
+            if len(cache) > 256:
+                cache.clear()
+            names, ex = self.param_names, self._expressions()
+            M = evaluate(ex["mass"], names, p)
+            g = evaluate(ex["gravity"], names, p)
+            if length is not None:
+                L = float(length)
+            else:
+                L = p[names.index(LENGTH_SCALE)] if LENGTH_SCALE in names else 1.0
+            cache[key] = {"length": L, "gravity": g, "mass": M,
+                          "time": math.sqrt(L / max(g, 1e-12)), "velocity": math.sqrt(g * L),
+                          "force": M * g, "energy": M * g * L}
+        return dict(cache[key])
+
+    def rest_values(self, p: Sequence[float]) -> dict[int, float]:
+        """{coordinate index: rest value at p} of the springs on single coordinates other than
+        the body's (thrust switches off): the default apex values of those coordinates."""
+        names = self.param_names
+        return {int(i): evaluate(code, names, p)
+                for i, code in self._expressions()["rest"].items()}
+
+
+class ModelInfo(NumericModel):
+    """A model described by `describe` (plain data, e.g. read back from the cache)."""
+
+    def __init__(self, data: dict):
+        self.data = data
+        self.name = data["name"]
+        self.summary = data["summary"]
+        self.doc = data["doc"]
+        self.q = list(data["q"])
+        self.qd = list(data["qd"])
+        self.forward = data["forward"]
+        self.vertical = data["vertical"]
+        self.params = [Parameter(**p) for p in data["params"]]
+        self.legs = [LegInfo(**l) for l in data["legs"]]
+        self.dampers = [DamperInfo(n) for n in data["dampers"]]
+        self.gaits = data["gaits"]
+        self.hash = data["hash"]
+        self.content = data["content"]
+        self.conservative = data["conservative"]
+        self.switch_controls = {k: list(v) for k, v in data["switch_controls"].items()}
+        self.source_path = Path(data["source_path"]) if data.get("source_path") else None
+        self._roles = data["roles"]
+        self._held = list(data["held_in_flight"])
+        self._swap = data["leg_swap"]
+
+    def __repr__(self) -> str:
+        return f"ModelInfo({self.name!r})"
+
+    def __eq__(self, other) -> bool:
+        return isinstance(other, ModelInfo) and other.data == self.data
+
+    def __hash__(self) -> int:
+        return hash((self.name, self.hash, self.content))
+
+    def _expressions(self) -> dict:
+        return self.data["expressions"]
+
+    def role(self, role: str) -> str | None:
+        if role not in ROLES:
+            raise ValueError(f"unknown role {role!r}")
+        return self._roles[role]
+
+    def held_in_flight(self) -> list[int]:
+        return list(self._held)
+
+    def leg_swap(self) -> list[int]:
+        if isinstance(self._swap, str):
+            raise ModelError(self._swap)
+        return list(self._swap)
+
+
+def info(model) -> ModelInfo:
+    """The description of a template (computed once per Model) or the ModelInfo itself."""
+    if isinstance(model, ModelInfo):
+        return model
+    cached = model.__dict__.get("_info")
+    if cached is None:
+        cached = model.__dict__["_info"] = ModelInfo(describe(model))
+    return cached
+
+
+# -- describing a template (sympy) ------------------------------------------------------------
+
+def _canonical(value) -> str:
+    """A deterministic text of a declaration (sympy objects by srepr, dataclasses by field)."""
+    import sympy as sp
+
+    if isinstance(value, sp.Basic):
+        return sp.srepr(value)
+    if dataclasses.is_dataclass(value) and not isinstance(value, type):
+        fields = [f.name for f in dataclasses.fields(value)]
+        if isinstance(value, Parameter):      # values and texts are not compiled
+            fields = ["name", "kind"]
+        return type(value).__name__ + "(" + ",".join(
+            f"{f}={_canonical(getattr(value, f))}" for f in fields) + ")"
+    if isinstance(value, (list, tuple)):
+        return "[" + ",".join(_canonical(v) for v in value) + "]"
+    if isinstance(value, dict):
+        return "{" + ",".join(f"{_canonical(k)}:{_canonical(v)}"
+                              for k, v in sorted(value.items(), key=lambda kv: str(kv[0]))) + "}"
+    return repr(value)
+
+
+# Model attributes that do not enter the compiled code (everything else does, so a declaration
+# added to the API is part of the key unless it is named here).
+NOT_COMPILED = frozenset({"name", "summary", "doc", "gaits", "source", "source_path",
+                          "dependencies", "_info", "_state_names", "_scales_cache"})
+
+
+def content_hash(model) -> str:
+    """Hash of everything of a template that its compiled code depends on: all declarations
+    but the gaits (patterns, seeds), texts, parameter values and bounds."""
+    h = hashlib.sha256()
+    for k in sorted(model.__dict__):
+        if k in NOT_COMPILED:
+            continue
+        h.update(k.encode() + b"=" + _canonical(model.__dict__[k]).encode() + b"\0")
+    return h.hexdigest()[:20]
+
+
+def _code(expr, model, check: str) -> str:
+    """sympy's str of expr, verified to evaluate (here, at the defaults) to what sympy gives."""
+    import sympy as sp
+
+    expr = sp.sympify(expr)
+    code = sp.pycode(expr, fully_qualified_modules=True, full_prec=True)
+    names = model.param_names
+    p = [q.default for q in model.params]
+    want = float(expr.subs({sp.Symbol(n, real=True): v for n, v in zip(names, p)}))
+    try:
+        got = evaluate(code, names, p)
+    except Exception as e:
+        raise ModelError(f"model {model.name}: {check} {code!r} cannot be evaluated "
+                         f"numerically ({e})") from None
+    if not math.isclose(got, want, rel_tol=1e-12, abs_tol=1e-12):
+        raise ModelError(f"model {model.name}: {check} {code!r} evaluates to {got}, not {want}")
+    return code
+
+
+def describe(model) -> dict:
+    """The plain-data description of a template (JSON-serialisable)."""
+    import sympy as sp
+
+    mass = sum((pm.mass for pm in model.point_masses), sp.Integer(0)) + \
+        sum((b.mass for b in model.rigid_bodies), sp.Integer(0))
+    thrust_off = {leg.thrust: 0 for leg in model.legs}
+    rest = {}
+    for s in model.springs:
+        if s.coordinate in model.q and s.coordinate not in (model.forward, model.vertical):
+            rest[str(model.q.index(s.coordinate))] = _code(sp.sympify(s.rest).subs(thrust_off),
+                                                           model, f"rest of spring {s.name}")
+    controls = set(model.control_names)
+    switch = {}
+    for leg in model.legs:
+        names = set()
+        for s in model.springs:
+            syms = {str(v) for v in s.rest.free_symbols}
+            if str(leg.thrust) in syms:
+                names |= syms & controls
+        switch[leg.name] = sorted(names)
+    try:
+        swap: list | str = model.leg_swap()
+    except ModelError as e:
+        swap = str(e)
+    return {
+        "format": FORMAT, "name": model.name, "summary": model.summary, "doc": model.doc,
+        "q": [str(s) for s in model.q], "qd": [str(s) for s in model.qd],
+        "forward": None if model.forward is None else str(model.forward),
+        "vertical": None if model.vertical is None else str(model.vertical),
+        "params": [dataclasses.asdict(p) for p in model.params],
+        "legs": [{"name": l.name, "massless": bool(l.massless), "length": str(l.length),
+                  "angle": str(l.angle), "thrust": str(l.thrust)} for l in model.legs],
+        "dampers": [d.name for d in model.dampers],
+        "gaits": model.gaits, "hash": model.hash, "content": content_hash(model),
+        "conservative": bool(model.conservative), "switch_controls": switch,
+        "roles": {r: model.role(r) for r in ROLES},
+        "held_in_flight": list(model.held_in_flight()), "leg_swap": swap,
+        "expressions": {"mass": _code(mass, model, "total mass"),
+                        "gravity": _code(model.gravity, model, "gravity"), "rest": rest},
+        "source_path": str(model.source_path) if model.source_path else None,
+        "dependencies": dict(getattr(model, "dependencies", {}) or {}),
+    }
+
+
+# -- finding model files (no execution) -------------------------------------------------------
+
+_BUILTIN_DIR = Path(__file__).resolve().parent / "models"
+
+
+def builtin_models_dir() -> Path:
+    """The shipped templates: slipgen/models is the installed location of the repo's models/."""
+    if _BUILTIN_DIR.is_dir():
+        return _BUILTIN_DIR
+    return Path(__file__).resolve().parent.parent / "models"
+
+
+def model_dirs(extra: Sequence[str | Path] = ()) -> list[Path]:
+    import os
+
+    dirs = [Path(p) for p in extra]
+    env = os.environ.get("SLIPGEN_MODELS_PATH", "")
+    dirs += [Path(p) for p in env.split(os.pathsep) if p]
+    dirs.append(builtin_models_dir())
+    return dirs
+
+
+def available_models(extra: Sequence[str | Path] = ()) -> dict[str, Path]:
+    found: dict[str, Path] = {}
+    for d in model_dirs(extra):
+        if not d.is_dir():
+            continue
+        for f in sorted(d.glob("*.py")):
+            if f.name.startswith("_"):
+                continue
+            found.setdefault(f.stem, f)
+    return found
+
+
+def model_path(name_or_path: str, extra_dirs: Sequence[str | Path] = ()) -> Path:
+    """The file of a template given by name (user dirs first) or by path."""
+    if name_or_path.endswith(".py") or "/" in name_or_path:
+        return Path(name_or_path)
+    models = available_models(extra_dirs)
+    if name_or_path not in models:
+        raise ModelError(f"unknown model {name_or_path!r}; known models: "
+                         f"{', '.join(sorted(models))}")
+    return models[name_or_path]
+
+
+def template(model):
+    """The template (model.Model, sympy) of a model or of its description (executing its file,
+    which must still describe the same compiled content)."""
+    if not isinstance(model, ModelInfo):
+        return model
+    from .model import load_model_file
+
+    if model.source_path is None:
+        raise ModelError(f"model {model.name}: no model file")
+    m = load_model_file(model.source_path)
+    if info(m).content != model.content:
+        raise ModelError(f"model file {model.source_path} changed while in use")
+    return m
