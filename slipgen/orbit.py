@@ -135,6 +135,14 @@ class OrbitSolver:
         """(R, J)(w, p, v)."""
         return self._function(ShootingProblem.residual_function, prob, fixes)
 
+    def point_function(self, prob: ShootingProblem, fixes: list[str]):
+        """(R, J, JX, dE)(w, p, v) (ShootingProblem.point_function)."""
+        return self._function(ShootingProblem.point_function, prob, fixes)
+
+    def quantity_function(self, prob: ShootingProblem, name: str):
+        """(q, dq/dw)(w, p) of a fixable quantity (ShootingProblem.quantity_function)."""
+        return self._function(_quantity_function, prob, [name])
+
     def residual_only(self, prob: ShootingProblem, fixes: list[str]):
         """R(w, p, v)."""
         return self._function(ShootingProblem.residual_only_function, prob, fixes)
@@ -299,6 +307,10 @@ class OrbitSolver:
 
 
 _SOLVERS: dict = {}
+
+
+def _quantity_function(prob: ShootingProblem, names: list[str]):
+    return prob.quantity_function(names[0])
 
 
 def orbit_solver(cm: CompiledModel, gait: str, **options) -> OrbitSolver:

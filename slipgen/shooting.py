@@ -341,6 +341,46 @@ class ShootingProblem:
                                            ["w", "p", "v"], ["R", "J"]))
 
     @cached_property
+    def section_rows(self) -> list[int]:
+        """Free section states without a periodicity row (a conservative model's vertical
+        position, implied by the energy)."""
+        return [i for i in self.free_section if i not in self.periodic_rows]
+
+    def point_function(self, fixes: list[str]) -> NumericFunction:
+        """(R, J, d Z_missing / dw, dE/dz)(w, p, v): the residual and its Jacobian with what a
+        continuation point needs besides, from one evaluation: the Jacobian rows of the section
+        end states that have no periodicity row (section_rows) and, for a conservative model,
+        the apex energy's gradient on the section (else empty)."""
+        G = self._graph
+        v, R = self._residual(fixes)
+        Sx = ca.vertcat(*[G["x_final"][i] for i in self.swap])
+        missing = ca.vertcat(*[Sx[i] for i in self.section_rows]) if self.section_rows \
+            else ca.MX(0, 1)
+        dE = ca.gradient(G["energy"], G["w"])[self.i_z.start:self.i_z.stop] \
+            if self.model.conservative else ca.MX(0, 1)
+        return NumericFunction(ca.Function("shooting_point", [G["w"], G["pf"], v],
+                                           [R, ca.jacobian(R, G["w"]),
+                                            ca.jacobian(missing, G["w"]), dE],
+                                           ["w", "p", "v"], ["R", "J", "JX", "dE"]))
+
+    def monodromy_from(self, J: np.ndarray, JX: np.ndarray) -> np.ndarray:
+        """dP/dz from a point's Jacobians (point_function): its internal rows are G, its
+        periodicity rows Z - z (so Z_w = J_per + [I 0]), JX the other section rows of Z."""
+        from .floquet import implicit_monodromy
+
+        n = self.n_internal
+        rows = {i: k for k, i in enumerate(self.periodic_rows)}
+        extra = {i: k for k, i in enumerate(self.section_rows)}
+        JZ = np.empty((len(self.free_section), self.nw))
+        for r, i in enumerate(self.free_section):
+            if i in rows:
+                JZ[r] = J[n + rows[i]]
+                JZ[r, self.i_z.start + r] += 1.0
+            else:
+                JZ[r] = JX[extra[i]]
+        return implicit_monodromy(self, J[:n], JZ)
+
+    @cached_property
     def stride_map_function(self) -> NumericFunction:
         """(internal residual, section end state, their Jacobians) for implicit monodromy."""
         G = self._graph

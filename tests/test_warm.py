@@ -57,8 +57,6 @@ def test_description_answers_as_the_template(name):
 def test_warm_solve_imports_no_sympy_and_equals_the_cold_one(compiled):
     """A solve on a cached model reads the description: sympy is never imported, model.py is
     never loaded, and the result equals the one from the executed template."""
-    from slipgen import jobs
-
     cm = compiled("nc_hopper")
     assert isinstance(cached_description(cm.model.source_path), ModelInfo)
     code = ("import sys, json; from slipgen.cli import cli\n"
@@ -71,9 +69,17 @@ def test_warm_solve_imports_no_sympy_and_equals_the_cold_one(compiled):
     assert r.returncode == 0, r.stderr
     assert json.loads(r.stderr.strip().splitlines()[-1]) == [False, False]
     warm = json.loads(r.stdout)
-    cold = jobs.solve(CompiledModel(load_model("nc_hopper")), "HP", {"y": 1.5})
-    assert warm["apex"] == pytest.approx(cold.apex, abs=1e-12)
-    assert np.allclose(warm["multipliers"], cold.multipliers, atol=1e-10)
+    cold_code = ("import json; from slipgen import jobs; from slipgen.model import load_model\n"
+                 "from slipgen.codegen import CompiledModel\n"
+                 "o = jobs.solve(CompiledModel(load_model('nc_hopper')), 'HP', {'y': 1.5})\n"
+                 "print(json.dumps({'apex': o.apex, 'multipliers': o.multipliers,"
+                 " 'sympy': 'sympy' in __import__('sys').modules}))")
+    r = subprocess.run([sys.executable, "-c", cold_code], capture_output=True, text=True,
+                       timeout=300, cwd=Path(__file__).parent)
+    assert r.returncode == 0, r.stderr
+    cold = json.loads(r.stdout)
+    assert cold["sympy"]                                   # the template was executed
+    assert warm["apex"] == cold["apex"] and warm["multipliers"] == cold["multipliers"]
 
 
 def _model_dir(tmp_path, helper_value="80.0"):

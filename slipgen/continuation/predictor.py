@@ -46,13 +46,20 @@ class PredictorCorrector:
         self.n_newton += res.iterations
         return res
 
-    def solve_at(self, prob, w0, value: float):
-        """Newton with the continuation quantity fixed at `value` (start, end, remeshing)."""
+    def solve_at(self, prob, w0, value: float, J0=None):
+        """Newton with the continuation quantity fixed at `value` (start, end, remeshing); with
+        J0 (a nearby point's J on this mesh) chord steps from it, as the corrector does."""
         fixes = {**self.fixes, self.parameter: value}
         F = self.solver.residual(prob, list(fixes))
+        Fr = self.solver.residual_only(prob, list(fixes))
         v = [fixes[k] for k in fixes]
+        if J0 is not None:
+            _, g = self.lam(prob, w0)
+            if self.parameter == "energy":         # its fix row is in the energy unit
+                g = g / prob.scales["energy"]
+            J0 = np.vstack([J0, g])                # the fix row: d lambda / dw
         res = newton(lambda w: F(w, self.p, v), w0, tol=self.opt.tol, max_iter=30,
-                     feasible=prob.feasible)
+                     feasible=prob.feasible, fun_r=lambda w: Fr(w, self.p, v), J0=J0)
         self.n_newton += res.iterations
         return res
 
@@ -94,7 +101,7 @@ class PredictorCorrector:
             if not (lo - 1e-12 <= lam_new <= hi + 1e-12):
                 bound = hi if lam_new > hi else lo      # the end the branch leaves through
                 end = self.solve_at(cur.prob, cur.w + (bound - cur.lam) / (lam_new - cur.lam)
-                                    * (w_new - cur.w), bound)
+                                    * (w_new - cur.w), bound, cur.J)
                 if end.converged and not (self.opt.limits and
                                           cur.prob.violations(end.w, self.p)):
                     t_end = self.tangent(cur.prob, end.w, cur.t)

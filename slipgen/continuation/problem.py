@@ -121,21 +121,27 @@ class ContinuationProblem:
     def _fun(self, prob: ShootingProblem):
         key = prob.disc.key()
         if key not in self._funcs:
-            F = self.solver.residual(prob, list(self.fixes))
-            self._funcs[key] = (F, prob.quantity_function(self.parameter))
+            F = self.solver.point_function(prob, list(self.fixes))
+            self._funcs[key] = (F, self.solver.quantity_function(prob, self.parameter))
         return self._funcs[key]
 
-    def residual(self, prob, w):
-        """R and J at w; the last evaluation is reused (corrector, tangent and test functions
-        all need it at the same point)."""
+    def _evaluate(self, prob, w):
+        """(R, J, JX, dE) at w from one evaluation (ShootingProblem.point_function); the last
+        is reused (corrector, tangent, test functions and monodromy all need it there)."""
         key = (prob.disc.key(), w.tobytes())
         if self._last is not None and self._last[0] == key:
             return self._last[1]
         F, _ = self._fun(prob)
-        R, J = F(w, self.p, [self.fixes[k] for k in self.fixes])
-        out = (np.array(R, float).ravel(), np.array(J, float))
+        R, J, JX, dE = F(w, self.p, [self.fixes[k] for k in self.fixes])
+        out = (np.array(R, float).ravel(), np.array(J, float),
+               np.array(JX, float).reshape(len(prob.section_rows), prob.nw),
+               np.array(dE, float).ravel())
         self._last = (key, out)
         return out
+
+    def residual(self, prob, w):
+        """R and J at w."""
+        return self._evaluate(prob, w)[:2]
 
     def lam(self, prob, w) -> tuple[float, np.ndarray]:
         _, L = self._fun(prob)

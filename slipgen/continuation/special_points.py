@@ -19,7 +19,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..energetics import shooting_energetics
-from ..floquet import SYMMETRY_TOL, classify, implicit_monodromy, monodromy_exact
+from ..floquet import SYMMETRY_TOL, classify, implicit_monodromy
 from .problem import Point, point_dict
 
 
@@ -62,7 +62,7 @@ class SpecialPoints:
             except np.linalg.LinAlgError:
                 tests["singular"] = 1.0
                 return Point(w.copy(), t.copy(), lam, orbit, tests, prob, point_J)
-            eg = prob.energy_gradient(w, self.p) if self.model.conservative else None
+            eg = self._evaluate(prob, w)[3] if self.model.conservative else None
             mu, labels, stable = classify(self.model, M, eg)
             nt = [m for m, l in zip(mu, labels) if not l]
             tests["mu_plus_one"] = _product(nt, 1.0)
@@ -110,15 +110,8 @@ class SpecialPoints:
         return mu, labels
 
     def _monodromy(self, prob, w, J, orbit):
-        """dP/dz from the residual Jacobian already at hand: its internal rows are G and, when
-        every free section state has a periodicity row, those rows are Z - z (so Z_w = J_per +
-        [I 0]). Otherwise (conservative models drop one row) from the stride-map function."""
-        if prob.periodic_rows != prob.free_section:
-            return monodromy_exact(self.solver, orbit)
-        n = prob.n_internal
-        JZ = J[n:n + len(prob.free_section)].copy()
-        JZ[:, prob.i_z] += np.eye(prob.i_z.stop - prob.i_z.start)
-        return implicit_monodromy(prob, J[:n], JZ)
+        """dP/dz from the point's Jacobians already at hand (ShootingProblem.monodromy_from)."""
+        return prob.monodromy_from(J, self._evaluate(prob, w)[2])
 
     # -- special points -----------------------------------------------------------------------
     def _specials(self, a: Point, b: Point, out: list[dict]) -> None:
