@@ -182,8 +182,6 @@ class OrbitSolver:
 
     def _phase_rates(self, stride, p) -> np.ndarray:
         """Spectral radius of the dynamics Jacobian at the start and end of every phase."""
-        import casadi as ca
-
         if self._jac is None:
             self._jac = {}
         starts = [stride.start] + [e.state_after for e in stride.events[:-1]]
@@ -193,12 +191,7 @@ class OrbitSolver:
             c, s = ph.flags(self.model.leg_names)
             key = tuple(c)
             if key not in self._jac:
-                X = ca.MX.sym("x", self.model.nx)
-                P = ca.MX.sym("p", len(self.model.params))
-                S = ca.MX.sym("s", len(self.model.legs))
-                f = self.cm.mode("dynamics", c)(X, P, S)
-                self._jac[key] = NumericFunction(ca.Function("dfdx", [X, P, S],
-                                                             [ca.jacobian(f, X)]))
+                self._jac[key] = NumericFunction(self.cm.mode("dfdx", c))
             r = max(float(np.max(np.abs(np.linalg.eigvals(self._jac[key](x, p, s)))))
                     for x in (a, b))
             rates.append(r)

@@ -26,7 +26,7 @@ from .. import __version__
 from ..calls import NumericFunction
 from ..errors import CodegenError
 from ..modelinfo import ModelInfo, NumericModel, info, model_path, template
-from .names import function_names, mode_bits
+from .names import function_names, has_jacobian, mode_bits
 
 DEFAULT_OPTIONS = {"cflags": ["-O1", "-fPIC", "-shared"], "compiler": "gcc"}
 
@@ -159,7 +159,8 @@ class CompiledModel:
                 for name in function_names(len(self.model.legs)):
                     cg = ca.CodeGenerator(f"{name}.c", {"with_header": False})
                     cg.add(funcs[name])
-                    cg.add(funcs[name].jacobian())
+                    if has_jacobian(name):
+                        cg.add(funcs[name].jacobian())
                     cg.generate()
                     sources.append(tmp / f"{name}.c")
             finally:

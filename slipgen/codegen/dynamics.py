@@ -7,6 +7,7 @@ leg 1 pinned and leg 2 free), so that CasADi sees the KKT system's structure (a 
 needs only M's solve).
 
     dynamics_<mode>(x, p, s)      -> xdot = (qd, qdd)
+    dfdx_<mode>(x, p, s)          -> d xdot / dx (the mesh's stiffness rates)
     contact_force_<mode>(x, p, s) -> lambda (2 per leg, zero for legs not in contact)
     impact_<mode>(x, p)           -> x+ after touchdown into that contact set (impulse map 3.11)
     liftoff(x, p, m)          -> x+ after legs in mask m lift off (massless legs: held length)
@@ -138,16 +139,7 @@ class SymbolicFunctions:
                 rhs[idx] = c[i] * rhs[idx] + (1 - c[i]) * r
             z = ca.solve(A, rhs)
             return z[:n], z[n:]
-        D, LT, perm = ca.ldl(P["M"], True)
-        Lu = ca.SX.eye(n) + LT.T                       # M[perm, perm] = Lu diag(D) Lu^T
-
-        def m_solve(B):
-            Y = ca.solve(Lu, B[perm, :])               # triangular solves
-            Y = ca.solve(Lu.T, Y / ca.repmat(D, 1, B.shape[1]))
-            X = ca.SX(B.shape[0], B.shape[1])
-            X[perm, :] = Y
-            return X
-
+        m_solve = self._m_solve
         a0 = m_solve(f)
         lam = ca.SX(2 * L, 1)
         on = [i for i in range(L) if c[i]]
@@ -161,6 +153,42 @@ class SymbolicFunctions:
             lam[2 * i:2 * i + 2] = lam_c[2 * k:2 * k + 2]
         return a0 + ca.mtimes(MiJT, lam_c), lam
 
+    @cached_property
+    def _m_solve(self):
+        """B -> M^-1 B through a symbolic LDL^T of M (M symmetric positive definite)."""
+        n = self.model.nq
+        D, LT, perm = ca.ldl(self.parts["M"], True)
+        Lu = ca.SX.eye(n) + LT.T                       # M[perm, perm] = Lu diag(D) Lu^T
+
+        def m_solve(B):
+            Y = ca.solve(Lu, B[perm, :])               # triangular solves
+            Y = ca.solve(Lu.T, Y / ca.repmat(D, 1, B.shape[1]))
+            X = ca.SX(B.shape[0], B.shape[1])
+            X[perm, :] = Y
+            return X
+
+        return m_solve
+
+    def _impact_velocity(self, c: list[float]):
+        """qd+ of a plastic impact into contact set c: M (qd+ - qd-) = J_c^T Lambda, J_c qd+ = 0.
+        Without massless legs through the LDL^T of M: qd+ = qd- - M^-1 J_c^T (J_c M^-1 J_c^T)^-1
+        J_c qd- (a fraction of the code of a QR of the whole KKT matrix); with massless legs
+        (their rows hold identities: a swing leg's velocity is unchanged) by CasADi's QR."""
+        P, mdl = self.parts, self.model
+        n, L = mdl.nq, len(mdl.legs)
+        qd = self.x[n:]
+        if any(fl is not None for fl in P["flight"]):
+            Av, _ = self._kkt(c, velocity_rows=True)
+            rhs_v = ca.vertcat(ca.mtimes(Av[:n, :n], qd), ca.SX(2 * L, 1))
+            return ca.solve(Av, rhs_v)[:n]
+        on = [i for i in range(L) if c[i]]
+        if not on:
+            return qd
+        Jc = ca.vertcat(*[P["J"][i] for i in on])
+        MiJT = self._m_solve(Jc.T)
+        lam = ca.solve(ca.mtimes(Jc, MiJT), ca.mtimes(Jc, qd))
+        return qd - ca.mtimes(MiJT, lam)
+
     def _mode_functions(self, c: list[float]) -> dict[str, ca.Function]:
         mdl = self.model
         n, L = mdl.nq, len(mdl.legs)
@@ -168,14 +196,14 @@ class SymbolicFunctions:
         qd = x[n:]
         bits = mode_bits(c)
         qdd, lam = self._accelerations(c)
+        xdot = ca.vertcat(qd, qdd)
         F = {f"dynamics_{bits}": ca.Function(f"dynamics_{bits}", [x, p, s],
-                                             [ca.vertcat(qd, qdd)], ["x", "p", "s"], ["xdot"]),
+                                             [xdot], ["x", "p", "s"], ["xdot"]),
+             f"dfdx_{bits}": ca.Function(f"dfdx_{bits}", [x, p, s], [ca.jacobian(xdot, x)],
+                                         ["x", "p", "s"], ["dfdx"]),
              f"contact_force_{bits}": ca.Function(f"contact_force_{bits}", [x, p, s], [lam],
                                                   ["x", "p", "s"], ["lam"])}
-        Av, _ = self._kkt(c, velocity_rows=True)
-        Mv = Av[:n, :n]
-        rhs_v = ca.vertcat(ca.mtimes(Mv, qd), ca.SX(2 * L, 1))
-        qd_plus = ca.solve(Av, rhs_v)[:n]
+        qd_plus = self._impact_velocity(c)
         F[f"impact_{bits}"] = ca.Function(f"impact_{bits}", [x, p],
                                           [ca.vertcat(x[:n], qd_plus)], ["x", "p"], ["xplus"])
         return F
