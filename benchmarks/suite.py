@@ -27,8 +27,11 @@ START = {  # an apex state and controls per model for RHS and stride timings
 }
 
 
+SEVEN_DOF = Path(__file__).resolve().parent.parent / "tests" / "models" / "quad7.py"
+
+
 def codegen_section(quick: bool):
-    names = ["slip", "nc_hopper"] if quick else sorted(available_models())
+    names = ["slip", "nc_hopper"] if quick else sorted(available_models()) + [str(SEVEN_DOF)]
     rows = []
     total = 0.0
     with tempfile.TemporaryDirectory() as d:
@@ -42,12 +45,122 @@ def codegen_section(quick: bool):
             CompiledModel(m, directory=Path(d))
             warm = time.perf_counter() - t1
             tm = cm.timings
-            rows.append([name, f"{tm['derive']:.2f}", f"{tm['emit']:.2f}", f"{tm['compile']:.2f}",
-                         f"{cold:.2f}", f"{warm * 1e3:.1f}"])
-    rows.append(["**all**", "", "", "", f"{total:.2f}", ""])
+            size = sum(f.stat().st_size for f in Path(d).glob(f"{m.name}_*.c")) / 1e6
+            label = m.name + (" (tests/models)" if name.endswith(".py") else "")
+            rows.append([label, m.nq, f"{size:.2f}", f"{tm['derive']:.2f}", f"{tm['emit']:.2f}",
+                         f"{tm['compile']:.2f}", f"{cold:.2f}", f"{warm * 1e3:.1f}"])
+    rows.append(["**all**", "", "", "", "", "", f"{total:.2f}", ""])
     return ("Code generation (cold, fresh cache; warm = load from cache)",
-            ["model", "derive s", "emit s", "compile s", "cold total s", "warm load ms"], rows,
-            "Goal: all shipped templates cold within 60 s; warm load well under 1 s.")
+            ["model", "dof", "C MB", "derive s", "emit s", "compile s", "cold total s",
+             "warm load ms"], rows,
+            "The model library alone (the phase flows and RK steps are built on first use). "
+            "quad7 is a 7-dof planar quadruped (pitching trunk, two legs with feet) kept under "
+            "tests/models for this row. Goals (issue 18): every shipped model at most 8 s, a "
+            "7-dof model at most 10 s; warm load well under 1 s.")
+
+
+def _wall(cmd: list[str], repeat: int) -> float:
+    import subprocess
+
+    ts = []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        r = subprocess.run(cmd, capture_output=True, text=True)
+        ts.append(time.perf_counter() - t0)
+        if r.returncode != 0:
+            raise RuntimeError(f"{' '.join(cmd)}: {r.stderr.strip()[-200:]}")
+    return min(ts)
+
+
+def startup_section(quick: bool):
+    """Whole-process wall time of short commands on a cached model against bare Python with
+    numpy and casadi imported."""
+    import subprocess
+    import sys
+
+    exe = sys.executable
+    cli = [exe, "-m", "slipgen.cli"]
+    n = 3 if quick else 7
+    solve = cli + ["solve", "nc_hopper", "--gait", "HP", "--fix", "y=1.5"]
+    cont = cli + ["continue", "nc_hopper", "--gait", "HP", "--from", "y=1.3", "--to", "y=3.0"]
+    for c in (solve, cont):                  # warm the cache (libraries and descriptions)
+        subprocess.run(c, capture_output=True)
+    probe = ("import sys, runpy; sys.argv = ['slipgen', 'solve', 'nc_hopper', '--gait', 'HP', "
+             "'--fix', 'y=1.5']\ntry:\n runpy.run_module('slipgen.cli', run_name='__main__')\n"
+             "except SystemExit:\n pass\nprint('sympy' in sys.modules, file=sys.stderr)")
+    sympy_loaded = subprocess.run([exe, "-c", probe], capture_output=True,
+                                  text=True).stderr.strip().splitlines()[-1]
+    base = _wall([exe, "-c", "import numpy, casadi"], n)
+    rows = [["python -c \"import numpy, casadi\"", f"{base * 1e3:.0f}", "1.00"]]
+    for label, c in (("slipgen solve nc_hopper --gait HP --fix y=1.5", solve),
+                     ("slipgen continue nc_hopper --gait HP --from y=1.3 --to y=3.0", cont)):
+        t = _wall(c, n)
+        rows.append([label, f"{t * 1e3:.0f}", f"{t / base:.2f}"])
+    return ("Start-up: whole-process wall time on a cached model",
+            ["command", "wall ms", "/ bare numpy + casadi"], rows,
+            f"Best of {n}. A cached model's description is read from the cache (no sympy, the "
+            f"model file is not executed; sympy imported by the solve: {sympy_loaded}). "
+            "Goal (issue 18): a warm solve at most 2x bare Python with numpy and casadi.")
+
+
+def continuation_cost_section(quick: bool):
+    """ms per continuation point on the two branches of issue 18 (wall and CPU)."""
+    from slipgen import jobs
+
+    cases = [("extended_slip_hopper", "HP", 1.01, 2.0, {"k": 40.0, "omega_sq": 5.0},
+              "Raff & Remy's SLIP, k = 40, omega^2 = 5", 290.0),
+             ("nc_hopper", "HP", 1.3, 3.0, {}, "nc_hopper HP", None)]
+    rows = []
+    for name, gait, a, b, params, label, peer in cases:
+        cm = compile_model(load_model(name))
+        run = lambda: jobs.continue_(cm, gait, "y", a, b, params=params)   # noqa: E731
+        br = run()[0][0]
+        wall, cpu = np.inf, np.inf
+        for _ in range(1 if quick else 5):
+            t0, c0 = time.perf_counter(), time.process_time()
+            br = run()[0][0]
+            wall = min(wall, time.perf_counter() - t0)
+            cpu = min(cpu, time.process_time() - c0)
+        k = len(br.points)
+        rows.append([f"{label}, y {a} -> {b}", k, len(br.special_points),
+                     f"{wall / k * 1e3:.2f}", f"{cpu / k * 1e3:.2f}",
+                     f"{peer / (wall / k * 1e3):.0f}x" if peer else "-"])
+    return ("Continuation cost per point (the whole run, start solve included, over its points)",
+            ["branch", "points", "special points", "wall ms / point", "CPU ms / point",
+             "vs the peer's 290 ms / point"], rows,
+            "Best of 5 runs after one that builds the functions (`continue` defaults: exact "
+            "multipliers, test functions, location of special points, the mesh-accuracy check "
+            "at every point). The peer: ConservativeHybridDynamicalSystems in Octave on the same "
+            "branch, 290 ms per point (issue 18). Goals: at most 2.9 ms and 1.5 ms per point.")
+
+
+def pantograph_section(quick: bool):
+    """The stiff pantograph: a solve from its seed and from a neighbour, and continuation."""
+    from slipgen.continuation import continue_gait
+
+    cm = compile_model(load_model("pantograph"))
+    solve_gait(cm, "HP")
+    t_seed = best(lambda: solve_gait(cm, "HP"), 3)
+    seed = solve_gait(cm, "HP")
+    y0 = seed.apex["y"]
+    solve_gait(cm, "HP", {"y": y0 * 1.01}, seed=seed)
+    t_nb = best(lambda: solve_gait(cm, "HP", {"y": y0 * 1.01}, seed=seed), 3)
+    o = solve_gait(cm, "HP")
+    prob = orbit_solver(cm, "HP").problem_of(o)
+    steps = sum(a * b for a, b in zip(prob.disc.segments, prob.disc.steps))
+    continue_gait(cm, "HP", "y", y0, y0 * 1.05, max_points=3)
+    t0 = time.perf_counter()
+    br = continue_gait(cm, "HP", "y", y0, y0 * 1.3, max_points=10 if quick else 30)[0]
+    dt = time.perf_counter() - t0
+    rows = [["solve from its seed", f"{t_seed * 1e3:.0f}", steps],
+            [f"solve from a neighbour (y {y0:g} -> {y0 * 1.01:.4g})", f"{t_nb * 1e3:.0f}", steps],
+            [f"continuation, {len(br.points)} points", f"{dt / len(br.points) * 1e3:.0f} per point "
+             f"({len(br.points) / dt:.1f} points/s)", "-"]]
+    return ("Pantograph (stiff damped foot mode) HP",
+            ["what", "ms", "RK steps per stride"], rows,
+            "Explicit DOP853 in the shooting graph: the stiff foot mode sets the step (README, "
+            "Limitations). Goals (issue 18, with an implicit scheme, not built): solve from the "
+            "seed at most 20 ms, from a neighbour at most 10 ms, >= 50 points/s.")
 
 
 def optlevel_section(quick: bool):
@@ -475,8 +588,10 @@ def discovery_section(quick: bool):
 
 
 def run_all(quick: bool, figures: Path):
-    out = [codegen_section(quick), optlevel_section(quick), rhs_section(quick),
+    out = [startup_section(quick), codegen_section(quick), optlevel_section(quick),
+           rhs_section(quick),
            stride_section(quick), solve_section(quick), monodromy_section(quick, figures),
-           continuation_section(quick), scaling_section(quick), batch_section(quick),
+           continuation_section(quick), continuation_cost_section(quick),
+           pantograph_section(quick), scaling_section(quick), batch_section(quick),
            optimize_section(quick), discovery_section(quick)]
     return out

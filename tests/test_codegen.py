@@ -1,4 +1,5 @@
 """Compiled functions against symbolic ones, their Jacobians, contact physics and the cache."""
+import itertools
 import json
 import os
 import subprocess
@@ -51,8 +52,11 @@ def test_compiled_jacobian_matches_finite_differences(name, compiled):
         f = cm.functions[fname]
         args = _inputs(cm, rng, f)
         X = ca.MX.sym("x", cm.model.nx)
-        Jf = ca.Function("J", [X], [ca.jacobian(f(X, *args[1:]), X)])
-        J = np.array(Jf(args[0]), float)
+        if fname.startswith("dynamics_"):          # compiled without a derivative: dfdx
+            J = np.array(cm.functions["dfdx_" + fname.split("_")[1]](*args), float)
+        else:
+            Jf = ca.Function("J", [X], [ca.jacobian(f(X, *args[1:]), X)])
+            J = np.array(Jf(args[0]), float)
         # fourth-order central differences at several steps: compare at the error floor of
         # the V-shaped curve (truncation on the right, round-off on the left)
         errs = []
@@ -226,3 +230,27 @@ def test_generate_and_solve_build_under_one_key():
         build_key(m, DEFAULT_OPTIONS)
     modules = {p.name for p in Path(cg.__file__).parent.glob("*.py")}
     assert {"translate.py", "dynamics.py", "build.py", "__init__.py"} <= modules
+
+
+@pytest.mark.parametrize("name", ["nc_biped", "extended_slip_hopper"])
+def test_dfdx_is_the_jacobian_of_the_compiled_dynamics(name, compiled):
+    """dfdx_<mode> (the mesh's stiffness rates) equals central differences of dynamics_<mode>;
+    the dynamics are compiled without a derivative, so differentiating them through the model
+    library fails instead of giving zeros."""
+    cm = compiled(name)
+    m = cm.model
+    rng = np.random.default_rng(11)
+    p = cm.params()
+    L = len(m.legs)
+    for c in itertools.product((0.0, 1.0), repeat=L):
+        x = random_state(m, rng, p)
+        s = rng.integers(0, 2, L).astype(float)
+        f = lambda y: np.array(cm.mode("dynamics", c)(y, p, s), float).ravel()  # noqa: E731
+        h = 1e-6
+        fd = np.column_stack([(f(x + h * e) - f(x - h * e)) / (2 * h) for e in np.eye(m.nx)])
+        J = np.array(cm.mode("dfdx", c)(x, p, s), float)
+        assert np.abs(J - fd).max() < 1e-6 * (1 + np.abs(fd).max()), c
+    X = ca.MX.sym("x", m.nx)
+    with pytest.raises(RuntimeError):
+        F = ca.Function("J", [X], [ca.jacobian(cm.mode("dynamics", c)(X, p, s), X)])
+        F(x)
