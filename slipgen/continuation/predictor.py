@@ -23,6 +23,9 @@ from ..orbit import Orbit
 from .problem import Branch, Point
 from .special_points import multiplier_jump
 
+FLOOR_FACTOR = 100.0   # a point whose mesh error finer steps no longer reduce (the event-based
+                       # re-simulation's own error) is kept up to this multiple of the tolerance
+
 
 class PredictorCorrector:
     """Mixin of Continuation: corrector, main loop and remeshing."""
@@ -122,9 +125,13 @@ class PredictorCorrector:
             self._specials(cur, new, specials)   # on the same mesh, before any remeshing
             new = self._remesh(new)
             err = new.orbit.stats.get("mesh_error")
-            if err is not None and err > self.solver.accuracy:
+            floor = new.orbit.stats.get("mesh_floor", False)
+            if err is not None and err > self.solver.accuracy * (FLOOR_FACTOR if floor else 1):
                 stop = (f"accuracy: the mesh error {err:.3g} stays above "
-                        f"{self.solver.accuracy:g} after refinement")
+                        f"{self.solver.accuracy:g} after refinement" if err < 1e-3 else
+                        f"accuracy: the event-based re-simulation leaves this orbit (error "
+                        f"{err:.3g}): its events do not follow the pattern's (a swing foot "
+                        f"through the ground, an apex in stance)")
                 break
             pts.append(new)
             if self.on_point is not None:
@@ -142,17 +149,28 @@ class PredictorCorrector:
     def _remesh(self, pt: Point) -> Point:
         """Re-discretise when the phase durations have drifted from the mesh's step size, or
         when the point misses the solver's accuracy against its event-based re-simulation (the
-        step is then divided by the 8th-order error model, for this and later points)."""
-        for _ in range(4):
-            err = self._mesh_error(pt.prob, pt.w)
+        step is then divided by the 8th-order error model, for this and later points; a
+        refinement that does not halve the error is undone, and the caller stops there)."""
+        err = self._mesh_error(pt.prob, pt.w)
+        for _ in range(3):
             refine = err is not None and err > self.solver.accuracy
+            before = self.solver.refine
             if refine:
-                self.solver.refine *= self.solver.refinement(err)
+                f = self.solver.refinement(err)
+                if f == 1.0:
+                    break
+                self.solver.refine *= f
             new = self._rediscretise(pt, refine)
             if new is None or new is pt:
-                return self._record(pt, err)
-            pt = new                    # on a new mesh: check it again
-        return self._record(pt, self._mesh_error(pt.prob, pt.w))
+                self.solver.refine = before if refine else self.solver.refine
+                break
+            err_new = self._mesh_error(new.prob, new.w)
+            if refine and (err_new is None or err_new > 0.5 * err):
+                self.solver.refine = before          # finer steps do not help here: the
+                pt.orbit.stats["mesh_floor"] = True  # re-simulation's own error is reached
+                break
+            pt, err = new, err_new
+        return self._record(pt, err)
 
     def _rediscretise(self, pt: Point, force: bool) -> Point | None:
         """The point solved again on the mesh discretisation_for gives now (None: failed)."""
