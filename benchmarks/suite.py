@@ -184,8 +184,7 @@ def _jac_eval_time(cm, n=2000):
     L = len(m.legs)
     X = ca.MX.sym("x", m.nx)
     P = ca.MX.sym("p", len(m.params))
-    J = ca.Function("J", [X, P], [ca.jacobian(cm.mode("dynamics", [1.0] * L)(X, P, [0.0] * L),
-                                              X)])
+    J = ca.Function("J", [X, P], [cm.mode("dfdx", [1.0] * L)(X, P, [0.0] * L)])
     Jm = J.map(n)
     rng = np.random.default_rng(0)
     x = np.tile(apex_state(m, {"y": 0.9}, cm.params())[:, None], (1, n))
