@@ -245,6 +245,12 @@ def _canonical(value) -> str:
     if isinstance(value, dict):
         return "{" + ",".join(f"{_canonical(k)}:{_canonical(v)}"
                               for k, v in sorted(value.items(), key=lambda kv: str(kv[0]))) + "}"
+    if isinstance(value, (str, int, float, bool, type(None))):
+        return repr(value)
+    if callable(value) and hasattr(value, "__qualname__"):
+        return f"{getattr(value, '__module__', '')}.{value.__qualname__}"
+    if hasattr(value, "__dict__"):        # another declaration object: its fields, not its id
+        return type(value).__name__ + _canonical(dict(vars(value)))
     return repr(value)
 
 
