@@ -9,12 +9,20 @@ A phase is a mode (which feet are pinned, which legs have thrust on) and ends at
     apex:            body vertical velocity dy = 0, falling next       (the Poincare section)
 
 An event may name several legs that switch together (in-phase gaits). A pattern is written as
-its event list; the phases follow by applying the events in turn from the apex mode (all legs in
-flight, no thrust). Symmetry:
+its event list; the phases follow by applying the events in turn from the section's mode. The
+section (the body apex) may lie in any contact state: a leg is in stance there when its last
+event in the list is a touchdown or thrust (with 'swap': its partner's last event), so
+'events:TD_L LO_R Apex swap' is walking (apex in single stance on R, double support, no
+flight). Symmetry:
 
-    'swap'  the pattern is a half stride; periodicity is x_end = S x_start with S swapping legs R
-            and L (single-stance symmetric gaits, MODELS.md)
-    'tied'  legs R and L move identically (in-phase gaits): L's states equal R's
+    'swap'  the pattern is a half stride; periodicity is x_end = S x_start with S the model's
+            symmetry (Model.leg_symmetry: a declared signed permutation of the states, or legs
+            R <-> L by default; single-stance symmetric gaits, MODELS.md)
+    'tied'  the orbit is invariant under S (in-phase gaits): x = S x, so the partner leg's
+            states follow from the first leg's (with the signs of S)
+
+Events name legs by the model's leg names: TD_F, LO_hind; several legs switching together are
+joined by '+' (TD_F+H), or written side by side when every leg name is one letter (TD_RL).
 """
 from __future__ import annotations
 
@@ -37,7 +45,8 @@ class Event:
     def name(self) -> str:
         if self.kind == "apex":
             return "Apex"
-        return _LONG[self.kind] + ("_" + "".join(self.legs) if self.legs else "")
+        join = "".join if all(len(l) == 1 for l in self.legs) else "+".join
+        return _LONG[self.kind] + ("_" + join(self.legs) if self.legs else "")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -61,6 +70,11 @@ class HybridPattern:
     symmetry: str | None = None
     may_vanish: frozenset = frozenset()   # phases whose duration may be zero (a split event's
                                           # later legs: written '=TD_L' in an event list)
+
+    @property
+    def section_contact(self) -> frozenset:
+        """Legs in stance at the section (the body apex that starts the pattern)."""
+        return self.phases[0].contact
 
     @property
     def events(self) -> list[Event]:
@@ -128,10 +142,9 @@ class HybridPattern:
         duration: the later leg of a split simultaneous event).
         """
         legs = model.leg_names
-        contact: set = set()
-        thrust: set = set()
         phases = []
         vanish = set()
+        parsed = []
         for k, token in enumerate(events):
             if token.startswith("="):
                 if k == 0:
@@ -139,7 +152,12 @@ class HybridPattern:
                                      "the one before")
                 vanish.add(k)
                 token = token[1:]
-            ev = _parse_event(token, legs)
+            parsed.append((token, _parse_event(token, legs)))
+        if symmetry not in (None, "swap", "tied"):
+            raise ModelError(f"pattern {name}: unknown symmetry {symmetry!r}")
+        contact, thrust = section_mode([ev for _, ev in parsed], legs,
+                                       _partners(model, legs) if symmetry == "swap" else None)
+        for token, ev in parsed:
             phases.append(Phase(frozenset(contact), frozenset(thrust), ev))
             for leg in ev.legs:
                 if ev.kind == "touchdown":
@@ -150,8 +168,10 @@ class HybridPattern:
                     if leg not in contact or leg in thrust:
                         raise ModelError(f"pattern {name}: {token}: leg {leg} not in stance "
                                          "or thrust already on")
-                    if not model.control_names:
-                        raise ModelError(f"pattern {name}: model {model.name} has no thrust")
+                    if leg not in model.thrust_legs:
+                        raise ModelError(f"pattern {name}: {token}: leg {leg} of model "
+                                         f"{model.name} has no thrust (no spring rest uses "
+                                         f"its thrust switch)")
                     thrust.add(leg)
                 elif ev.kind == "liftoff":
                     if leg not in contact:
@@ -160,17 +180,48 @@ class HybridPattern:
                     thrust.discard(leg)
         if not phases or phases[-1].end.kind != "apex":
             raise ModelError(f"pattern {name}: must end at Apex")
-        if contact:
-            raise ModelError(f"pattern {name}: legs {sorted(contact)} still in stance at apex")
-        if symmetry not in (None, "swap", "tied"):
-            raise ModelError(f"pattern {name}: unknown symmetry {symmetry!r}")
         if symmetry is not None:
-            model.leg_swap()  # raises if the legs have no partners
+            sym = model.leg_symmetry()  # raises if there is none or it is not a symmetry
+            if symmetry == "tied":
+                for ph in phases:
+                    for leg in ph.end.legs:
+                        if sym.leg(leg) not in ph.end.legs:
+                            raise ModelError(
+                                f"pattern {name}: 'tied' needs event {ph.end.name} to name leg "
+                                f"{sym.leg(leg)} too (the partner of {leg} under {sym.name})")
         return cls(name, model, phases, symmetry, frozenset(vanish))
 
 
+def _partners(model: Model, legs: list[str]) -> dict[str, str]:
+    """The leg exchanged with each leg by the half-stride swap (the model's declared symmetry,
+    else R <-> L)."""
+    sym = model.leg_symmetry()
+    return {leg: sym.leg(leg) for leg in legs}
+
+
+def section_mode(events: list[Event], legs: list[str],
+                 partner: dict[str, str] | None = None) -> tuple[set, set]:
+    """(contact, thrust) at the section, from each leg's last event in the list: touchdown ->
+    stance, thrust -> stance with thrust on, liftoff or none -> flight. For a half-stride
+    ('swap') the state of leg i at the start is that of its partner at the end."""
+    last: dict[str, str] = {}
+    for ev in events:
+        for leg in ev.legs:
+            last[leg] = ev.kind
+    contact, thrust = set(), set()
+    for leg in legs:
+        kind = last.get(partner[leg] if partner else leg)
+        if partner and partner[leg] not in last:
+            kind = last.get(leg)     # the partner keeps its state: so, by the swap, does leg
+        if kind in ("touchdown", "thrust"):
+            contact.add(leg)
+        if kind == "thrust":
+            thrust.add(leg)
+    return contact, thrust
+
+
 def _parse_event(token: str, legs: list[str]) -> Event:
-    m = re.match(r"^(TD|Thrust|LO|Apex)(?:_(\w+))?$", token)
+    m = re.match(r"^(TD|Thrust|LO|Apex)(?:_([\w+]+))?$", token)
     if not m:
         raise ModelError(f"unknown event {token!r} (use TD_<leg>, Thrust_<leg>, LO_<leg>, Apex)")
     kind = _SHORT[m.group(1)]
@@ -183,30 +234,39 @@ def _parse_event(token: str, legs: list[str]) -> Event:
         return Event(kind, (legs[0],))
     if suffix in legs:
         return Event(kind, (suffix,))
-    # several one-letter legs written together: LO_RL
-    chosen = [c for c in suffix]
+    # several legs together: LO_F+H, or one-letter legs side by side: LO_RL
+    chosen = suffix.split("+") if "+" in suffix else [c for c in suffix]
     if all(c in legs for c in chosen) and len(set(chosen)) == len(chosen):
         return Event(kind, tuple(chosen))
     raise ModelError(f"event {token!r}: unknown leg {suffix!r} (legs: {', '.join(legs)})")
 
 
-def standard_events(model: Model, legs: str) -> list[str]:
-    """Touchdown, (thrust,) liftoff for the given leg token, then apex."""
-    ev = [f"TD_{legs}"]
-    if model.control_names:
-        ev.append(f"Thrust_{legs}")
-    ev += [f"LO_{legs}", "Apex"]
+def standard_events(model: Model, legs) -> list[str]:
+    """Touchdown, (thrust,) liftoff for the given legs (a name or a list), then apex."""
+    legs = [legs] if isinstance(legs, str) else list(legs)
+    token = Event("touchdown", tuple(legs)).name.split("_", 1)[1]
+    ev = [f"TD_{token}"]
+    if all(l in model.thrust_legs for l in legs):
+        ev.append(f"Thrust_{token}")
+    ev += [f"LO_{token}", "Apex"]
     return ev
 
 
 def pattern_for(model: Model, kind: str) -> HybridPattern:
-    """Named pattern families: 'hop' (one leg or legs in phase), 'single_stance' (symmetric)."""
+    """Named pattern families: 'hop' (one leg, or every leg in phase: tied by the model's
+    symmetry for two legs), 'single_stance' (the first leg, then its partner under the
+    symmetry: a 'swap' half stride)."""
+    legs = model.leg_names
     if kind == "hop":
-        if len(model.legs) == 1:
-            return HybridPattern.from_events(model, "hop", standard_events(model, model.leg_names[0]))
-        return HybridPattern.from_events(model, "in_phase", standard_events(model, "RL"), "tied")
+        if len(legs) == 1:
+            return HybridPattern.from_events(model, "hop", standard_events(model, legs[0]))
+        sym = "tied" if len(legs) == 2 else None
+        return HybridPattern.from_events(model, "in_phase", standard_events(model, legs), sym)
     if kind == "single_stance":
-        return HybridPattern.from_events(model, "single_stance", standard_events(model, "R"),
+        if len(legs) != 2:
+            raise ModelError(f"pattern single_stance needs two legs (model {model.name} has "
+                             f"{len(legs)}): write an event list")
+        return HybridPattern.from_events(model, "single_stance", standard_events(model, legs[0]),
                                          "swap")
     if kind.startswith("events:"):
         tokens = kind[len("events:"):].split()

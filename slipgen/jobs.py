@@ -8,11 +8,56 @@ This module imports nothing heavy at load time (the CLI reads its defaults for -
 from __future__ import annotations
 
 import dataclasses
+import math
 from pathlib import Path
+
+from .errors import ModelError
+
+
+class OptionError(ModelError):
+    """A command option out of its range; `field` is its name in the defaults dataclass (the
+    command line's --field-name, a batch job's field)."""
+
+    def __init__(self, field: str, message: str):
+        super().__init__(message)
+        self.field = field
+
+
+def _opt(default, lo=None, hi=None, open_lo=False):
+    """A field with an allowed range [lo, hi] ((lo, hi] with open_lo)."""
+    return dataclasses.field(default=default, metadata={"lo": lo, "hi": hi, "open_lo": open_lo})
+
+
+class _Checked:
+    """Defaults dataclasses check every field's type and range when built (so every front end
+    refuses the same values, before any work)."""
+
+    def __post_init__(self):
+        for f in dataclasses.fields(self):
+            v, t = getattr(self, f.name), str(f.type)
+            if t == "bool":
+                if not isinstance(v, bool):
+                    raise OptionError(f.name, f"must be true or false, got {v!r}")
+                continue
+            if t == "str":
+                if not isinstance(v, str):
+                    raise OptionError(f.name, f"must be a string, got {v!r}")
+                continue
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or \
+                    (t == "int" and not isinstance(v, int)):
+                raise OptionError(f.name, f"must be {'an integer' if t == 'int' else 'a number'}"
+                                          f", got {v!r}")
+            if not math.isfinite(v):
+                raise OptionError(f.name, f"must be a finite number, got {v!r}")
+            lo, hi, open_lo = (f.metadata.get(k) for k in ("lo", "hi", "open_lo"))
+            if lo is not None and (v <= lo if open_lo else v < lo):
+                raise OptionError(f.name, f"must be {'>' if open_lo else '>='} {lo:g}, got {v!r}")
+            if hi is not None and v > hi:
+                raise OptionError(f.name, f"must be <= {hi:g}, got {v!r}")
 
 
 @dataclasses.dataclass(frozen=True)
-class SolveDefaults:
+class SolveDefaults(_Checked):
     """`slipgen solve` / a solve job: Newton on the shooting system, then (optionally) the exact
     Floquet analysis and the event-based re-simulation check."""
 
@@ -24,12 +69,12 @@ class SolveDefaults:
 
 
 @dataclasses.dataclass(frozen=True)
-class ContinueDefaults:
+class ContinueDefaults(_Checked):
     """`slipgen continue` / a continue job: pseudo-arclength continuation."""
 
-    max_points: int = 200
-    ds: float = 0.05
-    ds_max: float = 0.5
+    max_points: int = _opt(200, 2)
+    ds: float = _opt(0.05, 0, open_lo=True)
+    ds_max: float = _opt(0.5, 0, open_lo=True)
     switch: bool = False
     limits: bool = True
     tol: float = 1e-9            # accuracy against the event-based re-simulation (relative)
@@ -37,29 +82,34 @@ class ContinueDefaults:
 
 
 @dataclasses.dataclass(frozen=True)
-class AtlasDefaults:
+class AtlasDefaults(_Checked):
     """`slipgen atlas` / an atlas job: the in-place family over [y_min, y_max] (max_points each
     way), then branch_points per bifurcating family, to `depth` levels of switching."""
 
-    depth: int = 1
-    y_min: float = 1.001
-    y_max: float = 60.0
-    max_points: int = 400
-    branch_points: int = 120
-    ds_max: float = 0.05
+    depth: int = _opt(1, 0, 5)
+    y_min: float = _opt(1.001, 0, open_lo=True)
+    y_max: float = _opt(60.0, 0, open_lo=True)
+    max_points: int = _opt(400, 2)
+    branch_points: int = _opt(120, 2)
+    ds_max: float = _opt(0.05, 0, open_lo=True)
     limits: bool = True
     tol: float = 1e-9            # accuracy against the event-based re-simulation (relative)
     step: float = 0.05           # shooting mesh step, in sqrt(l_0/g) (refined to meet tol)
 
+    def __post_init__(self):
+        super().__post_init__()
+        if not self.y_min < self.y_max:
+            raise OptionError("y_max", f"must exceed y_min ({self.y_min:g}), got {self.y_max:g}")
+
 
 @dataclasses.dataclass(frozen=True)
-class DesignDefaults:
+class DesignDefaults(_Checked):
     """`slipgen design pantograph` / a design job: CMA-ES on the pantograph's parameters
     against a SLIP template's eigenfrequencies, the stiffness study, the gait comparison."""
 
     seed: int = 1
-    generations: int = 60
-    popsize: int = 100
+    generations: int = _opt(60, 1)
+    popsize: int = _opt(100, 4)
     target_model: str = "nc_hopper"
     study: bool = True
     compare_gaits: bool = False
@@ -68,10 +118,10 @@ class DesignDefaults:
 
 
 @dataclasses.dataclass(frozen=True)
-class OptimizeDefaults:
+class OptimizeDefaults(_Checked):
     """`slipgen optimize` / an optimize job: IPOPT on the shooting system (optimize.py)."""
 
-    max_iter: int = 500
+    max_iter: int = _opt(500, 1)
     hessian: str = "limited-memory"     # or "exact"
 
 
@@ -92,10 +142,47 @@ def options(command: str, values: dict):
     return dataclasses.replace(d, **{k: v for k, v in values.items() if k in option_fields(command)})
 
 
+def check_values(what: str, values: dict) -> dict:
+    """NAME=V values (fixes, parameters, controls, states) must be finite numbers."""
+    for k, v in values.items():
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+            raise ModelError(f"{what}: value of {k!r} is not a finite number: {v!r}")
+    return values
+
+
+def check_fixes(model, fixes: dict) -> dict:
+    """Fix names are section states, parameters or controls, or 'energy'; values finite."""
+    check_values("--fix", fixes)
+    allowed = [*model.state_names, *model.param_names, "energy"]
+    for k in fixes:
+        if k not in allowed:
+            raise ModelError(f"cannot fix {k!r} for model {model.name}: choose from "
+                             f"{', '.join(allowed)}")
+    return fixes
+
+
+def check_params(model, values: dict) -> list[float]:
+    """The parameter vector with these overrides: names known, values within their declared
+    bounds, and (when anything is overridden) every body's mass and inertia positive, since a
+    massless body makes the mass matrix singular."""
+    check_values("parameter", values)
+    p = model.param_vector(values)
+    if values:
+        for body, what, text, v in model.body_values(p):
+            if not v > 0:
+                raise ModelError(f"{what} of {body} is {v:.3g} with these parameters ({text} "
+                                 "must be positive)")
+    return p
+
+
 # -- the recipes ------------------------------------------------------------------------------
 
+RESIMULATION_TOL = 1e-6     # largest re-simulated periodicity residual, in units of l_0 / sqrt(g l_0)
+
+
 def solve(cm, gait: str, fixes: dict | None = None, params: dict | None = None, seed=None,
-          passive=None, opts: SolveDefaults = SOLVE):
+          passive=None, opts: SolveDefaults = SOLVE, apex: dict | None = None,
+          controls: dict | None = None):
     """A periodic orbit (from the gait's seed, an orbit `seed`, or by the two-stage transfer
     from a `passive` orbit), with its multipliers and re-simulation residual."""
     from .floquet import attach, floquet
@@ -105,17 +192,32 @@ def solve(cm, gait: str, fixes: dict | None = None, params: dict | None = None, 
         orbit, stage1 = transfer_from_passive(cm, gait, passive, fixes=fixes)
         orbit.stats["transfer_stage1"] = stage1
     else:
-        orbit = solve_gait(cm, gait, fixes, params, seed, step=opts.step, accuracy=opts.tol)
+        orbit = solve_gait(cm, gait, fixes, params, seed, apex=apex, controls=controls,
+                           step=opts.step, accuracy=opts.tol)
     solver = orbit_solver(cm, gait, step=opts.step, accuracy=opts.tol)
     if opts.floquet:
         attach(orbit, floquet(solver, orbit, "exact"))
     if opts.check:
         orbit.resimulation_residual = solver.resimulate(orbit)
+        _check_resimulation(cm, orbit)
     if opts.energetics:
         from .energetics import orbit_energetics
 
         orbit.energetics = orbit_energetics(cm, solver.pattern, orbit)
     return orbit
+
+
+def _check_resimulation(cm, orbit) -> None:
+    """A solved orbit that the event-based simulation does not repeat is no orbit: refused."""
+    from .errors import SolveError
+
+    sc = cm.model.scales(orbit.param_vector(cm.model))
+    tol = RESIMULATION_TOL * max(sc["length"], sc["velocity"])
+    if not orbit.resimulation_residual <= tol:
+        raise SolveError(f"the solved orbit does not re-simulate periodic: event-based "
+                         f"periodicity residual {orbit.resimulation_residual:.3g} > {tol:.3g} "
+                         f"(shooting residual {orbit.residual:.3g}, "
+                         f"{orbit.stats.get('iterations')} iterations)")
 
 
 def continue_(cm, gait: str, parameter: str, start: float, end: float,

@@ -23,7 +23,7 @@ LENGTH_SCALE = "l_0"   # the parameter that sets a model's length unit (1 when i
 LEG_FIELDS = ("foot_x", "foot_y", "foot_dx", "foot_dy", "length", "length_rate", "angle")
 
 ROLES = ("forward", "vertical", "forward_rate", "vertical_rate")
-FORMAT = 1          # of the described data; part of the metadata's validity
+FORMAT = 2          # of the described data; part of the metadata's validity
 
 
 def leg_index(i: int, field: str) -> int:
@@ -52,18 +52,58 @@ class Parameter:
 
 @dataclasses.dataclass(frozen=True)
 class LegInfo:
-    """A leg as the numeric side sees it: its name and the names of its coordinates."""
+    """A leg as the numeric side sees it: its name, the names of its coordinates, the foot
+    directions a contact constrains (Model.contact_rows), its flight law ('spring', 'fixed' or
+    None: swing_kind) and, for a massless leg, its flight length (text)."""
 
     name: str
     massless: bool
     length: str
     angle: str
     thrust: str
+    rows: tuple = (0, 1)
+    swing: str | None = None
+    flight_length: str | None = None
 
 
 @dataclasses.dataclass(frozen=True)
 class DamperInfo:
     name: str
+
+
+@dataclasses.dataclass(frozen=True)
+class TorqueInfo:
+    name: str
+
+
+@dataclasses.dataclass(frozen=True)
+class Symmetry:
+    """A declared symmetry: a signed permutation of the states, (S x)_i = sign_i x_perm_i, that
+    exchanges legs as `legs` says (an involution; checked against the model's elements)."""
+
+    name: str
+    perm: tuple[int, ...]
+    sign: tuple[float, ...]
+    legs: dict
+
+    def apply(self, x):
+        """S x for a numpy vector or a list of CasADi expressions."""
+        if isinstance(x, (list, tuple)):
+            return [x[j] if s > 0 else -x[j] for j, s in zip(self.perm, self.sign)]
+        import numpy as np
+
+        x = np.asarray(x)
+        return np.asarray(self.sign) * x[list(self.perm)]
+
+    def leg(self, name: str) -> str:
+        return self.legs.get(name, name)
+
+
+
+def swing_kind(leg) -> str | None:
+    """'spring' (SwingSpring), 'fixed' (SwingFixed) or None: a leg's flight law."""
+    s = leg.swing
+    return s if s is None or isinstance(s, str) else s.kind
 
 
 def evaluate(code: str, names: Sequence[str], values: Sequence[float]) -> float:
@@ -164,6 +204,97 @@ class NumericModel:
         return {int(i): evaluate(code, names, p)
                 for i, code in self._expressions()["rest"].items()}
 
+    def body_values(self, p: Sequence[float]) -> list[tuple[str, str, str, float]]:
+        """(body, 'mass' or 'inertia', expression text, value at p) of every point mass and
+        rigid body (nan where the expression has no real value)."""
+        names, out = self.param_names, []
+        for b in self._expressions()["bodies"]:
+            try:
+                v = evaluate(b["code"], names, p)
+            except (ValueError, ZeroDivisionError, OverflowError):
+                v = math.nan
+            out.append((b["body"], b["what"], b["text"], v))
+        return out
+
+    def nonconservative_reasons(self) -> list[str]:
+        """Why total energy is not a first integral of a stride (empty when it is): dampers,
+        controls, torques, and touchdowns of legs with a foot mass (the impulse map removes
+        the foot's kinetic energy)."""
+        why = []
+        if self.dampers:
+            why.append("dampers " + ", ".join(d.name for d in self.dampers))
+        if self.control_names:
+            why.append("controls " + ", ".join(self.control_names))
+        if self.torques:
+            why.append("torques " + ", ".join(t.name for t in self.torques))
+        massive = [l.name for l in self.legs if not l.massless]
+        if massive:
+            why.append("touchdown losses of the foot mass of leg(s) " + ", ".join(massive))
+        return why
+
+    @property
+    def conservative(self) -> bool:
+        """Derived: no damper, control or torque and no foot mass touching down, so total
+        energy is a first integral of every stride."""
+        return not self.nonconservative_reasons()
+
+    def swings_through_ground(self, leg_name: str) -> bool:
+        """May this leg's foot pass below the ground in swing (a massless leg of fixed
+        flight length, when the model allows it)?"""
+        leg = self.legs[self.leg_names.index(leg_name)]
+        return bool(self.swing_through and leg.massless and leg.flight_length is not None)
+
+    def held_in_flight(self, legs: Sequence[str] | None = None) -> list[int]:
+        """State indices a massless leg holds fixed in flight (length and its rate; the angle
+        and its rate too for a fixed angle of attack): not coordinates of the apex section.
+        legs: only these legs (those in flight at the section; default all)."""
+        held = []
+        for leg in self.legs:
+            if not leg.massless or (legs is not None and leg.name not in legs):
+                continue
+            coords = [leg.length] + ([leg.angle] if swing_kind(leg) == "fixed" else [])
+            for c in coords:
+                i = self.q.index(c)
+                held += [i, self.nq + i]
+        return sorted(held)
+
+    def leg_swap(self) -> list[int]:
+        """The state permutation of the model's symmetry (leg_symmetry; signs in its .sign)."""
+        return list(self.leg_symmetry().perm)
+
+    def reset_deficiency(self, contacts, symmetry: str | None = None) -> int:
+        """The zero multipliers a stride through stance phases with these contact sets has by
+        structure (floquet.trivial_zeros). A pinned foot mass makes its stance states a
+        manifold 3 dimensions below the section (+ time): its height and both velocities are
+        forgotten (2 for a foot that cannot move sideways, see contact_rows); the largest such
+        loss of one phase counts (the feet couple to the body, so the losses of different
+        phases are in general position). A massless leg forgets the rate of its swing angle
+        (a swing spring; nothing for a fixed angle, which is held); it does not act on the
+        body in flight, so these losses add over the distinct legs that touch down (for
+        'swap' with their partners, as the half stride's square is the full stride; for
+        'tied' a pair exchanged by the symmetry counts once)."""
+        sym = self.leg_symmetry() if symmetry else None
+        by_name = {l.name: l for l in self.legs}
+
+        def orbit_reps(names):
+            if symmetry != "tied":
+                return sorted(names)
+            seen, kept = set(), []
+            for n in sorted(names):
+                if n not in seen:
+                    seen |= {n, sym.leg(n)}
+                    kept.append(n)
+            return kept
+
+        massive = max((sum(1 + len(self.contact_rows(by_name[n])) for n in orbit_reps(c)
+                            if not by_name[n].massless) for c in contacts), default=0)
+        touched = set().union(*[set(c) for c in contacts]) if contacts else set()
+        if symmetry == "swap":
+            touched |= {sym.leg(n) for n in touched}
+        massless = sum(1 for n in orbit_reps(touched) if by_name[n].massless
+                       and swing_kind(by_name[n]) == "spring")
+        return massive + massless
+
 
 class ModelInfo(NumericModel):
     """A model described by `describe` (plain data, e.g. read back from the cache)."""
@@ -178,17 +309,21 @@ class ModelInfo(NumericModel):
         self.forward = data["forward"]
         self.vertical = data["vertical"]
         self.params = [Parameter(**p) for p in data["params"]]
-        self.legs = [LegInfo(**l) for l in data["legs"]]
+        self.legs = [LegInfo(**{**l, "rows": tuple(l["rows"])}) for l in data["legs"]]
         self.dampers = [DamperInfo(n) for n in data["dampers"]]
+        self.torques = [TorqueInfo(n) for n in data["torques"]]
         self.gaits = data["gaits"]
         self.hash = data["hash"]
         self.content = data["content"]
-        self.conservative = data["conservative"]
         self.switch_controls = {k: list(v) for k, v in data["switch_controls"].items()}
+        self.swing_through = bool(data["swing_through"])
         self.source_path = Path(data["source_path"]) if data.get("source_path") else None
         self._roles = data["roles"]
-        self._held = list(data["held_in_flight"])
-        self._swap = data["leg_swap"]
+        self._thrust_legs = list(data["thrust_legs"])
+        sym = data["symmetry"]
+        self._symmetry = sym if isinstance(sym, str) else Symmetry(
+            sym["name"], tuple(int(i) for i in sym["perm"]),
+            tuple(float(v) for v in sym["sign"]), dict(sym["legs"]))
 
     def __repr__(self) -> str:
         return f"ModelInfo({self.name!r})"
@@ -207,13 +342,17 @@ class ModelInfo(NumericModel):
             raise ValueError(f"unknown role {role!r}")
         return self._roles[role]
 
-    def held_in_flight(self) -> list[int]:
-        return list(self._held)
+    def contact_rows(self, leg: LegInfo) -> list[int]:
+        return list(leg.rows)
 
-    def leg_swap(self) -> list[int]:
-        if isinstance(self._swap, str):
-            raise ModelError(self._swap)
-        return list(self._swap)
+    @property
+    def thrust_legs(self) -> list[str]:
+        return list(self._thrust_legs)
+
+    def leg_symmetry(self) -> Symmetry:
+        if isinstance(self._symmetry, str):
+            raise ModelError(self._symmetry)
+        return self._symmetry
 
 
 def info(model) -> ModelInfo:
@@ -257,7 +396,8 @@ def _canonical(value) -> str:
 # Model attributes that do not enter the compiled code (everything else does, so a declaration
 # added to the API is part of the key unless it is named here).
 NOT_COMPILED = frozenset({"name", "summary", "doc", "gaits", "source", "source_path",
-                          "dependencies", "_info", "_state_names", "_scales_cache"})
+                          "dependencies", "_info", "_state_names", "_scales_cache",
+                          "_symmetry"})
 
 
 def content_hash(model) -> str:
@@ -312,9 +452,18 @@ def describe(model) -> dict:
                 names |= syms & controls
         switch[leg.name] = sorted(names)
     try:
-        swap: list | str = model.leg_swap()
+        s = model.leg_symmetry()
+        symmetry: dict | str = {"name": s.name, "perm": list(s.perm), "sign": list(s.sign),
+                                "legs": dict(s.legs)}
     except ModelError as e:
-        swap = str(e)
+        symmetry = str(e)
+    bodies = []
+    for b in [*model.point_masses, *model.rigid_bodies]:
+        for what in ("mass", "inertia"):
+            expr = getattr(b, what, None)
+            if expr is not None:
+                bodies.append({"body": b.name, "what": what, "text": str(expr),
+                               "code": _code(expr, model, f"{what} of {b.name}")})
     return {
         "format": FORMAT, "name": model.name, "summary": model.summary, "doc": model.doc,
         "q": [str(s) for s in model.q], "qd": [str(s) for s in model.qd],
@@ -322,14 +471,18 @@ def describe(model) -> dict:
         "vertical": None if model.vertical is None else str(model.vertical),
         "params": [dataclasses.asdict(p) for p in model.params],
         "legs": [{"name": l.name, "massless": bool(l.massless), "length": str(l.length),
-                  "angle": str(l.angle), "thrust": str(l.thrust)} for l in model.legs],
-        "dampers": [d.name for d in model.dampers],
+                  "angle": str(l.angle), "thrust": str(l.thrust),
+                  "rows": list(model.contact_rows(l)), "swing": swing_kind(l),
+                  "flight_length": None if l.flight_length is None else str(l.flight_length)}
+                 for l in model.legs],
+        "dampers": [d.name for d in model.dampers], "torques": [t.name for t in model.torques],
         "gaits": model.gaits, "hash": model.hash, "content": content_hash(model),
-        "conservative": bool(model.conservative), "switch_controls": switch,
-        "roles": {r: model.role(r) for r in ROLES},
-        "held_in_flight": list(model.held_in_flight()), "leg_swap": swap,
+        "switch_controls": switch, "swing_through": bool(model.swing_through),
+        "roles": {r: model.role(r) for r in ROLES}, "thrust_legs": list(model.thrust_legs),
+        "symmetry": symmetry,
         "expressions": {"mass": _code(mass, model, "total mass"),
-                        "gravity": _code(model.gravity, model, "gravity"), "rest": rest},
+                        "gravity": _code(model.gravity, model, "gravity"), "rest": rest,
+                        "bodies": bodies},
         "source_path": str(model.source_path) if model.source_path else None,
         "dependencies": dict(getattr(model, "dependencies", {}) or {}),
     }

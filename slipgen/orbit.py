@@ -28,7 +28,7 @@ DEFAULT_STEP = 0.05       # DOP853 step, in units of the model's time scale sqrt
 DEFAULT_ACCURACY = 1e-9   # the orbit against its event-based re-simulation, relative on the
                           # section state: the shooting mesh is refined until it holds
 MAX_REFINEMENTS = 4
-MAX_REFINE = 64.0         # the mesh step is never divided by more than this
+MAX_REFINE = 16.0         # the mesh step is never divided by more than this
 DEFAULT_SEGMENTS = 0.5    # shooting segments per unit time scale (at least one per phase)
 STABLE_RATE = 0.6         # largest rho * h for the explicit scheme (DOP853 is stable to ~4)
 
@@ -80,15 +80,67 @@ class Orbit:
         return d
 
     @classmethod
-    def from_dict(cls, d: dict) -> "Orbit":
+    def from_dict(cls, d: dict, source: str = "orbit file") -> "Orbit":
+        """An Orbit from an orbit file's JSON, its fields' types checked (`source` names the
+        file in errors)."""
+        if not isinstance(d, dict):
+            raise ModelError(f"{source}: not an orbit file (a JSON {type(d).__name__}, not an "
+                             f"object)")
         if d.get("schema") != SCHEMA:
-            raise ModelError(f"not an orbit file (schema {d.get('schema')!r}, "
+            raise ModelError(f"{source}: not an orbit file (schema {d.get('schema')!r}, "
                              f"expected {SCHEMA!r})")
-        fields = {f.name for f in dataclasses.fields(cls)}
-        missing = [f for f in ("model", "gait", "params", "apex", "unknowns") if f not in d]
+        fields = {f.name: f for f in dataclasses.fields(cls)}
+        missing = [f.name for f in dataclasses.fields(cls) if f.name not in d
+                   and f.default is dataclasses.MISSING]
         if missing:
-            raise ModelError(f"orbit file lacks {', '.join(missing)}")
+            raise ModelError(f"{source}: orbit file lacks {', '.join(missing)}")
+        d = {"model_hash": "", "pattern": "", "controls": {}, "events": [], "period": 0.0,
+             "residual": 0.0, "energy": 0.0, "stats": {}, "discretisation": None, "fixes": {},
+             **d}
+
+        def bad(field, what):
+            raise ModelError(f"{source}: field {field!r} must be {what}")
+
+        def number(v):
+            return isinstance(v, (int, float)) and not isinstance(v, bool) and np.isfinite(v)
+
+        for k in ("model", "gait"):
+            if not isinstance(d[k], str):
+                bad(k, "a string")
+        for k in ("params", "controls", "apex", "fixes"):
+            if not isinstance(d[k], dict) or not all(number(v) for v in d[k].values()):
+                bad(k, "an object of finite numbers")
+        if not isinstance(d["unknowns"], list) or not all(number(v) for v in d["unknowns"]):
+            bad("unknowns", "a list of finite numbers")
+        disc = d["discretisation"]
+        if not (isinstance(disc, dict) and set(disc) <= {"segments", "steps", "method"}
+                and all(isinstance(disc.get(k), list) and disc[k] and
+                        all(isinstance(n, int) and not isinstance(n, bool) and n > 0
+                            for n in disc[k]) for k in ("segments", "steps"))
+                and isinstance(disc.get("method", "rk4"), str)):
+            bad("discretisation", "an object with lists of positive integers 'segments' and "
+                                  "'steps' and a 'method'")
         return cls(**{k: v for k, v in d.items() if k in fields})
+
+    def check(self, model: Model, source: str = "orbit file") -> None:
+        """The orbit's names fit `model`: its gait (a shipped one, or an event list the model's
+        legs can follow), every state and every parameter."""
+        if self.gait.startswith("events:"):
+            try:
+                gait_pattern(model, self.gait)
+            except ModelError as e:
+                raise ModelError(f"{source}: {e}") from None
+        elif self.gait not in model.gaits:
+            raise ModelError(f"{source}: gait {self.gait!r} is not a gait of model "
+                             f"{model.name} (known: {', '.join(model.gaits) or 'none'})")
+        for what, have, need in (("apex states", set(self.apex), set(model.state_names)),
+                                 ("parameters and controls", {*self.params, *self.controls},
+                                  set(model.param_names))):
+            if have != need:
+                diff = sorted(need - have) or sorted(have - need)
+                raise ModelError(f"{source}: its {what} do not match model {model.name} "
+                                 f"({'missing' if need - have else 'unknown'}: "
+                                 f"{', '.join(diff)})")
 
     def apex_vector(self, model: Model) -> np.ndarray:
         return np.array([self.apex[n] for n in model.state_names], float)
@@ -211,7 +263,10 @@ class OrbitSolver:
         return prob.guess_from_stride(stride, p, self._guessers[key])
 
     def from_state(self, x0: np.ndarray, p: np.ndarray):
-        """Problem and unknowns from an apex state by one event-based stride."""
+        """Problem and unknowns from an apex state by one event-based stride (a leg in
+        stance at the section first gets its foot on the ground: its dependent states are
+        solved from the foot constraints)."""
+        x0 = self.consistent_start(x0, p)
         try:
             stride = self.sim.stride(x0, p)
         except SimulationError as e:
@@ -222,13 +277,24 @@ class OrbitSolver:
         prob = self.problem(self.discretisation_for(T, p))
         return prob, self.guess(prob, stride, p)
 
+    def consistent_start(self, x0: np.ndarray, p: np.ndarray) -> np.ndarray:
+        """x0 with the feet of the legs in stance at the section on the ground, at rest."""
+        if not self.pattern.section_contact:
+            return np.asarray(x0, float)
+        P = len(self.pattern.phases)
+        prob = self.problem(Discretisation([1] * P, [4] * P, self.method))
+        w = np.zeros(prob.nw)
+        w[prob.i_u] = np.asarray(p, float)[prob.free_idx]
+        z = prob.complete(np.asarray(x0, float)[prob.free_section], w, p)
+        return np.array(prob.start_state(z, p), float).ravel()
+
     def solve(self, w0: np.ndarray, prob: ShootingProblem, p: np.ndarray,
               fixes: dict[str, float], tol: float = 1e-10, max_iter: int = 30) -> Orbit:
         names = list(fixes)
         n_eq = prob.n_eq_base + len(names)
         if n_eq != prob.nw:
             need = prob.nw - prob.n_eq_base
-            raise SolveError(f"gait {self.gait} needs exactly {need} --fix "
+            raise ModelError(f"gait {self.gait} needs exactly {need} --fix "
                              f"(got {len(names)}: {', '.join(names) or 'none'}); "
                              f"choose from {', '.join(prob.z_names + prob.free + ['energy'])}")
         F = self.residual(prob, names)
@@ -247,8 +313,10 @@ class OrbitSolver:
                      feasible=prob.feasible,
                      fun_r=lambda w: Fr(w, p, v), J0=self._jacobians.get(jkey),
                      fun_last=residual_and_summary)
-        if res.jacobian is not None:
+        if res.converged and res.jacobian is not None:
             self._jacobians[jkey] = res.jacobian   # a later neighbouring solve starts from it
+        else:
+            self._jacobians.pop(jkey, None)        # a failed solve leaves nothing behind
         stats = {"iterations": res.iterations, "jacobian_evaluations": res.jacobians,
                  "residual_history": res.history, "time_s": res.time,
                  "converged": res.converged, "unknowns": prob.nw,
@@ -269,6 +337,9 @@ class OrbitSolver:
             what = "; ".join(f"{n} ({val:.3g})" for n, val in bad[:3])
             raise SolveError(f"solve converged after {res.iterations} iterations (residual "
                              f"{res.residual:.3g}) to a physically invalid orbit: {what}", stats)
+        depth = prob.swing_depths(w, p)
+        if depth:       # feet passing below the ground in swing, allowed for this model's legs
+            stats["swing_depth"] = depth
         return self.make_orbit(prob, w, p, names, v, stats)
 
     def make_orbit(self, prob, w, p_fixed, fix_names, fix_values, stats) -> Orbit:
@@ -288,8 +359,16 @@ class OrbitSolver:
             discretisation=prob.disc.to_dict(),
             fixes=dict(zip(fix_names, map(float, fix_values))))
 
-    def problem_of(self, orbit: Orbit) -> ShootingProblem:
-        return self.problem(Discretisation(**orbit.discretisation))
+    def problem_of(self, orbit: Orbit, source: str = "orbit") -> ShootingProblem:
+        """The shooting problem the orbit was solved on; its unknowns must fit it."""
+        try:
+            prob = self.problem(Discretisation(**orbit.discretisation))
+        except (TypeError, ValueError, KeyError) as e:
+            raise ModelError(f"{source}: unusable discretisation ({e})") from None
+        if len(orbit.unknowns) != prob.nw:
+            raise ModelError(f"{source}: {len(orbit.unknowns)} unknowns, but gait {self.gait} "
+                             f"of {self.model.name} on its mesh has {prob.nw}")
+        return prob
 
     def untied(self, prob: ShootingProblem):
         """The untied problem of a tied gait's problem (symmetry.Untied), once per mesh."""
@@ -307,7 +386,9 @@ class OrbitSolver:
         x0 = prob.start_state(np.asarray(w)[prob.i_z], p)
         if 1e-12 not in self._checkers:
             self._checkers[1e-12] = Simulator(self.cm, self.pattern, tol=1e-12)
-        end = self._checkers[1e-12].stride(x0, p).end[prob.swap]
+        sim = self._checkers[1e-12]
+        sim.set_schedule(np.asarray(w)[prob.i_T])       # swing feet: the scheduled touchdown
+        end = prob.apply_swap(sim.stride(x0, p).end)
         sec = prob.free_section
         return float(np.max(np.abs(end[sec] - x0[sec])) / max(1.0, np.max(np.abs(x0[sec]))))
 
@@ -332,6 +413,10 @@ class OrbitSolver:
             return orbit
         n, last = 0, np.inf
         while err > self.accuracy:
+            if err > 1e-4:          # not a mesh error: the event-based stride takes other events
+                raise SolveError(f"the event-based re-simulation does not follow this orbit "
+                                 f"(difference {err:.3g}): its events differ from the "
+                                 f"pattern's", orbit.stats)
             if n == MAX_REFINEMENTS or err > 0.5 * last:
                 why = "" if n < MAX_REFINEMENTS else f" after {n} mesh refinements"
                 if err > 0.5 * last:
@@ -366,8 +451,10 @@ class OrbitSolver:
         p = orbit.param_vector(self.model)
         if tol not in self._checkers:
             self._checkers[tol] = Simulator(self.cm, self.pattern, tol=tol)
-        st = self._checkers[tol].stride(x0, p)
-        xe = st.end[prob.swap]
+        sim = self._checkers[tol]
+        sim.set_schedule(np.diff([0.0] + [e["time"] for e in orbit.events]))
+        st = sim.stride(x0, p)
+        xe = prob.apply_swap(st.end)
         return float(np.max(np.abs(xe[prob.section] - x0[prob.section])))
 
 
@@ -391,30 +478,71 @@ def orbit_solver(cm: CompiledModel, gait: str, **options) -> OrbitSolver:
     return _SOLVERS[key]
 
 
+def seed_document(d: dict, model: Model) -> tuple["Orbit | None", dict, dict]:
+    """A --seed file read as (orbit, apex, controls): an orbit file (with unknowns), or any
+    document with an apex state, such as `slipgen simulate --json` output (its starting apex,
+    parameters and controls) or a hand-made {"apex": {...}, "controls": {...}}."""
+    if not isinstance(d, dict):
+        raise ModelError(f"seed file is a JSON {type(d).__name__}, not an object")
+    if d.get("schema") == SCHEMA and "unknowns" in d:
+        orbit = Orbit.from_dict(d, "seed file")
+        if orbit.model == model.name:
+            orbit.check(model, "seed file")
+        return orbit, {}, {}
+    if d.get("model") not in (None, model.name):
+        raise ModelError(f"seed is of model {d.get('model')}, not {model.name}")
+    apex = d.get("apex")
+    if not isinstance(apex, dict):
+        raise ModelError("seed file has neither shooting unknowns (an orbit file) nor an "
+                         "\"apex\" state (simulate --json output, or {\"apex\": {...}, "
+                         "\"controls\": {...}})")
+    values = {**(d.get("params") or {}), **(d.get("controls") or {})}
+    for what, vals in (("apex", apex), ("params/controls", values)):
+        for k, v in vals.items():
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v):
+                raise ModelError(f"seed file: {what} value of {k!r} is not a finite number: "
+                                 f"{v!r}")
+    controls = {k: float(v) for k, v in values.items() if k in model.control_names}
+    return None, {k: float(v) for k, v in apex.items()}, controls
+
+
 def solve_gait(cm: CompiledModel, gait: str, fixes: dict[str, float] | None = None,
                params: dict[str, float] | None = None, seed: Orbit | None = None,
+               apex: dict[str, float] | None = None, controls: dict[str, float] | None = None,
                **options) -> Orbit:
-    """Solve a shipped gait from its seed (or from a given neighbouring orbit)."""
+    """Solve a gait (shipped, or an event list) from a neighbouring orbit `seed`, from an apex
+    state `apex` (simulated once for the event times), or from the gait's declared seed.
+    Without a --fix the gait's declared fix is used, else the apex height given."""
     model = cm.model
-    if gait not in model.gaits:
-        raise ModelError(f"unknown gait {gait!r} for model {model.name}; known: "
-                         f"{', '.join(model.gaits) or 'none'}")
     solver = orbit_solver(cm, gait, **options)
     solver.refine = 1.0            # each solve starts from the default mesh step
-    spec = model.gaits[gait]
-    fixes = dict(spec["seed"].get("fix", {})) if fixes is None else dict(fixes)
+    spec = model.gaits.get(gait)
+    if spec is None and not gait.startswith("events:"):
+        gait_pattern(model, gait)               # raises: unknown gait
     overrides = dict(params or {})
     if seed is not None:
         base = {**seed.params, **seed.controls}
-        p = np.array(model.param_vector({**base, **overrides}), float)
+        p = np.array(model.param_vector({**base, **overrides, **(controls or {})}), float)
         prob = solver.problem_of(seed)
         w0 = np.array(seed.unknowns, float)
         w0[prob.i_u] = p[prob.free_idx]
+        default_fix = dict(spec["seed"].get("fix", {})) if spec and spec.get("seed") else \
+            dict(seed.fixes)
     else:
-        seed_spec = spec["seed"]
-        p = np.array(model.param_vector({**seed_spec.get("controls", {}), **overrides}), float)
-        x0 = apex_state(model, seed_spec["apex"], p)
+        if apex is None:
+            if spec is None or not spec.get("seed"):
+                raise ModelError(f"gait {gait} of model {model.name} has no seed: give --apex, "
+                                 f"--seed, or find one with `slipgen seed {model.name} --gait "
+                                 f"{gait}`")
+            apex = spec["seed"]["apex"]
+            controls = {**spec["seed"].get("controls", {}), **(controls or {})}
+        p = np.array(model.param_vector({**(controls or {}), **overrides}), float)
+        x0 = apex_state(model, apex, p)
         prob, w0 = solver.from_state(x0, p)
+        vert = model.role("vertical")
+        default_fix = dict(spec["seed"].get("fix", {})) if spec and spec.get("seed") else \
+            {vert: float(x0[model.state_names.index(vert)])}
+    fixes = default_fix if fixes is None else dict(fixes)
     # a fixed value that is also an unknown starts at its target
     for name, val in fixes.items():
         if name in prob.z_names:
@@ -425,15 +553,16 @@ def solve_gait(cm: CompiledModel, gait: str, fixes: dict[str, float] | None = No
 
 
 def apex_state(model: Model, given: dict[str, float], p: np.ndarray) -> np.ndarray:
-    """Full state from named values. Unnamed velocities and x, y are 0; an unnamed coordinate
-    with a spring acting on it directly starts at that spring's rest value (leg lengths at the
-    rest length, the pantograph's joints at their rest angles), other coordinates at 0."""
+    """Full state from named values. Unnamed velocities and the horizontal and vertical
+    coordinates are 0; an unnamed coordinate with a spring acting on it directly starts at that
+    spring's rest value with thrust off (leg lengths at the rest length, the pantograph's joints
+    at their rest angles, any other spring on a coordinate at its rest), others at 0."""
     names = model.state_names
     for k in given:
         if k not in names:
             raise ModelError(f"unknown state {k!r} for model {model.name}; "
                              f"states: {', '.join(names)}")
-    rest = dict(_rest_values(model, tuple(float(v) for v in p)))
+    rest = dict(rest_values(model, tuple(float(v) for v in p)))
     x = np.zeros(model.nx)
     for i, n in enumerate(names):
         if n in given:
@@ -444,7 +573,8 @@ def apex_state(model: Model, given: dict[str, float], p: np.ndarray) -> np.ndarr
 
 
 @functools.lru_cache(maxsize=256)
-def _rest_values(model: Model, p: tuple) -> dict[int, float]:
+def rest_values(model: Model, p: tuple) -> dict[int, float]:
+    """{coordinate index: rest value} (NumericModel.rest_values), cached per parameter tuple."""
     return model.rest_values(p)
 
 
@@ -460,6 +590,16 @@ def transfer_from_passive(cm: CompiledModel, gait: str, passive: Orbit,
        Newton solves the square system.
     """
     model = cm.model
+    from .codegen import open_model
+
+    try:
+        source = open_model(passive.model)
+    except ModelError:
+        source = None
+    if source is not None and not source.conservative:
+        raise ModelError(f"--from-passive: model {passive.model} is not conservative ("
+                         f"{'; '.join(source.nonconservative_reasons())}): the transfer needs a "
+                         "passive gait whose energy is a first integral")
     solver = orbit_solver(cm, gait)
     spec = model.gaits.get(gait)
     if spec is None:

@@ -13,6 +13,14 @@ from .codegen import CompiledModel  # noqa: E402
 from .modelinfo import leg_index  # noqa: E402
 
 
+
+def _save(fig, path: str | Path) -> Path:
+    """Write the figure (110 dpi) and close it."""
+    path = Path(path)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
 def _stride_series(cm: CompiledModel, strides, p):
     legs = cm.model.leg_names
     T, X, E = [], [], []
@@ -25,6 +33,33 @@ def _stride_series(cm: CompiledModel, strides, p):
             E.append(cm.call("energy", x, p, s))
         t_off += st.period
     return np.array(T), np.array(X), np.array(E)
+
+
+def plot_ground_forces(cm: CompiledModel, panels, path: str | Path) -> Path:
+    """Vertical ground reaction force of every leg and their sum over strides, one panel per
+    gait: panels = [(title, [(stride, simulator), ...], p)] (thesis Fig. 2.3: walking's M).
+    Forces in units of the body weight m_tot g."""
+    from .simulate import ground_forces
+
+    fig, axes = plt.subplots(1, len(panels), figsize=(5.5 * len(panels), 3.8), squeeze=False)
+    for ax, (title, strides, p) in zip(axes[0], panels):
+        weight = cm.model.scales(p)["force"]
+        t_off, T, F = 0.0, [], []
+        for st, sim in strides:
+            T.append(t_off + st.times)
+            F.append(ground_forces(sim, st, p) / weight)
+            t_off += st.period
+        T, F = np.concatenate(T), np.concatenate(F)
+        for i, leg in enumerate(cm.model.leg_names):
+            ax.plot(T, F[:, i], label=f"leg {leg}")
+        ax.plot(T, F.sum(axis=1), "k", lw=1.5, label="total")
+        ax.axhline(1.0, color="0.7", lw=0.8, ls="--")
+        ax.set_title(title, fontsize=10)
+        ax.set_xlabel("time [sqrt(l/g)]")
+        ax.set_ylabel("vertical ground force [m g]")
+        ax.legend(fontsize=8)
+    fig.tight_layout()
+    return _save(fig, path)
 
 
 def _event_labels(marks: list[tuple[float, str]], gap: float) -> list[tuple[float, str]]:
@@ -68,10 +103,7 @@ def plot_strides(cm: CompiledModel, strides, p, path: str | Path) -> Path:
     for a in axes[1:]:
         a.legend(fontsize=8, ncol=3)
     fig.tight_layout()
-    path = Path(path)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _save(fig, path)
 
 
 def animate_strides(cm: CompiledModel, strides, p, path: str | Path, fps: int = 25) -> Path:
@@ -84,7 +116,12 @@ def animate_strides(cm: CompiledModel, strides, p, path: str | Path, fps: int = 
     Xi = np.column_stack([np.interp(tt, T, X[:, j]) for j in range(X.shape[1])])
     L = len(cm.model.legs)
     legs = np.array([cm.call("legs", x, p) for x in Xi])
-    ix, iy = cm.model.q.index(cm.model.forward), cm.model.q.index(cm.model.vertical)
+    iy = cm.model.q.index(cm.model.vertical)
+    if cm.model.forward is None:           # no horizontal coordinate: the body stays at x = 0
+        Xi = np.column_stack([np.zeros(len(Xi)), Xi])
+        ix, iy = 0, iy + 1
+    else:
+        ix = cm.model.q.index(cm.model.forward)
     foot_x = legs[:, [leg_index(j, "foot_x") for j in range(L)]]
     xmin = min(Xi[:, ix].min(), foot_x.min()) - 0.5
     xmax = max(Xi[:, ix].max(), foot_x.max()) + 0.5
@@ -154,7 +191,8 @@ def plot_branches(branches, path: str | Path, title: str = "", forward: str = "d
         mu = np.array([max((abs(complex(*m)) for m, lab in zip(o.multipliers or [],
                                                                   o.multiplier_labels or [])
                             if not lab), default=np.nan) for o in pts])
-        label = names[k] if names else (br.provenance.get("label") or br.gait)
+        label = names[k] if names else (br.provenance.get("family") or
+                                        br.provenance.get("label") or br.gait)
         if label in ("main", ""):
             label = br.gait
         for seg_mask, ls in ((stab, "-"), (~stab, "--")):
@@ -182,10 +220,7 @@ def plot_branches(branches, path: str | Path, title: str = "", forward: str = "d
                  "o branch point, s symmetry breaking, d period doubling, x other",
                  fontsize=9)
     fig.subplots_adjust(left=0.03, right=0.98, wspace=0.3, top=0.85, bottom=0.12)
-    path = Path(path)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _save(fig, path)
 
 
 def plot_cost_of_transport(named_branches, path: str | Path, title: str = "") -> Path | None:
@@ -216,7 +251,4 @@ def plot_cost_of_transport(named_branches, path: str | Path, title: str = "") ->
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
     fig.tight_layout()
-    path = Path(path)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _save(fig, path)

@@ -29,7 +29,7 @@ from .codegen import CompiledModel
 from .deadline import check
 from .errors import SimulationError
 from .flow import CHUNKS, PhaseFlow, build_flows
-from .hybrid import HybridPattern, Phase
+from .hybrid import Event, HybridPattern, Phase
 from .modelinfo import leg_index
 
 SAFETY, MIN_FACTOR, MAX_FACTOR = 0.9, 0.2, 10.0       # step-size controller (Hairer & Wanner)
@@ -90,6 +90,25 @@ class Simulator:
         self._ts: float | None = None         # time scale sqrt(l / g), from the first stride
         self._event_names = pattern.event_names
         self._local = threading.local()
+        # touchdowns of legs whose swing may pass below the ground: only a crossing from above
+        # counts, after the phase's minimum time (set_schedule). A phase that may vanish (the
+        # later leg of a split event) keeps the strict rule: a start past its guard is a wrong
+        # event order, refused (symmetry.UntiedStrideMap relies on it)
+        # An apex in stance likewise: the body may first fall to its lowest point (dy crossing
+        # zero from below) before it rises to the apex.
+        self.through = [k not in pattern.may_vanish and (
+            (ph.end.kind == "touchdown" and
+             all(self.model.swings_through_ground(l) for l in ph.end.legs)) or
+            (ph.end.kind == "apex" and bool(ph.contact)))
+            for k, ph in enumerate(pattern.phases)]
+        self.min_time = [0.0] * len(pattern.phases)
+
+    def set_schedule(self, durations, fraction: float = 0.5) -> None:
+        """Follow a gait's schedule: a touchdown of a leg swinging through the ground counts
+        only after `fraction` of its phase's scheduled duration (the minimum swing time), so a
+        dip of the swing foot below the ground earlier in the phase is passed over."""
+        self.min_time = [fraction * float(T) if th and ph.end.kind == "touchdown" else 0.0
+                         for T, th, ph in zip(durations, self.through, self.pattern.phases)]
 
     @property
     def flows(self) -> list[PhaseFlow]:
@@ -114,7 +133,9 @@ class Simulator:
             raise SimulationError(f"parameter vector has {p.size} entries, model needs "
                                   f"{self.np}")
         if not (np.all(np.isfinite(x)) and np.all(np.isfinite(p))):
-            raise SimulationError("state or parameters are not finite")
+            e = SimulationError("state or parameters are not finite")
+            e.at_start = True
+            raise e
         return x, p
 
     def _initial_step(self, k: int, ts: float) -> float:
@@ -150,13 +171,16 @@ class Simulator:
                     raise SimulationError(f"no {phase.end.name} event within t = {t_max:.3g} "
                                           f"(phase {k + 1} of {self.pattern.name})")
                 K = _chunk_size(expected - taken + 1)
-                Z, G, Gd, (j, e, lmin, E0, _) = fl.chunk(K, z, h, tol)
+                Z, G, Gd, (j, e, lmin, E0, e_all) = fl.chunk(K, z, h, tol)
                 if first:
-                    self._check_phase_start(k, phase, z, G[0])
+                    if not self.through[k]:
+                        self._check_phase_start(k, phase, z, G[0], t)
                     if k == 0:
                         E_start = E0
                     first = False
                 j = int(j)                  # steps before the one crossing the guard (K: none)
+                if self.through[k]:
+                    j, e = _crossing_from_above(G, K, t_phase, h, self.min_time[k]), e_all
                 if not e <= 1.0:
                     h *= MIN_FACTOR if not e < np.inf else max(MIN_FACTOR, SAFETY * e ** -0.125)
                     self._h[k] = min(self._h.get(k, h), h)
@@ -213,11 +237,18 @@ class Simulator:
         return Stride(x.copy(), records, np.concatenate(times), np.concatenate(blocks), modes,
                       ledger)
 
-    def _check_phase_start(self, k, phase, z, g0):
+    def _check_phase_start(self, k, phase, z, g0, t):
         # right after an event a guard may start at zero (a massless leg touches down with
         # its spring at rest, so lambda_y = 0): allow round-off there, nowhere else
         if g0 <= 0 and not (k > 0 and g0 > -1e-9 * (1.0 + float(np.max(np.abs(z))))):
-            raise SimulationError(self._invalid_start(phase, z[:self.nx], g0))
+            what = self._invalid_start(phase, z[:self.nx], g0)
+            if k == 0:
+                e = SimulationError(f"invalid start: {what}")
+                e.at_start = True           # the given state itself, not a later phase
+                raise e
+            raise SimulationError(f"phase {k + 1} of {self.pattern.name} (ending at "
+                                  f"{self._event_names[k]}) cannot start at t = {t:.6g} after "
+                                  f"{self._event_names[k - 1]}: {what}")
 
     def _locate(self, fl: PhaseFlow, za, ga: float, gpa: float, gb: float, gpb: float,
                 h: float):
@@ -256,14 +287,13 @@ class Simulator:
         names = self.model.state_names
         which = f"leg {ev.legs[0]}" if len(self.legs) > 1 and ev.legs else "the leg"
         if ev.kind == "touchdown":
-            return f"invalid start: the foot of {which} is not above the ground " \
-                   f"(height {g0:.3g})"
+            return f"the foot of {which} is not above the ground (height {g0:.3g})"
         if ev.kind == "apex":
-            return f"invalid phase start: body not rising before apex ({names[self.n + self.iy]}" \
+            return f"body not rising before apex ({names[self.n + self.iy]}" \
                    f" = {x[self.n + self.iy]:.3g})"
         if ev.kind == "liftoff":
-            return f"invalid phase: no positive contact force on {which} ({g0:.3g})"
-        return f"invalid phase: {which} is not compressing (rate {-g0:.3g})"
+            return f"no positive contact force on {which} ({g0:.3g})"
+        return f"{which} is not compressing (rate {-g0:.3g})"
 
     # -- timing-based ---------------------------------------------------------------------------
     def integrate(self, k: int, z, p, T: float):
@@ -348,6 +378,15 @@ def _hermite_root(ga: float, gpa: float, gb: float, gpb: float, h: float) -> flo
     return s * h
 
 
+def _crossing_from_above(G, K: int, t0: float, h: float, t_min: float) -> int:
+    """Steps before the first step i of a chunk whose guard goes from > 0 to <= 0 and ends
+    at t0 + i h >= t_min (K: none)."""
+    for i in range(1, K + 1):
+        if G[i - 1] > 0 >= G[i] and t0 + i * h >= t_min:
+            return i - 1
+    return K
+
+
 def _chunk_size(wanted: int) -> int:
     """The smallest chunk holding `wanted` steps (the largest chunk if none does)."""
     for c in CHUNKS:
@@ -357,30 +396,62 @@ def _chunk_size(wanted: int) -> int:
 
 
 def mirrored(pattern: HybridPattern) -> HybridPattern:
-    """The same pattern with legs R and L exchanged (second half of a symmetric stride)."""
-    swap = {"R": "L", "L": "R"}
+    """The same pattern with the legs exchanged by the model's symmetry (the second half of a
+    symmetric stride)."""
+    sym = pattern.model.leg_symmetry()
     tokens = []
     for k, ev in enumerate(pattern.events):
         mark = "=" if k in pattern.may_vanish else ""
         if ev.kind == "apex":
             tokens.append("Apex")
         else:
-            legs = "".join(swap.get(l, l) for l in ev.legs)
-            tokens.append(mark + ev.name.split("_")[0] + "_" + legs)
+            tokens.append(mark + Event(ev.kind, tuple(sym.leg(l) for l in ev.legs)).name)
     return HybridPattern.from_events(pattern.model, pattern.name + "_mirrored", tokens,
                                      pattern.symmetry)
 
 
+class StridesFailed(SimulationError):
+    """A stride failed: `strides` holds the ones simulated before it; `at_start` says the
+    given start state itself was invalid (bad input rather than a failed computation)."""
+
+    def __init__(self, message: str, strides: list, at_start: bool):
+        super().__init__(message)
+        self.strides, self.at_start = strides, at_start
+
+
+def ground_forces(sim: Simulator, stride: Stride, p) -> np.ndarray:
+    """Vertical ground reaction force lambda_y of every leg at the stride's samples
+    (len(times) x legs; 0 for a leg in flight), from the contact forces of each sample's mode."""
+    legs = sim.legs
+    p = np.asarray(p, float)
+    out = np.zeros((len(stride.times), len(legs)))
+    for n, (x, k) in enumerate(zip(stride.states, stride.modes)):
+        phase = sim.pattern.phases[k]
+        if not phase.contact:
+            continue
+        c, s = phase.flags(legs)
+        lam = np.ravel(np.asarray(sim.cm.mode("contact_force", c)(x, p, s), float))
+        for i, leg in enumerate(legs):
+            if leg in phase.contact:
+                out[n, i] = lam[2 * i + 1]
+    return out
+
+
 def simulate_strides(cm: CompiledModel, pattern: HybridPattern, x0, p, strides: int = 1,
                      tol: float = 1e-12, max_step: float | None = None) -> list[Stride]:
-    """N full strides; a half-stride ('swap') pattern is followed by its mirror image."""
+    """N full strides; a half-stride ('swap') pattern is followed by its mirror image. A
+    failing stride raises StridesFailed with the strides before it."""
     seq = [Simulator(cm, pattern, tol, max_step)]
     if pattern.symmetry == "swap":
         seq.append(Simulator(cm, mirrored(pattern), tol, max_step))
     out, x = [], np.asarray(x0, float)
     for _ in range(strides):
         for sim in seq:
-            st = sim.stride(x, p)
+            try:
+                st = sim.stride(x, p)
+            except SimulationError as e:
+                raise StridesFailed(f"stride {len(out) + 1}: {e}", out,
+                                    not out and getattr(e, "at_start", False)) from None
             out.append(st)
             x = st.end
     return out

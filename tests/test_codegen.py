@@ -175,7 +175,7 @@ def test_cache_key_follows_the_compiled_declarations_and_options(tmp_path):
     m2 = load_model(str(_copy_model(tmp_path / "b", "\n# a comment compiles to nothing\n")))
     m3 = load_model(str(_copy_model(tmp_path / "c", '\nmodel.gait("run2", "hop", seed={"apex": '
                                                     '{"y": 1.0}})\n')))
-    m4 = load_model(str(_copy_model(tmp_path / "d", '\nmodel.damper("d", m, x)\n')))
+    m4 = load_model(str(_copy_model(tmp_path / "d", '\nmodel.damper("d", m, l)\n')))
     assert build_key(m1, {}) == build_key(m2, {}) == build_key(m3, {})
     assert build_key(m1, {}) != build_key(m4, {})
     assert build_key(m1, {"cflags": ["-O1"]}) != build_key(m1, {"cflags": ["-O2"]})

@@ -52,7 +52,7 @@ def test_branch_point_located_and_confirmed_by_fd_multipliers(hp_branches, compi
 
 def test_forward_hopping_found_from_branch_point_without_seed(hp_branches):
     _, branches = hp_branches
-    switched = branches[1:]
+    switched = [b for b in branches[1:] if "branch_point" in b.provenance["label"]]
     assert len(switched) == 2
     ends = sorted(br.values("dx")[-1] for br in switched)
     assert ends[0] < -0.5 and ends[1] > 0.5          # backward and forward hopping
@@ -110,15 +110,41 @@ def test_continuation_in_a_model_parameter(compiled):
     assert "parameter bound b_l = 0.5" in br.stop_reason
 
 
-def test_monodromy_from_residual_jacobian_equals_stride_map(compiled):
+def _walking_orbit(cm):
+    from slipgen.orbit import apex_state
+
+    sv = orbit_solver(cm, "events:TD_L LO_R Apex swap")
+    p = np.array(cm.model.param_vector(), float)
+    prob, w0 = sv.from_state(apex_state(cm.model, {"y": 0.97, "dx": 0.3, "dalpha_L": 1.1}, p),
+                             p)
+    return sv, sv.solve(w0, prob, p, {"dx": 0.3})
+
+
+@pytest.mark.parametrize("case", ["nc_hopper HP", "extended_slip_biped walking"])
+def test_monodromy_from_residual_jacobian_equals_stride_map(compiled, case):
+    """The continuation's monodromy (from the point's one evaluation) equals the stride map's
+    implicit one: every section row periodic (nc_hopper), and a conservative swap gait with a
+    leg in stance at the section (rows implied by energy and by the foot, on the chart)."""
     from slipgen.floquet import monodromy_exact
 
-    cm = compiled("nc_hopper")
-    solver = orbit_solver(cm, "HP")
-    o = solve_gait(cm, "HP", {"y": 1.7})
-    c = Continuation(solver, "y", {}, o.param_vector(cm.model))
+    name = case.split()[0]
+    cm = compiled(name)
+    if name == "nc_hopper":
+        solver = orbit_solver(cm, "HP")
+        o = solve_gait(cm, "HP", {"y": 1.7})
+    else:
+        solver, o = _walking_orbit(cm)
+    c = Continuation(solver, "y" if name == "nc_hopper" else "dx", {},
+                     o.param_vector(cm.model))
     prob = solver.problem_of(o)
+    if name != "nc_hopper":
+        assert prob.stance0 and prob.section_rows and prob.model.conservative
     w = np.array(o.unknowns)
     _, J = c.residual(prob, w)
-    assert np.allclose(c._monodromy(prob, w, J, o), monodromy_exact(solver, o),
-                       rtol=1e-10, atol=1e-12)
+    M = c._monodromy(prob, w, J, o)
+    assert M.shape == (len(prob.independent),) * 2
+    assert np.allclose(M, monodromy_exact(solver, o), rtol=1e-10, atol=1e-12)
+    if prob.model.conservative:        # the energy gradient on the chart, from the same call
+        p = o.param_vector(cm.model)
+        assert np.allclose(prob.energy_gradient(w, p, c._evaluate(prob, w)[3]),
+                           prob.energy_gradient(w, p), rtol=1e-12, atol=1e-14)

@@ -2,6 +2,7 @@
 execution of the model file), answers every numeric question as the template does, and is
 renewed when the model file or a local module it imports changes; the library is rebuilt only
 when the compiled declarations change."""
+import itertools
 import json
 import os
 import subprocess
@@ -19,33 +20,72 @@ from slipgen.model import Model, load_model
 from slipgen.modelinfo import ROLES, ModelInfo, describe
 
 
+TEST_MODELS = Path(__file__).parent / "models"
+
+
+def _or_error(f, *args):
+    try:
+        return f(*args)
+    except ModelError as e:
+        return "error: " + str(e)
+
+
+def _symmetry(m):
+    s = m.leg_symmetry()
+    return (s.name, list(s.perm), list(s.sign), dict(s.legs),
+            [float(v) for v in s.apply(np.arange(1.0, m.nx + 1))])
+
+
 def _answers(m, p):
     """Everything the numeric side asks of a model, as plain values."""
-    try:
-        swap = m.leg_swap()
-    except ModelError as e:
-        swap = str(e)
+    legs = m.leg_names
+    subsets = [list(c) for r in range(len(legs) + 1) for c in itertools.combinations(legs, r)]
+    phases = [[c] for c in subsets] + [subsets[1:]] + [[subsets[-1], []]]
     return {"states": m.state_names, "params": m.param_names, "controls": m.control_names,
             "legs": [(l.name, bool(l.massless), str(l.length), str(l.angle), str(l.thrust))
                      for l in m.legs],
-            "roles": [m.role(r) for r in ROLES], "held": m.held_in_flight(), "swap": swap,
-            "conservative": m.conservative, "gaits": json.loads(json.dumps(m.gaits)),
+            "roles": [m.role(r) for r in ROLES], "swap": _or_error(m.leg_swap),
+            "symmetry": _or_error(_symmetry, m),
+            "held": [m.held_in_flight()] + [m.held_in_flight(c) for c in subsets],
+            "contact_rows": [m.contact_rows(l) for l in m.legs],
+            "thrust_legs": m.thrust_legs,
+            "swings_through": [m.swings_through_ground(n) for n in legs],
+            "reset_deficiency": [_or_error(m.reset_deficiency, c, s)
+                                 for c in phases for s in (None, "swap", "tied")],
+            "conservative": m.conservative, "why": m.nonconservative_reasons(),
+            "gaits": json.loads(json.dumps(m.gaits)),
             "forward": m.q.index(m.forward) if m.forward is not None else None,
             "vertical": m.q.index(m.vertical) if m.vertical is not None else None,
             "scales": m.scales(p), "rest": m.rest_values(p), "hash": m.hash,
             "vector": m.param_vector({m.param_names[0]: 1.25 * m.params[0].default + 0.1}),
-            "dampers": [d.name for d in m.dampers]}
+            "dampers": [d.name for d in m.dampers], "torques": [t.name for t in m.torques]}
 
 
-@pytest.mark.parametrize("name", MODEL_NAMES)
+def _bodies(m, p):
+    """(body, what, value) of every mass and inertia at p, from the template (sympy)."""
+    import sympy as sp
+
+    vals = {sp.Symbol(n, real=True): v for n, v in zip(m.param_names, p)}
+    return [(b.name, what, float(sp.sympify(getattr(b, what)).subs(vals)))
+            for b in [*m.point_masses, *m.rigid_bodies]
+            for what in ("mass", "inertia") if getattr(b, what, None) is not None]
+
+
+@pytest.mark.parametrize("name", MODEL_NAMES + [str(TEST_MODELS / f) for f in
+                                                 ("quad7.py", "vertical_pair.py")])
 def test_description_answers_as_the_template(name):
     """The description, through its JSON text, gives the template's answers (at the defaults
-    and at other parameter values: scales and rest values are evaluated, not stored)."""
+    and at other parameter values: scales, rest values and body masses are evaluated, not
+    stored), for every shipped model and a test model."""
     m = load_model(name)
     mi = ModelInfo(json.loads(json.dumps(describe(m))))
     rng = np.random.default_rng(1)
     for p in (m.param_vector(), [v * rng.uniform(0.8, 1.2) for v in m.param_vector()]):
         assert _answers(mi, p) == _answers(m, p)
+        got = [(b, w, v) for b, w, _, v in mi.body_values(p)]
+        assert [(b, w) for b, w, _ in got] == [(b, w) for b, w, _ in _bodies(m, p)]
+        assert [v for *_, v in got] == pytest.approx([v for *_, v in _bodies(m, p)],
+                                                     rel=1e-14)
     import sympy as sp
     p = [v * 1.1 + 0.01 for v in m.param_vector()]
     vals = {sp.Symbol(n, real=True): v for n, v in zip(m.param_names, p)}
@@ -58,6 +98,8 @@ def test_warm_solve_imports_no_sympy_and_equals_the_cold_one(compiled):
     """A solve on a cached model reads the description: sympy is never imported, model.py is
     never loaded, and the result equals the one from the executed template."""
     cm = compiled("nc_hopper")
+    from slipgen import jobs
+    jobs.solve(cm, "HP", {"y": 1.5})      # the phase flows and steps built (they need sympy)
     assert isinstance(cached_description(cm.model.source_path), ModelInfo)
     code = ("import sys, json; from slipgen.cli import cli\n"
             "try:\n cli(['solve', 'nc_hopper', '--gait', 'HP', '--fix', 'y=1.5', '--json'])\n"

@@ -14,7 +14,8 @@ needs only M's solve).
     legs(x, p)                -> per leg: foot x, foot y, foot dx, foot dy, length, rate, angle
     energy(x, p, s)           -> (kinetic, gravitational, elastic)
     damping_power(x, p)       -> d(qd) . qd  (dissipated power, >= 0)
-    damper_powers(x, p)       -> b_i (ds_i/dt)^2 per declared damper (their sum is d . qd)
+    damper_powers(x, p)       -> b_i (ds_i/dt)^2 per declared damper (their sum is d . qd),
+                                 then tau_j ds_j/dt per joint torque
     constants(p)              -> (total mass, gravity)
 
 qdd and lambda solve the KKT system (C = diag of the contact flags, two per leg)
@@ -72,6 +73,11 @@ class SymbolicFunctions:
         return to_casadi(e, self._table, self._cache)
 
     @cached_property
+    def rows(self) -> list[list[int]]:
+        """Per leg, the foot directions a contact constrains (Model.contact_rows)."""
+        return [self.model.contact_rows(l) for l in self.model.legs]
+
+    @cached_property
     def parts(self) -> dict:
         me = self.mech
         P = {"M": self.cx(me.M), "b": self.cx(me.b), "dUe": self.cx(me.dUe),
@@ -96,10 +102,13 @@ class SymbolicFunctions:
         """
         P, n, L = self.parts, self.model.nq, len(self.model.legs)
         M = P["M"]
-        JT = ca.horzcat(*[P["J"][i].T * c[i] for i in range(L)])
+        on = [[c[i] * (1.0 if r in self.rows[i] else 0.0) for r in (0, 1)] for i in range(L)]
+        Cd = [ca.diag(ca.SX(on[i])) for i in range(L)]
+        JT = ca.horzcat(*[ca.mtimes(P["J"][i].T, Cd[i]) for i in range(L)])
         top = ca.horzcat(M, -JT)
-        bot = ca.horzcat(ca.vertcat(*[P["J"][i] * c[i] for i in range(L)]),
-                         ca.diag(ca.vertcat(*[ca.vertcat(1 - c[i], 1 - c[i]) for i in range(L)])))
+        bot = ca.horzcat(ca.vertcat(*[ca.mtimes(Cd[i], P["J"][i]) for i in range(L)]),
+                         ca.diag(ca.vertcat(*[ca.vertcat(1 - on[i][0], 1 - on[i][1])
+                                              for i in range(L)])))
         A = ca.vertcat(top, bot)
         rows = []
         for i, fl in enumerate(P["flight"]):
@@ -142,15 +151,15 @@ class SymbolicFunctions:
         m_solve = self._m_solve
         a0 = m_solve(f)
         lam = ca.SX(2 * L, 1)
-        on = [i for i in range(L) if c[i]]
+        on = [(i, r) for i in range(L) if c[i] for r in self.rows[i]]   # constrained rows
         if not on:
             return a0, lam
-        Jc = ca.vertcat(*[P["J"][i] for i in on])
+        Jc = ca.vertcat(*[P["J"][i][r, :] for i, r in on])
         MiJT = m_solve(Jc.T)
         lam_c = ca.solve(ca.mtimes(Jc, MiJT),
-                         -ca.vertcat(*[P["Jdqd"][i] for i in on]) - ca.mtimes(Jc, a0))
-        for k, i in enumerate(on):
-            lam[2 * i:2 * i + 2] = lam_c[2 * k:2 * k + 2]
+                         -ca.vertcat(*[P["Jdqd"][i][r] for i, r in on]) - ca.mtimes(Jc, a0))
+        for k, (i, r) in enumerate(on):
+            lam[2 * i + r] = lam_c[k]
         return a0 + ca.mtimes(MiJT, lam_c), lam
 
     @cached_property
@@ -170,7 +179,8 @@ class SymbolicFunctions:
         return m_solve
 
     def _impact_velocity(self, c: list[float]):
-        """qd+ of a plastic impact into contact set c: M (qd+ - qd-) = J_c^T Lambda, J_c qd+ = 0.
+        """qd+ of a plastic impact into contact set c: M (qd+ - qd-) = J_c^T Lambda, J_c qd+ = 0
+        (J_c: the rows a contact constrains, contact_rows).
         Without massless legs through the LDL^T of M: qd+ = qd- - M^-1 J_c^T (J_c M^-1 J_c^T)^-1
         J_c qd- (a fraction of the code of a QR of the whole KKT matrix); with massless legs
         (their rows hold identities: a swing leg's velocity is unchanged) by CasADi's QR."""
@@ -181,10 +191,10 @@ class SymbolicFunctions:
             Av, _ = self._kkt(c, velocity_rows=True)
             rhs_v = ca.vertcat(ca.mtimes(Av[:n, :n], qd), ca.SX(2 * L, 1))
             return ca.solve(Av, rhs_v)[:n]
-        on = [i for i in range(L) if c[i]]
+        on = [(i, r) for i in range(L) if c[i] for r in self.rows[i]]   # constrained rows
         if not on:
             return qd
-        Jc = ca.vertcat(*[P["J"][i] for i in on])
+        Jc = ca.vertcat(*[P["J"][i][r, :] for i, r in on])
         MiJT = self._m_solve(Jc.T)
         lam = ca.solve(ca.mtimes(Jc, MiJT), ca.mtimes(Jc, qd))
         return qd - ca.mtimes(MiJT, lam)
@@ -244,6 +254,9 @@ class SymbolicFunctions:
         for d in mdl.dampers:
             rate = sum(sp.diff(d.coordinate, q) * v for q, v in zip(mdl.q, mdl.qd))
             powers.append(self.cx(d.coefficient * rate ** 2))
+        for t in mdl.torques:        # the power a joint torque puts in: tau ds/dt
+            rate = sum(sp.diff(t.coordinate, q) * v for q, v in zip(mdl.q, mdl.qd))
+            powers.append(self.cx(t.value * rate))
         F["damper_powers"] = ca.Function("damper_powers", [x, p],
                                          [ca.vertcat(*powers) if powers else ca.SX(0, 1)],
                                          ["x", "p"], ["powers"])

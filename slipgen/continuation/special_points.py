@@ -19,7 +19,11 @@ from __future__ import annotations
 import numpy as np
 
 from ..energetics import shooting_energetics
-from ..floquet import SYMMETRY_TOL, classify, implicit_monodromy
+from ..floquet import SYMMETRY_TOL, classify, implicit_monodromy, trivial_zeros
+
+ILL_CONDITIONED = 1e4    # a special point whose largest multiplier exceeds this (a stride map
+                         # near a coordinate singularity, e.g. a fully compressed leg) is
+                         # recorded as unreliable and not switched at
 from .problem import Point, point_dict
 
 
@@ -62,8 +66,9 @@ class SpecialPoints:
             except np.linalg.LinAlgError:
                 tests["singular"] = 1.0
                 return Point(w.copy(), t.copy(), lam, orbit, tests, prob, point_J)
-            eg = self._evaluate(prob, w)[3] if self.model.conservative else None
-            mu, labels, stable = classify(self.model, M, eg)
+            eg = prob.energy_gradient(w, self.p, self._evaluate(prob, w)[3]) \
+                if self.model.conservative else None
+            mu, labels, stable = classify(self.model, M, eg, zeros=trivial_zeros(prob))
             nt = [m for m, l in zip(mu, labels) if not l]
             tests["mu_plus_one"] = _product(nt, 1.0)
             tests["mu_minus_one"] = _product(nt, -1.0)
@@ -106,12 +111,13 @@ class SpecialPoints:
             return None
         _, Qa = symmetry_bases(S)
         scale = max(1.0, float(np.max(np.abs(M))))
-        mu, labels, _ = classify(self.model, Qa.T @ M @ Qa, None, scale=scale)
+        mu, labels, _ = classify(self.model, Qa.T @ M @ Qa, None, scale=scale,
+                                 zeros=trivial_zeros(E.prob) - trivial_zeros(prob))
         return mu, labels
 
     def _monodromy(self, prob, w, J, orbit):
         """dP/dz from the point's Jacobians already at hand (ShootingProblem.monodromy_from)."""
-        return prob.monodromy_from(J, self._evaluate(prob, w)[2])
+        return prob.monodromy_from(J, self._evaluate(prob, w)[2], w, self.p)
 
     # -- special points -----------------------------------------------------------------------
     def _specials(self, a: Point, b: Point, out: list[dict]) -> None:
@@ -134,7 +140,9 @@ class SpecialPoints:
                 # branch point the null space is 2-D, so an SVD tangent there is ambiguous)
                 sec = b.w - a.w
                 sec = sec / np.linalg.norm(sec) if np.linalg.norm(sec) > 0 else sp.t
+                mu_max = max((abs(complex(*m)) for m in (o.multipliers or [])), default=0.0)
                 out.append({"type": kind, "switch": switch,
+                            "reliable": bool(mu_max < ILL_CONDITIONED),
                             "multiplier": {"mu_plus_one": 1, "anti_plus_one": 1}.get(
                                 key, -1 if "minus" in key else None),
                             "parameter": self.parameter, "value": sp.lam,
