@@ -328,6 +328,11 @@ class ModelInfo(NumericModel):
     def __repr__(self) -> str:
         return f"ModelInfo({self.name!r})"
 
+    def nonconservative_reasons(self) -> list[str]:
+        if getattr(self, "_why", None) is None:        # immutable: computed once
+            self._why = NumericModel.nonconservative_reasons(self)
+        return list(self._why)
+
     def __eq__(self, other) -> bool:
         return isinstance(other, ModelInfo) and other.data == self.data
 

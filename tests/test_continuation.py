@@ -148,3 +148,24 @@ def test_monodromy_from_residual_jacobian_equals_stride_map(compiled, case):
         p = o.param_vector(cm.model)
         assert np.allclose(prob.energy_gradient(w, p, c._evaluate(prob, w)[3]),
                            prob.energy_gradient(w, p), rtol=1e-12, atol=1e-14)
+
+
+def test_tangent_from_one_lu_is_the_null_vector_of_the_jacobian(compiled):
+    """The corrector's tangent, from [J; t_prev] t = e_n, is the SVD's null vector of J
+    (oriented along t_prev), for a t_prev far from it too."""
+    cm = compiled("nc_hopper")
+    solver = orbit_solver(cm, "HP")
+    o = solve_gait(cm, "HP", {"y": 1.7})
+    c = Continuation(solver, "y", {}, o.param_vector(cm.model))
+    prob = solver.problem_of(o)
+    w = np.array(o.unknowns)
+    _, J = c.residual(prob, w)
+    null = np.linalg.svd(J)[2][-1]
+    rng = np.random.default_rng(3)
+    for t_prev in (null + 0.01 * rng.standard_normal(null.size),
+                   -null + 0.5 * rng.standard_normal(null.size)):
+        t_prev /= np.linalg.norm(t_prev)
+        t = c.tangent(prob, w, t_prev)
+        assert np.linalg.norm(t) == pytest.approx(1.0, abs=1e-14) and t @ t_prev > 0
+        assert np.allclose(t, np.sign(null @ t_prev) * null, rtol=0, atol=1e-10)
+        assert np.max(np.abs(J @ t)) < 1e-10 * np.max(np.abs(J))

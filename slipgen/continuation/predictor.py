@@ -39,6 +39,7 @@ class PredictorCorrector:
         """Pseudo-arclength corrector; with J0 (the previous point's Jacobian) a chord
         iteration on residuals alone, the Jacobian refreshed only if convergence slows."""
         Fr = self.solver.residual_only(prob, list(self.fixes))
+        RS = self.solver.residual_summary(prob, list(self.fixes))
         v = [self.fixes[k] for k in self.fixes]
 
         def fun(w):
@@ -49,8 +50,13 @@ class PredictorCorrector:
             R = np.array(Fr(w, self.p, v), float).ravel()
             return np.r_[R, t @ (w - w_pred)]
 
+        def fun_last(w):        # the step predicted to converge: the summary with it
+            R, *summary = RS(w, self.p, v)
+            prob.remember_summary(w, self.p, summary)
+            return np.r_[np.array(R, float).ravel(), t @ (w - w_pred)]
+
         res = newton(fun, w_pred, tol=self.opt.tol, max_iter=2 * self.opt.max_corrector,
-                     feasible=prob.feasible, fun_r=fun_r,
+                     feasible=prob.feasible, fun_r=fun_r, fun_last=fun_last,
                      J0=None if J0 is None else np.vstack([J0, t]))
         self.n_newton += res.iterations
         return res
