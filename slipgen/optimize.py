@@ -403,7 +403,7 @@ class GaitNLP:
             prob = self._problem(disc)
             events = [_Time(float(t)) for t in np.cumsum(T)]
             try:
-                w2 = prob.guess_from_stride(_Timed(x0, events), p)
+                w2 = solver.guess(prob, _Timed(x0, events), p)
             except SimulationError:
                 continue
             b.prob, b.w0, b.pf, changed = prob, w2, p, True
@@ -525,6 +525,10 @@ class GaitNLP:
                 "ipopt.hessian_approximation": self.hessian}
         if self.hessian == "exact":
             opts["ipopt.hessian_approximation"] = "exact"
+        n_eq = int(np.sum(np.asarray(N["lbg"]) == np.asarray(N["ubg"])))
+        if n_eq > N["X"].numel():            # IPOPT would only warn and fail
+            raise ModelError(f"over-determined program: {n_eq} equations for "
+                             f"{N['X'].numel()} unknowns (fewer --fix, or --free more)")
         nlp = {"x": N["X"], "f": N["f"], "g": N["g"]}
         try:
             S = ca.nlpsol("optimize", "ipopt", nlp, opts)
