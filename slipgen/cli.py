@@ -119,6 +119,14 @@ def emit(data, as_json: bool, text: str | None = None) -> None:
 
 
 def _load(name: str, models_dir: tuple[str, ...] = ()):
+    """The model for the numeric commands: its cached description when valid (no sympy)."""
+    from .codegen import open_model
+
+    return open_model(name, models_dir)
+
+
+def _template(name: str, models_dir: tuple[str, ...] = ()):
+    """The executed template (sympy), for the commands that derive or build."""
     from .model import load_model
 
     return load_model(name, models_dir)
@@ -204,12 +212,13 @@ def command(*args, **kwargs):
 def models(as_json, models_dir):
     """List the templates (name, dof, legs, summary, gaits); a broken file is named on stderr
     and the others are listed."""
-    from .model import available_models, load_model_file
+    from .codegen import open_model
+    from .modelinfo import available_models
 
     rows = []
     for path in available_models(models_dir).values():
         try:
-            m = load_model_file(path)
+            m = open_model(str(path))
         except ModelError as e:
             click.echo(f"slipgen: warning: skipped {e}", err=True)
             continue
@@ -230,10 +239,10 @@ def generate(names, opt, as_json, models_dir):
     """Derive, emit and compile models (all when none are named), and the phase flows and
     shooting steps of their gaits (so a later solve compiles nothing); cached by content hash."""
     from .codegen import CompiledModel, options_at_level
-    from .model import available_models
+    from .modelinfo import available_models
 
     names = names or tuple(available_models(models_dir))
-    models = [_load(name, models_dir) for name in names]
+    models = [_template(name, models_dir) for name in names]
     out = []
     for m in models:
         cm = CompiledModel(m, options_at_level(opt))
@@ -262,7 +271,7 @@ def show(name, latex, as_json, models_dir):
 
     from .mechanics import Mechanics
 
-    m = _load(name, models_dir)
+    m = _template(name, models_dir)
     me = Mechanics(m)
     fmt = sp.latex if latex else sp.sstr
     terms = {"M": me.M, "b": me.b, "dUe_dq": me.dUe, "d": me.damping,

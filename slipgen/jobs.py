@@ -168,18 +168,10 @@ def check_params(model, values: dict) -> list[float]:
     check_values("parameter", values)
     p = model.param_vector(values)
     if values:
-        import sympy as sp
-
-        subs = {par.symbol: v for par, v in zip(model.params, p)}
-        for body in [*getattr(model, "point_masses", ()), *getattr(model, "rigid_bodies", ())]:
-            for what in ("mass", "inertia"):
-                expr = getattr(body, what, None)
-                if expr is None:
-                    continue
-                v = complex(sp.sympify(expr).subs(subs))
-                if not (v.imag == 0 and v.real > 0):
-                    raise ModelError(f"{what} of {body.name} is {v.real:.3g} with these "
-                                     f"parameters ({expr} must be positive)")
+        for body, what, text, v in model.body_values(p):
+            if not v > 0:
+                raise ModelError(f"{what} of {body} is {v:.3g} with these parameters ({text} "
+                                 "must be positive)")
     return p
 
 

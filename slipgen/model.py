@@ -18,37 +18,19 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
-import math
 import importlib.util
 import re
 import sys
 from pathlib import Path
-from typing import Sequence
+from typing import ClassVar, Sequence
 
 import sympy as sp
 
 from .errors import ModelError
-
-LENGTH_SCALE = "l_0"   # the parameter that sets a model's length unit (1 when it has none)
+from .modelinfo import (LEG_FIELDS, LENGTH_SCALE, NumericModel, Parameter, Symmetry,  # noqa: F401
+                        leg_index)
 
 NAME_RE = re.compile(r"^[A-Za-z][A-Za-z0-9_]*$")
-
-
-@dataclasses.dataclass(frozen=True)
-class Parameter:
-    """A named model constant (kind 'parameter') or a control input (kind 'control')."""
-
-    name: str
-    default: float
-    unit: str
-    doc: str
-    kind: str = "parameter"
-    lower: float | None = None
-    upper: float | None = None
-
-    @property
-    def symbol(self) -> sp.Symbol:
-        return sp.Symbol(self.name, real=True)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -99,31 +81,10 @@ class Torque:
 
 
 @dataclasses.dataclass(frozen=True)
-class Symmetry:
-    """A declared symmetry: a signed permutation of the states, (S x)_i = sign_i x_perm_i, that
-    exchanges legs as `legs` says (an involution; checked against the model's elements)."""
-
-    name: str
-    perm: tuple[int, ...]
-    sign: tuple[float, ...]
-    legs: dict
-
-    def apply(self, x):
-        """S x for a numpy vector or a list of CasADi expressions."""
-        if isinstance(x, (list, tuple)):
-            return [x[j] if s > 0 else -x[j] for j, s in zip(self.perm, self.sign)]
-        import numpy as np
-
-        x = np.asarray(x)
-        return np.asarray(self.sign) * x[list(self.perm)]
-
-    def leg(self, name: str) -> str:
-        return self.legs.get(name, name)
-
-
-@dataclasses.dataclass(frozen=True)
 class SwingSpring:
     """Flight law of a massless leg: a virtual foot of vanishing mass, polar frequency w."""
+
+    kind: ClassVar[str] = "spring"      # modelinfo.swing_kind
 
     omega_sq: sp.Expr
     rest_angle: sp.Expr
@@ -133,16 +94,9 @@ class SwingSpring:
 class SwingFixed:
     """Flight law of Blickhan's SLIP: the leg is put at a fixed angle at liftoff and held."""
 
+    kind: ClassVar[str] = "fixed"
+
     angle: sp.Expr
-
-
-# What the generated `legs(x, p)` function returns for each leg, in this order, leg after leg.
-LEG_FIELDS = ("foot_x", "foot_y", "foot_dx", "foot_dy", "length", "length_rate", "angle")
-
-
-def leg_index(i: int, field: str) -> int:
-    """Row of `field` of leg i in the output of the generated `legs` function."""
-    return len(LEG_FIELDS) * i + LEG_FIELDS.index(field)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -327,7 +281,7 @@ class Template:
         return Model(self, source)
 
 
-class Model:
+class Model(NumericModel):
     """A validated template: symbols, parameters and elements, ready for mechanics/codegen."""
 
     def __init__(self, tpl: Template, source: str):
@@ -359,21 +313,7 @@ class Model:
         self._validate()
         self._validate_roles()
 
-    # -- names ----------------------------------------------------------------------------------
-    @property
-    def nq(self) -> int:
-        return len(self.q)
-
-    @property
-    def nx(self) -> int:
-        return 2 * len(self.q)
-
-    @property
-    def state_names(self) -> list[str]:
-        if getattr(self, "_state_names", None) is None:
-            self._state_names = [str(s) for s in self.q + self.qd]
-        return list(self._state_names)
-
+    # -- names (the rest in modelinfo.NumericModel) -------------------------------------------
     def role(self, role: str) -> str | None:
         """The state named by its role: 'forward' / 'vertical' (the body's horizontal and
         vertical coordinates), 'forward_rate' / 'vertical_rate' (their velocities); None when
@@ -385,18 +325,6 @@ class Model:
         if c is None:
             return None
         return self.state_names[self.q.index(c) + (self.nq if rate else 0)]
-
-    @property
-    def param_names(self) -> list[str]:
-        return [p.name for p in self.params]
-
-    @property
-    def control_names(self) -> list[str]:
-        return [p.name for p in self.params if p.kind == "control"]
-
-    @property
-    def leg_names(self) -> list[str]:
-        return [l.name for l in self.legs]
 
     def contact_rows(self, leg: "Leg") -> list[int]:
         """The directions (0 horizontal, 1 vertical) in which a pinned foot of this leg is
@@ -412,136 +340,9 @@ class Model:
             used |= s.rest.free_symbols
         return [l.name for l in self.legs if l.thrust in used]
 
-    def nonconservative_reasons(self) -> list[str]:
-        """Why total energy is not a first integral of a stride (empty when it is): dampers,
-        controls, torques, and touchdowns of legs with a foot mass (the impulse map removes
-        the foot's kinetic energy)."""
-        why = []
-        if self.dampers:
-            why.append("dampers " + ", ".join(d.name for d in self.dampers))
-        if self.control_names:
-            why.append("controls " + ", ".join(self.control_names))
-        if self.torques:
-            why.append("torques " + ", ".join(t.name for t in self.torques))
-        massive = [l.name for l in self.legs if not l.massless]
-        if massive:
-            why.append("touchdown losses of the foot mass of leg(s) " + ", ".join(massive))
-        return why
-
-    @property
-    def conservative(self) -> bool:
-        """Derived: no damper, control or torque and no foot mass touching down, so total
-        energy is a first integral of every stride."""
-        return not self.nonconservative_reasons()
-
-    def reset_deficiency(self, contacts, symmetry: str | None = None) -> int:
-        """The zero multipliers a stride through stance phases with these contact sets has by
-        structure (floquet.trivial_zeros). A pinned foot mass makes its stance states a
-        manifold 3 dimensions below the section (+ time): its height and both velocities are
-        forgotten (2 for a foot that cannot move sideways, see contact_rows); the largest such loss of one phase counts (the feet couple to the body, so
-        the losses of different phases are in general position). A massless leg forgets the
-        rate of its swing angle (SwingSpring; nothing for SwingFixed, whose angle is held);
-        it does not act on the body in flight, so these losses add over the distinct legs that
-        touch down (for 'swap' with their partners, as the half stride's square is the full
-        stride; for 'tied' a pair exchanged by the symmetry counts once)."""
-        sym = self.leg_symmetry() if symmetry else None
-        by_name = {l.name: l for l in self.legs}
-
-        def orbit_reps(names):
-            if symmetry != "tied":
-                return sorted(names)
-            seen, kept = set(), []
-            for n in sorted(names):
-                if n not in seen:
-                    seen |= {n, sym.leg(n)}
-                    kept.append(n)
-            return kept
-
-        massive = max((sum(1 + len(self.contact_rows(by_name[n])) for n in orbit_reps(c)
-                            if not by_name[n].massless) for c in contacts), default=0)
-        touched = set().union(*[set(c) for c in contacts]) if contacts else set()
-        if symmetry == "swap":
-            touched |= {sym.leg(n) for n in touched}
-        massless = sum(1 for n in orbit_reps(touched) if by_name[n].massless
-                       and isinstance(by_name[n].swing, SwingSpring))
-        return massive + massless
-
-    def param(self, name: str) -> Parameter:
-        for p in self.params:
-            if p.name == name:
-                return p
-        raise ModelError(f"unknown parameter {name!r} for model {self.name}; "
-                         f"known: {', '.join(self.param_names)}")
-
-    def default_params(self) -> dict[str, float]:
-        return {p.name: p.default for p in self.params}
-
-    def scales(self, params: Sequence[float] | None = None,
-               length: float | None = None) -> dict[str, float]:
-        """Units at parameters p (declaration order; the defaults if None): length L (l_0, or
-        `length`), gravity g, total mass M, time sqrt(L/g), velocity sqrt(g L), force M g and
-        energy M g L."""
-        p = [p.default for p in self.params] if params is None else [float(v) for v in params]
-        key = (tuple(p), length)
-        cache = self.__dict__.setdefault("_scales_cache", {})
-        if key not in cache:
-            if len(cache) > 256:
-                cache.clear()
-            names = self.param_names
-            vals = {sp.Symbol(n, real=True): v for n, v in zip(names, p)}
-            mass = sum((pm.mass for pm in self.point_masses), sp.Integer(0)) + \
-                sum((b.mass for b in self.rigid_bodies), sp.Integer(0))
-            M = float(sp.sympify(mass).subs(vals))
-            g = float(sp.sympify(self.gravity).subs(vals))
-            if length is not None:
-                L = float(length)
-            else:
-                L = p[names.index(LENGTH_SCALE)] if LENGTH_SCALE in names else 1.0
-            cache[key] = {"length": L, "gravity": g, "mass": M,
-                          "time": math.sqrt(L / max(g, 1e-12)), "velocity": math.sqrt(g * L),
-                          "force": M * g, "energy": M * g * L}
-        return dict(cache[key])
-
-    def param_vector(self, overrides: dict[str, float] | None = None) -> list[float]:
-        """Parameter values in declaration order, with named overrides checked and bounded."""
-        values = self.default_params()
-        for k, v in (overrides or {}).items():
-            p = self.param(k)
-            v = float(v)
-            if p.lower is not None and v < p.lower:
-                raise ModelError(f"parameter {k}={v} is below its lower bound {p.lower}")
-            if p.upper is not None and v > p.upper:
-                raise ModelError(f"parameter {k}={v} is above its upper bound {p.upper}")
-            values[k] = v
-        return [values[n] for n in self.param_names]
-
     @property
     def hash(self) -> str:
         return hashlib.sha256(self.source.encode()).hexdigest()[:16]
-
-    def swings_through_ground(self, leg_name: str) -> bool:
-        """May this leg's foot pass below the ground in swing (a massless leg of fixed
-        flight length, when the model allows it)?"""
-        leg = self.legs[self.leg_names.index(leg_name)]
-        return bool(self.swing_through and leg.massless and leg.flight_length is not None)
-
-    def held_in_flight(self, legs: Sequence[str] | None = None) -> list[int]:
-        """State indices a massless leg holds fixed in flight (length and its rate; the angle
-        and its rate too for a fixed angle of attack): not coordinates of the apex section.
-        legs: only these legs (those in flight at the section; default all)."""
-        held = []
-        for leg in self.legs:
-            if not leg.massless or (legs is not None and leg.name not in legs):
-                continue
-            coords = [leg.length] + ([leg.angle] if isinstance(leg.swing, SwingFixed) else [])
-            for c in coords:
-                i = self.q.index(c)
-                held += [i, self.nq + i]
-        return sorted(held)
-
-    def leg_swap(self) -> list[int]:
-        """The state permutation of the model's symmetry (leg_symmetry; signs in its .sign)."""
-        return list(self.leg_symmetry().perm)
 
     def leg_symmetry(self) -> Symmetry:
         """The symmetry 'swap' and 'tied' patterns use: the one declared with
@@ -738,39 +539,36 @@ class Model:
 
 # -- loading ------------------------------------------------------------------------------------
 
-_BUILTIN_DIR = Path(__file__).resolve().parent / "models"
-
-
-def builtin_models_dir() -> Path:
-    """The shipped templates: slipgen/models is the installed location of the repo's models/."""
-    if _BUILTIN_DIR.is_dir():
-        return _BUILTIN_DIR
-    return Path(__file__).resolve().parent.parent / "models"
-
-
-def model_dirs(extra: Sequence[str | Path] = ()) -> list[Path]:
-    import os
-
-    dirs = [Path(p) for p in extra]
-    env = os.environ.get("SLIPGEN_MODELS_PATH", "")
-    dirs += [Path(p) for p in env.split(os.pathsep) if p]
-    dirs.append(builtin_models_dir())
-    return dirs
-
-
-def available_models(extra: Sequence[str | Path] = ()) -> dict[str, Path]:
-    found: dict[str, Path] = {}
-    for d in model_dirs(extra):
-        if not d.is_dir():
-            continue
-        for f in sorted(d.glob("*.py")):
-            if f.name.startswith("_"):
-                continue
-            found.setdefault(f.stem, f)
-    return found
-
+from .modelinfo import available_models, builtin_models_dir, model_dirs  # noqa: E402,F401
 
 _LOADED: dict[tuple[str, str], Model] = {}
+
+
+def _sha(path: Path) -> str | None:
+    try:
+        return hashlib.sha256(path.read_bytes()).hexdigest()
+    except OSError:
+        return None
+
+
+def _local_modules(root: Path, before: set, module) -> dict[str, str]:
+    """{file: sha256} of the modules under the model file's directory that it imported (new
+    ones are dropped from sys.modules again, so the next load executes and records them)."""
+    out = {}
+    referenced = {id(v) for v in vars(module).values()}
+    referenced |= {id(sys.modules.get(getattr(v, "__module__", None) or ""))
+                   for v in vars(module).values()}
+    for name, mod in list(sys.modules.items()):
+        f = getattr(mod, "__file__", None)
+        if not f or (name in before and id(mod) not in referenced):
+            continue
+        fp = Path(f).resolve()
+        if root not in fp.parents:
+            continue
+        out[str(fp)] = _sha(fp)
+        if name not in before:
+            sys.modules.pop(name, None)
+    return dict(sorted(out.items()))
 
 
 def load_model_file(path: str | Path) -> Model:
@@ -781,11 +579,14 @@ def load_model_file(path: str | Path) -> Model:
     except OSError as e:
         raise ModelError(f"cannot read model file {path}: {e.strerror}") from None
     key = (str(path.resolve()), hashlib.sha256(source.encode()).hexdigest())
-    if key in _LOADED:
+    if key in _LOADED and all(_sha(Path(f)) == h for f, h in _LOADED[key].dependencies.items()):
         return _LOADED[key]
     mod_name = f"slipgen_model_{path.stem}_{key[1][:8]}"
     spec = importlib.util.spec_from_file_location(mod_name, path)
     module = importlib.util.module_from_spec(spec)
+    root = path.resolve().parent
+    before = set(sys.modules)
+    sys.path.insert(0, str(root))           # a model file may import helpers beside it
     try:
         spec.loader.exec_module(module)
     except ModelError as e:
@@ -801,6 +602,9 @@ def load_model_file(path: str | Path) -> Model:
         raise ModelError(f"{where}: {type(e).__name__}: {e}") from None
     finally:
         sys.modules.pop(mod_name, None)
+        if sys.path and sys.path[0] == str(root):
+            del sys.path[0]
+        dependencies = _local_modules(root, before, module)
     tpl = getattr(module, "model", None)
     if not isinstance(tpl, Template):
         raise ModelError(f"{path}: defines no `model = Template(...)`")
@@ -810,16 +614,13 @@ def load_model_file(path: str | Path) -> Model:
         raise ModelError(f"{path}: {e}") from None
     model.doc = (module.__doc__ or "").strip()
     model.source_path = path
+    model.dependencies = dependencies
     _LOADED[key] = model
     return model
 
 
 def load_model(name_or_path: str, extra_dirs: Sequence[str | Path] = ()) -> Model:
     """Load a template by name (searching user dirs, then the shipped ones) or by file path."""
-    if name_or_path.endswith(".py") or "/" in name_or_path:
-        return load_model_file(name_or_path)
-    models = available_models(extra_dirs)
-    if name_or_path not in models:
-        raise ModelError(f"unknown model {name_or_path!r}; known models: "
-                         f"{', '.join(sorted(models))}")
-    return load_model_file(models[name_or_path])
+    from .modelinfo import model_path
+
+    return load_model_file(model_path(name_or_path, extra_dirs))

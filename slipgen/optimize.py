@@ -525,6 +525,10 @@ class GaitNLP:
                 "ipopt.hessian_approximation": self.hessian}
         if self.hessian == "exact":
             opts["ipopt.hessian_approximation"] = "exact"
+        n_eq = int(np.sum(np.asarray(N["lbg"]) == np.asarray(N["ubg"])))
+        if n_eq > N["X"].numel():            # IPOPT would only warn and fail
+            raise ModelError(f"over-determined program: {n_eq} equations for "
+                             f"{N['X'].numel()} unknowns (fewer --fix, or --free more)")
         nlp = {"x": N["X"], "f": N["f"], "g": N["g"]}
         n_eq = int(np.sum(np.asarray(N["lbg"]) == np.asarray(N["ubg"])))
         n_free = int(np.sum(np.asarray(N["lbx"]) < np.asarray(N["ubx"])))

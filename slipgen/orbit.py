@@ -17,7 +17,7 @@ from .calls import NumericFunction
 from .codegen import CompiledModel
 from .errors import ModelError, SimulationError, SolveError
 from .hybrid import HybridPattern, pattern_for
-from .model import Model
+from .modelinfo import NumericModel as Model
 from .newton import newton
 from .shooting import Discretisation, ShootingProblem
 from .simulate import Simulator
@@ -199,6 +199,14 @@ class OrbitSolver:
         """(R, J)(w, p, v)."""
         return self._function(ShootingProblem.residual_function, prob, fixes)
 
+    def point_function(self, prob: ShootingProblem, fixes: list[str]):
+        """(R, J, JX, dE)(w, p, v) (ShootingProblem.point_function)."""
+        return self._function(ShootingProblem.point_function, prob, fixes)
+
+    def quantity_function(self, prob: ShootingProblem, name: str):
+        """(q, dq/dw)(w, p) of a fixable quantity (ShootingProblem.quantity_function)."""
+        return self._function(_quantity_function, prob, [name])
+
     def residual_only(self, prob: ShootingProblem, fixes: list[str]):
         """R(w, p, v)."""
         return self._function(ShootingProblem.residual_only_function, prob, fixes)
@@ -227,8 +235,6 @@ class OrbitSolver:
 
     def _phase_rates(self, stride, p) -> np.ndarray:
         """Spectral radius of the dynamics Jacobian at the start and end of every phase."""
-        import casadi as ca
-
         if self._jac is None:
             self._jac = {}
         starts = [stride.start] + [e.state_after for e in stride.events[:-1]]
@@ -238,12 +244,7 @@ class OrbitSolver:
             c, s = ph.flags(self.model.leg_names)
             key = tuple(c)
             if key not in self._jac:
-                X = ca.MX.sym("x", self.model.nx)
-                P = ca.MX.sym("p", len(self.model.params))
-                S = ca.MX.sym("s", len(self.model.legs))
-                f = self.cm.mode("dynamics", c)(X, P, S)
-                self._jac[key] = NumericFunction(ca.Function("dfdx", [X, P, S],
-                                                             [ca.jacobian(f, X)]))
+                self._jac[key] = NumericFunction(self.cm.mode("dfdx", c))
             r = max(float(np.max(np.abs(np.linalg.eigvals(self._jac[key](x, p, s)))))
                     for x in (a, b))
             rates.append(r)
@@ -477,6 +478,10 @@ class OrbitSolver:
 _SOLVERS: dict = {}
 
 
+def _quantity_function(prob: ShootingProblem, names: list[str]):
+    return prob.quantity_function(names[0])
+
+
 def orbit_solver(cm: CompiledModel, gait: str, **options) -> OrbitSolver:
     """One OrbitSolver per (compiled model, gait, options) and process: the CasADi graphs and
     Jacobians it builds are reused by every later solve. step / accuracy of None are the
@@ -586,15 +591,8 @@ def apex_state(model: Model, given: dict[str, float], p: np.ndarray) -> np.ndarr
 
 @functools.lru_cache(maxsize=256)
 def rest_values(model: Model, p: tuple) -> dict[int, float]:
-    import sympy as sp
-
-    vals = {sp.Symbol(n, real=True): v for n, v in zip(model.param_names, p)}
-    vals.update({leg.thrust: 0 for leg in model.legs})
-    out = {}
-    for s in model.springs:
-        if s.coordinate in model.q and s.coordinate not in (model.forward, model.vertical):
-            out[model.q.index(s.coordinate)] = float(sp.sympify(s.rest).subs(vals))
-    return out
+    """{coordinate index: rest value} (NumericModel.rest_values), cached per parameter tuple."""
+    return model.rest_values(p)
 
 
 def transfer_from_passive(cm: CompiledModel, gait: str, passive: Orbit,
@@ -609,10 +607,10 @@ def transfer_from_passive(cm: CompiledModel, gait: str, passive: Orbit,
        Newton solves the square system.
     """
     model = cm.model
-    from .model import load_model
+    from .codegen import open_model
 
     try:
-        source = load_model(passive.model)
+        source = open_model(passive.model)
     except ModelError:
         source = None
     if source is not None and not source.conservative:

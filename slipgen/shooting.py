@@ -35,8 +35,8 @@ from .calls import NumericFunction
 from .codegen import CompiledModel
 from .errors import ModelError
 from .hybrid import HybridPattern
-from .model import leg_index
-from .steps import compiled_steps, split_params
+from .modelinfo import leg_index
+from .steps import compiled_steps, compiled_xdot, split_params
 
 FULLY_COMPRESSED = 0.01   # a stance leg shorter than this fraction of l_0 is fully compressed
 SWING_REPORT = "swing foot height"    # a margin reported, not enforced (swing through ground)
@@ -341,7 +341,8 @@ class ShootingProblem:
                     if phase.end.kind == "apex" and phase.contact:
                         # dy = 0 in stance may be the lowest point: the apex is a maximum
                         c, s = phase.flags(self.legs)
-                        ddy = self.cm.mode("dynamics", c)(xe, p, s)[self.n + iy]
+                        f = compiled_xdot(self.cm, c, s, tuple(self.free_idx))
+                        ddy = f(xe, w[self.i_u], r)[self.n + iy]
                         margins.append((f"apex a maximum (body falling next) in phase {k + 1}",
                                         -ddy / self.scales["gravity"]))
                         if k == self.P - 1:
@@ -459,6 +460,50 @@ class ShootingProblem:
         return NumericFunction(ca.Function("shooting", [G["w"], G["pf"], v],
                                            [R, ca.jacobian(R, G["w"])],
                                            ["w", "p", "v"], ["R", "J"]))
+
+    @cached_property
+    def section_rows(self) -> list[int]:
+        """Free section states without a periodicity row (a conservative model's vertical
+        position, implied by the energy)."""
+        return [i for i in self.free_section if i not in self.periodic_rows]
+
+    def point_function(self, fixes: list[str]) -> NumericFunction:
+        """(R, J, d Z_missing / dw, dE/dz)(w, p, v): the residual and its Jacobian with what a
+        continuation point needs besides, from one evaluation: the Jacobian rows of the section
+        end states that have no periodicity row (section_rows) and, for a conservative model,
+        the apex energy's gradient on the section (else empty)."""
+        G = self._graph
+        v, R = self._residual(fixes)
+        end = G["section_end"]                    # S x_final on the free section states
+        missing = ca.vertcat(*[end[self.free_section.index(i)] for i in self.section_rows]) \
+            if self.section_rows else ca.MX(0, 1)
+        E = G["energy"] if self.model.conservative else ca.MX(0, 1)
+        # one Jacobian of the stacked rows: the sweeps through the graph are shared (measured
+        # 13 % cheaper than three separate derivatives on extended_slip_hopper)
+        nR, nX = R.shape[0], missing.shape[0]
+        Jall = ca.jacobian(ca.vertcat(R, missing, E), G["w"])
+        dE = Jall[nR + nX:, self.i_z.start:self.i_z.stop].T
+        return NumericFunction(ca.Function("shooting_point", [G["w"], G["pf"], v],
+                                           [R, Jall[:nR, :], Jall[nR:nR + nX, :], dE],
+                                           ["w", "p", "v"], ["R", "J", "JX", "dE"]))
+
+    def monodromy_from(self, J: np.ndarray, JX: np.ndarray, w, p) -> np.ndarray:
+        """dP/dz from a point's Jacobians (point_function): its internal rows are G, its
+        periodicity rows Z - z (so Z_w = J_per + [I 0]), JX the other section rows of Z; on
+        the section's chart when legs stand at the section (floquet.on_chart)."""
+        from .floquet import implicit_monodromy, on_chart
+
+        n = self.n_internal
+        rows = {i: k for k, i in enumerate(self.periodic_rows)}
+        extra = {i: k for k, i in enumerate(self.section_rows)}
+        JZ = np.empty((len(self.free_section), self.nw))
+        for r, i in enumerate(self.free_section):
+            if i in rows:
+                JZ[r] = J[n + rows[i]]
+                JZ[r, self.i_z.start + r] += 1.0
+            else:
+                JZ[r] = JX[extra[i]]
+        return on_chart(self, w, p, implicit_monodromy(self, J[:n], JZ))
 
     @cached_property
     def stride_map_function(self) -> NumericFunction:
@@ -590,9 +635,11 @@ class ShootingProblem:
             "dE", [G["w"], G["pf"]],
             [ca.gradient(G["energy"], G["w"])[self.i_z.start:self.i_z.stop]]))
 
-    def energy_gradient(self, w, p_fixed) -> np.ndarray:
-        """dE(apex)/dz_i in the independent section states (the chart of `chart`)."""
-        g = np.asarray(self._energy_gradient(w, p_fixed), float).ravel()
+    def energy_gradient(self, w, p_fixed, raw=None) -> np.ndarray:
+        """dE(apex)/dz_i in the independent section states (the chart of `chart`); raw: dE/dz
+        on all free section states when already at hand (point_function's dE)."""
+        g = np.asarray(self._energy_gradient(w, p_fixed) if raw is None else raw,
+                       float).ravel()
         return g @ self.chart(w, p_fixed) if self.stance0 else g
 
     # -- initial guesses -------------------------------------------------------------------------

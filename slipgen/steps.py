@@ -8,6 +8,9 @@ free parameters (controls, a continuation parameter), one C library holds
                                   u = (h, p_F) and r = the other parameters
     jac_rkstep(x, u, r, x+)    -> (dx+/dx, dx+/du, 0)
 
+and, where the graph needs the dynamics themselves differentiated (an apex in stance must be a
+maximum of the height: -ddy > 0), a library of xdot(x, p_F, r) with its Jacobian.
+
 r is declared non-differentiable (is_diff_in): the graph never differentiates with respect to
 fixed parameters, so their columns are never formed. The Jacobian is the variational recursion
 of the same stages (exact for the discrete map): with v = (x, h, p_F),
@@ -45,25 +48,56 @@ def library_path(cm: CompiledModel, c, s, method: str, free: tuple[int, ...]) ->
     return cache_dir() / "steps" / f"{cm.model.name}_{method}_{_key(cm, c, s, method, free)}.so"
 
 
+_LOADED: dict[Path, ca.Function] = {}
+
+
 def split_params(n_params: int, free: tuple[int, ...]) -> list[int]:
     """Indices of the fixed parameters r, in order."""
     return [i for i in range(n_params) if i not in free]
 
 
-def step_functions(cm: CompiledModel, c, s, method: str,
-                   free: tuple[int, ...] = ()) -> list[ca.Function]:
-    sym = cm.symbolic
+def _mode_rhs(cm: CompiledModel, c, s, free: tuple[int, ...]):
+    """(x, pF, r, f(x, p)) in SX: the mode's dynamics with p split into free and fixed."""
     nx, npar = cm.model.nx, len(cm.model.params)
     fixed = split_params(npar, free)
-    nf, nr = len(free), len(fixed)
-    x, pF, r = ca.SX.sym("x", nx), ca.SX.sym("pF", nf), ca.SX.sym("r", nr)
+    x, pF, r = ca.SX.sym("x", nx), ca.SX.sym("pF", len(free)), ca.SX.sym("r", len(fixed))
     parts = [None] * npar
     for k, i in enumerate(free):
         parts[i] = pF[k]
     for k, i in enumerate(fixed):
         parts[i] = r[k]
-    p = ca.vertcat(*parts)
-    f = sym.mode("dynamics", c)(x, p, s)
+    return x, pF, r, cm.symbolic.mode("dynamics", c)(x, ca.vertcat(*parts), s)
+
+
+def xdot_functions(cm: CompiledModel, c, s, free: tuple[int, ...] = ()) -> list[ca.Function]:
+    """xdot(x, pF, r) = f(x, p) of one mode and jac_xdot (columns in x and pF; r is not
+    differentiated): the model library's dynamics carry no derivative."""
+    x, pF, r, f = _mode_rhs(cm, c, s, free)
+    out = ca.SX.sym("out_xdot", ca.Sparsity(x.numel(), 1))
+    return [ca.Function("xdot", [x, pF, r], [f], ["x", "pF", "r"], ["xdot"]),
+            ca.Function("jac_xdot", [x, pF, r, out],
+                        [ca.jacobian(f, x), ca.jacobian(f, pF),
+                         ca.SX(ca.Sparsity(x.numel(), r.numel()))],
+                        ["x", "pF", "r", "out_xdot"],
+                        ["jac_xdot_x", "jac_xdot_pF", "jac_xdot_r"])]
+
+
+def compiled_xdot(cm: CompiledModel, c, s, free: tuple[int, ...] = ()) -> ca.Function:
+    """The xdot external of one mode (xdot_functions), built on first use."""
+    free = tuple(free)
+    path = library_path(cm, c, s, "xdot", free)
+    build_libraries(cm, {path: lambda: xdot_functions(cm, list(c), list(s), free)},
+                    f"the differentiable dynamics of {cm.model.name}", level=OPTIMISATION)
+    if path not in _LOADED:
+        _LOADED[path] = ca.external("xdot", str(path), {"is_diff_in": [True, True, False]})
+    return _LOADED[path]
+
+
+def step_functions(cm: CompiledModel, c, s, method: str,
+                   free: tuple[int, ...] = ()) -> list[ca.Function]:
+    nx = cm.model.nx
+    nf, nr = len(free), len(cm.model.params) - len(free)
+    x, pF, r, f = _mode_rhs(cm, c, s, free)
     F = ca.Function("f", [x, pF, r], [f])
     nv = nx + 1 + nf
     Ysym = ca.SX.sym("Y", nx, nv)
@@ -106,9 +140,6 @@ def step_functions(cm: CompiledModel, c, s, method: str,
                       [D[:, :nx], D[:, nx:], ca.MX(ca.Sparsity(nx, nr))],
                       ["x", "u", "r", "out_xn"], ["jac_xn_x", "jac_xn_u", "jac_xn_r"])
     return [step, jac]
-
-
-_LOADED: dict[Path, ca.Function] = {}
 
 
 def compiled_steps(cm: CompiledModel, modes: list[tuple], method: str,

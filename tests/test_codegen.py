@@ -1,4 +1,5 @@
 """Compiled functions against symbolic ones, their Jacobians, contact physics and the cache."""
+import itertools
 import json
 import os
 import subprocess
@@ -51,8 +52,11 @@ def test_compiled_jacobian_matches_finite_differences(name, compiled):
         f = cm.functions[fname]
         args = _inputs(cm, rng, f)
         X = ca.MX.sym("x", cm.model.nx)
-        Jf = ca.Function("J", [X], [ca.jacobian(f(X, *args[1:]), X)])
-        J = np.array(Jf(args[0]), float)
+        if fname.startswith("dynamics_"):          # compiled without a derivative: dfdx
+            J = np.array(cm.functions["dfdx_" + fname.split("_")[1]](*args), float)
+        else:
+            Jf = ca.Function("J", [X], [ca.jacobian(f(X, *args[1:]), X)])
+            J = np.array(Jf(args[0]), float)
         # fourth-order central differences at several steps: compare at the error floor of
         # the V-shaped curve (truncation on the right, round-off on the left)
         errs = []
@@ -164,10 +168,16 @@ def _copy_model(directory, text_change=""):
     return f
 
 
-def test_cache_key_changes_with_model_source_and_options(tmp_path):
+def test_cache_key_follows_the_compiled_declarations_and_options(tmp_path):
+    """The library's key changes with what is compiled (a declaration, the options), not with
+    comments, texts or gaits and seeds."""
     m1 = load_model(str(_copy_model(tmp_path / "a")))
-    m2 = load_model(str(_copy_model(tmp_path / "b", "\n# any edit changes the hash\n")))
-    assert build_key(m1, {}) != build_key(m2, {})
+    m2 = load_model(str(_copy_model(tmp_path / "b", "\n# a comment compiles to nothing\n")))
+    m3 = load_model(str(_copy_model(tmp_path / "c", '\nmodel.gait("run2", "hop", seed={"apex": '
+                                                    '{"y": 1.0}})\n')))
+    m4 = load_model(str(_copy_model(tmp_path / "d", '\nmodel.damper("d", m, l)\n')))
+    assert build_key(m1, {}) == build_key(m2, {}) == build_key(m3, {})
+    assert build_key(m1, {}) != build_key(m4, {})
     assert build_key(m1, {"cflags": ["-O1"]}) != build_key(m1, {"cflags": ["-O2"]})
     assert build_key(m1, {}) == build_key(load_model(str(tmp_path / "a" / "myslip.py")), {})
 
@@ -220,3 +230,27 @@ def test_generate_and_solve_build_under_one_key():
         build_key(m, DEFAULT_OPTIONS)
     modules = {p.name for p in Path(cg.__file__).parent.glob("*.py")}
     assert {"translate.py", "dynamics.py", "build.py", "__init__.py"} <= modules
+
+
+@pytest.mark.parametrize("name", ["nc_biped", "extended_slip_hopper"])
+def test_dfdx_is_the_jacobian_of_the_compiled_dynamics(name, compiled):
+    """dfdx_<mode> (the mesh's stiffness rates) equals central differences of dynamics_<mode>;
+    the dynamics are compiled without a derivative, so differentiating them through the model
+    library fails instead of giving zeros."""
+    cm = compiled(name)
+    m = cm.model
+    rng = np.random.default_rng(11)
+    p = cm.params()
+    L = len(m.legs)
+    for c in itertools.product((0.0, 1.0), repeat=L):
+        x = random_state(m, rng, p)
+        s = rng.integers(0, 2, L).astype(float)
+        f = lambda y: np.array(cm.mode("dynamics", c)(y, p, s), float).ravel()  # noqa: E731
+        h = 1e-6
+        fd = np.column_stack([(f(x + h * e) - f(x - h * e)) / (2 * h) for e in np.eye(m.nx)])
+        J = np.array(cm.mode("dfdx", c)(x, p, s), float)
+        assert np.abs(J - fd).max() < 1e-6 * (1 + np.abs(fd).max()), c
+    X = ca.MX.sym("x", m.nx)
+    with pytest.raises(RuntimeError):
+        F = ca.Function("J", [X], [ca.jacobian(cm.mode("dynamics", c)(X, p, s), X)])
+        F(x)

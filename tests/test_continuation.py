@@ -110,9 +110,49 @@ def test_continuation_in_a_model_parameter(compiled):
     assert "parameter bound b_l = 0.5" in br.stop_reason
 
 
-def test_monodromy_from_residual_jacobian_equals_stride_map(compiled):
+def _walking_orbit(cm):
+    from slipgen.orbit import apex_state
+
+    sv = orbit_solver(cm, "events:TD_L LO_R Apex swap")
+    p = np.array(cm.model.param_vector(), float)
+    prob, w0 = sv.from_state(apex_state(cm.model, {"y": 0.97, "dx": 0.3, "dalpha_L": 1.1}, p),
+                             p)
+    return sv, sv.solve(w0, prob, p, {"dx": 0.3})
+
+
+@pytest.mark.parametrize("case", ["nc_hopper HP", "extended_slip_biped walking"])
+def test_monodromy_from_residual_jacobian_equals_stride_map(compiled, case):
+    """The continuation's monodromy (from the point's one evaluation) equals the stride map's
+    implicit one: every section row periodic (nc_hopper), and a conservative swap gait with a
+    leg in stance at the section (rows implied by energy and by the foot, on the chart)."""
     from slipgen.floquet import monodromy_exact
 
+    name = case.split()[0]
+    cm = compiled(name)
+    if name == "nc_hopper":
+        solver = orbit_solver(cm, "HP")
+        o = solve_gait(cm, "HP", {"y": 1.7})
+    else:
+        solver, o = _walking_orbit(cm)
+    c = Continuation(solver, "y" if name == "nc_hopper" else "dx", {},
+                     o.param_vector(cm.model))
+    prob = solver.problem_of(o)
+    if name != "nc_hopper":
+        assert prob.stance0 and prob.section_rows and prob.model.conservative
+    w = np.array(o.unknowns)
+    _, J = c.residual(prob, w)
+    M = c._monodromy(prob, w, J, o)
+    assert M.shape == (len(prob.independent),) * 2
+    assert np.allclose(M, monodromy_exact(solver, o), rtol=1e-10, atol=1e-12)
+    if prob.model.conservative:        # the energy gradient on the chart, from the same call
+        p = o.param_vector(cm.model)
+        assert np.allclose(prob.energy_gradient(w, p, c._evaluate(prob, w)[3]),
+                           prob.energy_gradient(w, p), rtol=1e-12, atol=1e-14)
+
+
+def test_tangent_from_one_lu_is_the_null_vector_of_the_jacobian(compiled):
+    """The corrector's tangent, from [J; t_prev] t = e_n, is the SVD's null vector of J
+    (oriented along t_prev), for a t_prev far from it too."""
     cm = compiled("nc_hopper")
     solver = orbit_solver(cm, "HP")
     o = solve_gait(cm, "HP", {"y": 1.7})
@@ -120,5 +160,12 @@ def test_monodromy_from_residual_jacobian_equals_stride_map(compiled):
     prob = solver.problem_of(o)
     w = np.array(o.unknowns)
     _, J = c.residual(prob, w)
-    assert np.allclose(c._monodromy(prob, w, J, o), monodromy_exact(solver, o),
-                       rtol=1e-10, atol=1e-12)
+    null = np.linalg.svd(J)[2][-1]
+    rng = np.random.default_rng(3)
+    for t_prev in (null + 0.01 * rng.standard_normal(null.size),
+                   -null + 0.5 * rng.standard_normal(null.size)):
+        t_prev /= np.linalg.norm(t_prev)
+        t = c.tangent(prob, w, t_prev)
+        assert np.linalg.norm(t) == pytest.approx(1.0, abs=1e-14) and t @ t_prev > 0
+        assert np.allclose(t, np.sign(null @ t_prev) * null, rtol=0, atol=1e-10)
+        assert np.max(np.abs(J @ t)) < 1e-10 * np.max(np.abs(J))

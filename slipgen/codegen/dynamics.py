@@ -7,12 +7,16 @@ leg 1 pinned and leg 2 free), so that CasADi sees the KKT system's structure (a 
 needs only M's solve).
 
     dynamics_<mode>(x, p, s)      -> xdot = (qd, qdd)
+    dfdx_<mode>(x, p, s)          -> d xdot / dx (the mesh's stiffness rates)
     contact_force_<mode>(x, p, s) -> lambda (2 per leg, zero for legs not in contact)
     impact_<mode>(x, p)           -> x+ after touchdown into that contact set (impulse map 3.11)
     liftoff(x, p, m)          -> x+ after legs in mask m lift off (massless legs: held length)
     legs(x, p)                -> per leg: foot x, foot y, foot dx, foot dy, length, rate, angle
     energy(x, p, s)           -> (kinetic, gravitational, elastic)
     damping_power(x, p)       -> d(qd) . qd  (dissipated power, >= 0)
+    damper_powers(x, p)       -> b_i (ds_i/dt)^2 per declared damper (their sum is d . qd),
+                                 then tau_j ds_j/dt per joint torque
+    constants(p)              -> (total mass, gravity)
 
 qdd and lambda solve the KKT system (C = diag of the contact flags, two per leg)
 
@@ -34,22 +38,9 @@ import sympy as sp
 
 from ..mechanics import Mechanics
 from ..model import LEG_FIELDS, Model
+from ..modelinfo import template
+from .names import COMMON_FUNCTIONS, MODE_FUNCTIONS, function_names, mode_bits  # noqa: F401
 from .translate import matrix_to_casadi, to_casadi
-
-MODE_FUNCTIONS = ("dynamics", "contact_force", "impact")
-COMMON_FUNCTIONS = ("liftoff", "legs", "energy", "damping_power")
-
-
-def mode_bits(c) -> str:
-    """'10' for contact flags (1, 0): the suffix of a mode function's name."""
-    return "".join("1" if float(v) > 0.5 else "0" for v in c)
-
-
-def function_names(n_legs: int) -> list[str]:
-    import itertools
-
-    modes = ["".join(b) for b in itertools.product("01", repeat=n_legs)]
-    return [f"{f}_{m}" for f in MODE_FUNCTIONS for m in modes] + list(COMMON_FUNCTIONS)
 
 # -- symbolic CasADi functions ----------------------------------------------------------------
 
@@ -57,6 +48,7 @@ class SymbolicFunctions:
     """The model's CasADi SX functions (evaluated in CasADi's virtual machine)."""
 
     def __init__(self, model: Model, mech: Mechanics | None = None):
+        model = template(model)
         self.model = model
         self.mech = mech or Mechanics(model)
         n, L = model.nq, len(model.legs)
@@ -156,16 +148,7 @@ class SymbolicFunctions:
                 rhs[idx] = c[i] * rhs[idx] + (1 - c[i]) * r
             z = ca.solve(A, rhs)
             return z[:n], z[n:]
-        D, LT, perm = ca.ldl(P["M"], True)
-        Lu = ca.SX.eye(n) + LT.T                       # M[perm, perm] = Lu diag(D) Lu^T
-
-        def m_solve(B):
-            Y = ca.solve(Lu, B[perm, :])               # triangular solves
-            Y = ca.solve(Lu.T, Y / ca.repmat(D, 1, B.shape[1]))
-            X = ca.SX(B.shape[0], B.shape[1])
-            X[perm, :] = Y
-            return X
-
+        m_solve = self._m_solve
         a0 = m_solve(f)
         lam = ca.SX(2 * L, 1)
         on = [(i, r) for i in range(L) if c[i] for r in self.rows[i]]   # constrained rows
@@ -179,6 +162,43 @@ class SymbolicFunctions:
             lam[2 * i + r] = lam_c[k]
         return a0 + ca.mtimes(MiJT, lam_c), lam
 
+    @cached_property
+    def _m_solve(self):
+        """B -> M^-1 B through a symbolic LDL^T of M (M symmetric positive definite)."""
+        n = self.model.nq
+        D, LT, perm = ca.ldl(self.parts["M"], True)
+        Lu = ca.SX.eye(n) + LT.T                       # M[perm, perm] = Lu diag(D) Lu^T
+
+        def m_solve(B):
+            Y = ca.solve(Lu, B[perm, :])               # triangular solves
+            Y = ca.solve(Lu.T, Y / ca.repmat(D, 1, B.shape[1]))
+            X = ca.SX(B.shape[0], B.shape[1])
+            X[perm, :] = Y
+            return X
+
+        return m_solve
+
+    def _impact_velocity(self, c: list[float]):
+        """qd+ of a plastic impact into contact set c: M (qd+ - qd-) = J_c^T Lambda, J_c qd+ = 0
+        (J_c: the rows a contact constrains, contact_rows).
+        Without massless legs through the LDL^T of M: qd+ = qd- - M^-1 J_c^T (J_c M^-1 J_c^T)^-1
+        J_c qd- (a fraction of the code of a QR of the whole KKT matrix); with massless legs
+        (their rows hold identities: a swing leg's velocity is unchanged) by CasADi's QR."""
+        P, mdl = self.parts, self.model
+        n, L = mdl.nq, len(mdl.legs)
+        qd = self.x[n:]
+        if any(fl is not None for fl in P["flight"]):
+            Av, _ = self._kkt(c, velocity_rows=True)
+            rhs_v = ca.vertcat(ca.mtimes(Av[:n, :n], qd), ca.SX(2 * L, 1))
+            return ca.solve(Av, rhs_v)[:n]
+        on = [(i, r) for i in range(L) if c[i] for r in self.rows[i]]   # constrained rows
+        if not on:
+            return qd
+        Jc = ca.vertcat(*[P["J"][i][r, :] for i, r in on])
+        MiJT = self._m_solve(Jc.T)
+        lam = ca.solve(ca.mtimes(Jc, MiJT), ca.mtimes(Jc, qd))
+        return qd - ca.mtimes(MiJT, lam)
+
     def _mode_functions(self, c: list[float]) -> dict[str, ca.Function]:
         mdl = self.model
         n, L = mdl.nq, len(mdl.legs)
@@ -186,14 +206,14 @@ class SymbolicFunctions:
         qd = x[n:]
         bits = mode_bits(c)
         qdd, lam = self._accelerations(c)
+        xdot = ca.vertcat(qd, qdd)
         F = {f"dynamics_{bits}": ca.Function(f"dynamics_{bits}", [x, p, s],
-                                             [ca.vertcat(qd, qdd)], ["x", "p", "s"], ["xdot"]),
+                                             [xdot], ["x", "p", "s"], ["xdot"]),
+             f"dfdx_{bits}": ca.Function(f"dfdx_{bits}", [x, p, s], [ca.jacobian(xdot, x)],
+                                         ["x", "p", "s"], ["dfdx"]),
              f"contact_force_{bits}": ca.Function(f"contact_force_{bits}", [x, p, s], [lam],
                                                   ["x", "p", "s"], ["lam"])}
-        Av, _ = self._kkt(c, velocity_rows=True)
-        Mv = Av[:n, :n]
-        rhs_v = ca.vertcat(ca.mtimes(Mv, qd), ca.SX(2 * L, 1))
-        qd_plus = ca.solve(Av, rhs_v)[:n]
+        qd_plus = self._impact_velocity(c)
         F[f"impact_{bits}"] = ca.Function(f"impact_{bits}", [x, p],
                                           [ca.vertcat(x[:n], qd_plus)], ["x", "p"], ["xplus"])
         return F
@@ -230,6 +250,21 @@ class SymbolicFunctions:
                                   ["x", "p", "s"], ["energy"])
         F["damping_power"] = ca.Function("damping_power", [x, p],
                                          [ca.dot(P["d"], qd)], ["x", "p"], ["power"])
+        powers = []
+        for d in mdl.dampers:
+            rate = sum(sp.diff(d.coordinate, q) * v for q, v in zip(mdl.q, mdl.qd))
+            powers.append(self.cx(d.coefficient * rate ** 2))
+        for t in mdl.torques:        # the power a joint torque puts in: tau ds/dt
+            rate = sum(sp.diff(t.coordinate, q) * v for q, v in zip(mdl.q, mdl.qd))
+            powers.append(self.cx(t.value * rate))
+        F["damper_powers"] = ca.Function("damper_powers", [x, p],
+                                         [ca.vertcat(*powers) if powers else ca.SX(0, 1)],
+                                         ["x", "p"], ["powers"])
+        mass = sum((pm.mass for pm in mdl.point_masses), sp.Integer(0)) + \
+            sum((b.mass for b in mdl.rigid_bodies), sp.Integer(0))
+        F["constants"] = ca.Function("constants", [p], [ca.vertcat(self.cx(mass),
+                                                                    self.cx(mdl.gravity))],
+                                     ["p"], ["mass_gravity"])
         return F
 
     def mode(self, name: str, c) -> ca.Function:

@@ -41,6 +41,7 @@ class PredictorCorrector:
         """Pseudo-arclength corrector; with J0 (the previous point's Jacobian) a chord
         iteration on residuals alone, the Jacobian refreshed only if convergence slows."""
         Fr = self.solver.residual_only(prob, list(self.fixes))
+        RS = self.solver.residual_summary(prob, list(self.fixes))
         v = [self.fixes[k] for k in self.fixes]
 
         def fun(w):
@@ -51,8 +52,13 @@ class PredictorCorrector:
             R = np.array(Fr(w, self.p, v), float).ravel()
             return np.r_[R, t @ (w - w_pred)]
 
+        def fun_last(w):        # the step predicted to converge: the summary with it
+            R, *summary = RS(w, self.p, v)
+            prob.remember_summary(w, self.p, summary)
+            return np.r_[np.array(R, float).ravel(), t @ (w - w_pred)]
+
         res = newton(fun, w_pred, tol=self.opt.tol, max_iter=2 * self.opt.max_corrector,
-                     feasible=prob.feasible, fun_r=fun_r,
+                     feasible=prob.feasible, fun_r=fun_r, fun_last=fun_last,
                      J0=None if J0 is None else np.vstack([J0, t]))
         self.n_newton += res.iterations
         res.fun_r = fun_r
@@ -92,14 +98,20 @@ class PredictorCorrector:
             return self.polish(prob, res)
         return res.w
 
-    def solve_at(self, prob, w0, value: float):
-        """Newton with the continuation quantity fixed at `value` (start, end, remeshing)."""
+    def solve_at(self, prob, w0, value: float, J0=None):
+        """Newton with the continuation quantity fixed at `value` (start, end, remeshing); with
+        J0 (a nearby point's J on this mesh) chord steps from it, as the corrector does."""
         fixes = {**self.fixes, self.parameter: value}
         F = self.solver.residual(prob, list(fixes))
         Fr = self.solver.residual_only(prob, list(fixes))
         v = [fixes[k] for k in fixes]
+        if J0 is not None:
+            _, g = self.lam(prob, w0)
+            if self.parameter == "energy":         # its fix row is in the energy unit
+                g = g / prob.scales["energy"]
+            J0 = np.vstack([J0, g])                # the fix row: d lambda / dw
         res = newton(lambda w: F(w, self.p, v), w0, tol=self.opt.tol, max_iter=30,
-                     feasible=prob.feasible)
+                     feasible=prob.feasible, fun_r=lambda w: Fr(w, self.p, v), J0=J0)
         self.n_newton += res.iterations
         res.fun_r = lambda w: Fr(w, self.p, v)
         return res
@@ -156,7 +168,7 @@ class PredictorCorrector:
             if not (lo - 1e-12 <= lam_new <= hi + 1e-12):
                 bound = hi if lam_new > hi else lo      # the end the branch leaves through
                 end = self.solve_at(cur.prob, cur.w + (bound - cur.lam) / (lam_new - cur.lam)
-                                    * (w_new - cur.w), bound)
+                                    * (w_new - cur.w), bound, cur.J)
                 if end.converged and not (self.opt.limits and
                                           cur.prob.violations(end.w, self.p)):
                     t_end = self.tangent(cur.prob, end.w, cur.t)

@@ -124,21 +124,27 @@ class ContinuationProblem:
     def _fun(self, prob: ShootingProblem):
         key = prob.disc.key()
         if key not in self._funcs:
-            F = self.solver.residual(prob, list(self.fixes))
-            self._funcs[key] = (F, prob.quantity_function(self.parameter))
+            F = self.solver.point_function(prob, list(self.fixes))
+            self._funcs[key] = (F, self.solver.quantity_function(prob, self.parameter))
         return self._funcs[key]
 
-    def residual(self, prob, w):
-        """R and J at w; the last evaluation is reused (corrector, tangent and test functions
-        all need it at the same point)."""
+    def _evaluate(self, prob, w):
+        """(R, J, JX, dE) at w from one evaluation (ShootingProblem.point_function); the last
+        is reused (corrector, tangent, test functions and monodromy all need it there)."""
         key = (prob.disc.key(), w.tobytes())
         if self._last is not None and self._last[0] == key:
             return self._last[1]
         F, _ = self._fun(prob)
-        R, J = F(w, self.p, [self.fixes[k] for k in self.fixes])
-        out = (np.array(R, float).ravel(), np.array(J, float))
+        R, J, JX, dE = F(w, self.p, [self.fixes[k] for k in self.fixes])
+        out = (np.array(R, float).ravel(), np.array(J, float),
+               np.array(JX, float).reshape(len(prob.section_rows), prob.nw),
+               np.array(dE, float).ravel())
         self._last = (key, out)
         return out
+
+    def residual(self, prob, w):
+        """R and J at w."""
+        return self._evaluate(prob, w)[:2]
 
     def lam(self, prob, w) -> tuple[float, np.ndarray]:
         _, L = self._fun(prob)
@@ -146,8 +152,20 @@ class ContinuationProblem:
         return float(v), np.array(g, float).ravel()
 
     def tangent(self, prob, w, t_prev=None, direction: float = 1.0) -> np.ndarray:
-        """Unit null vector of J, oriented along t_prev (or so that lambda moves `direction`)."""
+        """Unit null vector of J, oriented along t_prev (or so that lambda moves `direction`).
+        With t_prev, from [J; t_prev^T] t = e_n (one LU, 10-15x cheaper than the SVD at these
+        sizes; t_prev . t = 1 orients it); by the SVD's last right singular vector where that
+        system is singular or nearly (|t| > 1e8: t_prev almost normal to the null space)."""
         _, J = self.residual(prob, w)
+        if t_prev is not None:
+            e = np.zeros(J.shape[1])
+            e[-1] = 1.0
+            try:
+                t = np.linalg.solve(np.vstack([J, t_prev]), e)
+            except np.linalg.LinAlgError:
+                t = None
+            if t is not None and np.all(np.isfinite(t)) and np.linalg.norm(t) < 1e8:
+                return t / np.linalg.norm(t)
         _, _, Vt = np.linalg.svd(J)
         t = Vt[-1]
         if t_prev is not None:
