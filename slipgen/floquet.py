@@ -125,8 +125,19 @@ def trivial_zeros(prob) -> int:
     """The number of zero multipliers the pattern's structure forces, counted from the model's
     legs and the pattern's stance phases (Model.reset_deficiency), never read from their size."""
     pat = prob.pattern
-    n = prob.model.reset_deficiency([ph.contact for ph in pat.phases], pat.symmetry)
-    return min(n, len(prob.free_section))
+    m = prob.model
+    n = m.reset_deficiency([ph.contact for ph in pat.phases], pat.symmetry)
+    # a massless leg in stance at the section has no swing rate on the section to forget
+    # (its rates are dependent states): walking's half stride has one zero, not two
+    from .model import SwingSpring
+
+    held = {l.name for l in m.legs if l.name in pat.section_contact and l.massless
+            and isinstance(l.swing, SwingSpring)}
+    if pat.symmetry == "tied":           # a pair exchanged by the symmetry counts once
+        sym = m.leg_symmetry()
+        held = {min(n_, sym.leg(n_)) for n_ in held}
+    n -= len(held)
+    return min(max(n, 0), len(prob.free_section))
 
 
 def classify(model, Mono: np.ndarray, energy_gradient: np.ndarray | None = None,

@@ -29,6 +29,7 @@ DEFAULT_ACCURACY = 1e-9   # the orbit against its event-based re-simulation, rel
                           # section state: the shooting mesh is refined until it holds
 MAX_REFINEMENTS = 4
 MAX_REFINE = 16.0         # the mesh step is never divided by more than this
+IMPLIED_TOL = 1e-6        # an implied periodicity row missed by more: not an orbit
 DEFAULT_SEGMENTS = 0.5    # shooting segments per unit time scale (at least one per phase)
 STABLE_RATE = 0.6         # largest rho * h for the explicit scheme (DOP853 is stable to ~4)
 
@@ -331,6 +332,13 @@ class OrbitSolver:
             raise SolveError(f"solve converged to a non-positive duration of phase {k + 1} "
                              f"(ending at {self.pattern.event_names[k]}) after {res.iterations} "
                              f"iterations, residual {res.residual:.3g}: not a valid orbit", stats)
+        name, miss = implied_mismatch(prob, w, p)
+        if miss > IMPLIED_TOL:
+            raise SolveError(f"solve converged after {res.iterations} iterations (residual "
+                             f"{res.residual:.3g}) to a point that is not an orbit: {name} at "
+                             f"the end differs from its start by {miss:.3g} (its periodicity, "
+                             f"implied near an orbit, is not solved for: another root of the "
+                             f"energy or foot constraint)", stats)
         bad = prob.violations(w, p)
         if bad:
             what = "; ".join(f"{n} ({val:.3g})" for n, val in bad[:3])
@@ -458,6 +466,26 @@ class OrbitSolver:
 
 
 _SOLVERS: dict = {}
+
+
+def implied_mismatch(prob: ShootingProblem, w, p_fixed) -> tuple[str, float]:
+    """The section state whose periodicity is implied rather than solved for (the vertical
+    coordinate of a conservative model, by the energy; a stance foot's dependent states, by its
+    constraint) that misses it most: (name, |S x_end - x0| / max(1, |x0|)). Zero on an orbit;
+    not on a solution of the reduced system that is none (the energy's other root: the same
+    energy at another height with a stance spring stretched)."""
+    p = prob.full_params(w, p_fixed)
+    x0 = np.asarray(prob.start_state(np.asarray(w)[prob.i_z], p), float).ravel()
+    end = prob.apply_swap(prob.phase_end_states(w, p_fixed)[-1])
+    rows = [i for i in prob.free_section if i not in prob.periodic_rows]
+    if not rows:
+        return "", 0.0
+    err = np.abs(end[rows] - x0[rows]) / max(1.0, float(np.max(np.abs(x0[prob.section]))))
+    iy = prob.model.q.index(prob.model.vertical)
+    # the vertical coordinate first: where it misses, the stance states following it do too
+    k = rows.index(iy) if iy in rows and err[rows.index(iy)] > IMPLIED_TOL else \
+        int(np.argmax(err))
+    return prob.model.state_names[rows[k]], float(err[k])
 
 
 def orbit_solver(cm: CompiledModel, gait: str, **options) -> OrbitSolver:

@@ -4,17 +4,20 @@ A search samples the apex section (a scrambled Sobol sequence, scipy.stats.qmc, 
 around the rest posture), keeps the samples whose event-based stride completes the pattern, and
 refines each on the stride map,
 
-    minimise |P(z, u) - z|^2 + |fixes|^2   over the free section states z and the controls u
+    minimise |P(z, u) - z|^2   over the free section states z and the controls u (fixes held)
 
 (scipy.optimize.least_squares, trust-region reflective, finite-difference Jacobian of the
 event-based stride). Each refined point is then solved as an ordinary orbit (multiple shooting,
-exact Newton; orbit.OrbitSolver) and re-simulated; distinct orbits (apart by more than 1e-4 in
-the scaled section state) are listed with their residuals and multipliers.
+exact Newton; orbit.OrbitSolver) on a mesh refined until it meets the solver's accuracy against
+its event-based re-simulation (an orbit that cannot is refused, as by `solve`); distinct orbits
+(apart by more than 1e-4 in the scaled section state) are listed with their residuals and
+multipliers, and the refusals are counted by reason.
 
 Box (in the model's length and velocity scales L, V, overridable by `ranges`): the vertical
 coordinate in [1.05 L, 2 L]; coordinates with a spring acting on them at its rest value +-0.2
 (lengths in L, angles in rad), other coordinates +-0.2; velocities +-V (the forward rate in
-[0, V]); controls in [0, 3 |default|] (or [0, 0.5] for a default of 0).
+[0, V]); controls in [0, 3 |default|] (or [0, 0.5] for a default of 0). A leg in stance at the
+section is not sampled in its dependent states: they are solved from its foot constraints.
 """
 from __future__ import annotations
 
@@ -42,9 +45,9 @@ def search_box(model, pattern_prob, p: np.ndarray, fixes: dict, ranges: dict | N
     names, lo, hi = [], [], []
     st = model.state_names
     fwd_rate = model.role("forward_rate")
-    for i in pattern_prob.free_section:
+    for a, i in enumerate(pattern_prob.free_section):
         n = st[i]
-        if n in fixes:
+        if n in fixes or a not in pattern_prob.independent:  # a stance foot's states follow
             continue
         if i < model.nq:
             if model.q[i] == model.vertical:
@@ -116,23 +119,36 @@ def seed_search(cm, gait: str, fixes: dict, params: dict | None = None, samples:
         ctrl = {c: given.pop(c) for c in model.control_names if c in given}
         p = np.array(model.param_vector({**(params or {}), **ctrl}), float)
         apex = {k: val for k, val in given.items() if k in st_names}
-        return prob0.start_state(np.array([apex.get(n, x_try[st_names.index(n)])
-                                           for n in prob0.z_names]), p), p
+        z = np.array([apex.get(n, x_try[st_names.index(n)]) for n in prob0.z_names])
+        if prob0.stance0:          # feet in stance at the section: on the ground, at rest
+            w = np.zeros(prob0.nw)
+            w[prob0.i_u] = p[prob0.free_idx]
+            z = prob0.complete(z, w, p)
+        return np.array(prob0.start_state(z, p), float).ravel(), p
+
+    # every independent section state, the vertical one too: the energy implies its periodicity
+    # only near an orbit (elsewhere the same energy is met at another height)
+    rows = [prob0.free_section[a] for a in prob0.independent]
 
     def residual(v):
         x0, p = unpack(v)
         try:
             end = prob0.apply_swap(sim.stride(x0, p).end)
         except (SimulationError, SolveError, ValueError):
-            return np.full(len(prob0.periodic_rows), 10.0)
-        r = (end - x0)[prob0.periodic_rows] / zscale[[prob0.free_section.index(i)
-                                                       for i in prob0.periodic_rows]]
+            return np.full(len(rows), 10.0)
+        r = (end - x0)[rows] / zscale[prob0.independent]
         return np.nan_to_num(r, nan=10.0, posinf=10.0, neginf=-10.0)
 
     sampler = qmc.Sobol(len(names), scramble=True, seed=seed) if names else None
     pts = qmc.scale(sampler.random(samples), lo, hi) if names else np.zeros((1, 0))
     found: list[Found] = []
-    stats = {"samples": len(pts), "completed": 0, "refined": 0, "solved": 0, "names": names}
+    stats = {"samples": len(pts), "completed": 0, "refined": 0, "solved": 0, "names": names,
+             "refused": {}}
+
+    def refuse(e):
+        why = _reason(str(e))
+        n, first = stats["refused"].get(why, (0, str(e)))
+        stats["refused"][why] = (n + 1, first)
     for k, v0 in enumerate(pts):
         if progress:
             progress(k, len(pts), len(found))
@@ -149,9 +165,11 @@ def seed_search(cm, gait: str, fixes: dict, params: dict | None = None, samples:
         stats["refined"] += 1
         x0, p = unpack(ls.x)
         try:
+            solver.refine = 1.0        # each orbit from the default mesh, refined to accuracy
             prob, w0 = solver.from_state(x0, p)
-            orbit = solver.solve(w0, prob, p, dict(fixes))
-        except (SolveError, SimulationError):
+            orbit = solver.accurate(solver.solve(w0, prob, p, dict(fixes)), dict(fixes))
+        except (SolveError, SimulationError) as e:
+            refuse(e)
             continue
         stats["solved"] += 1
         z = np.array([orbit.apex[n] for n in prob0.z_names]) / zscale
@@ -162,3 +180,13 @@ def seed_search(cm, gait: str, fixes: dict, params: dict | None = None, samples:
         if len(found) >= max_orbits:
             break
     return found, stats
+
+
+def _reason(message: str) -> str:
+    """A refusal message with its numbers removed, so that like refusals count together."""
+    import re
+
+    head = message.split(":", 1)
+    text = head[1] if len(head) > 1 and head[0].startswith("solve converged") else message
+    text = re.sub(r"-?\d+\.\d*(e-?\d+)?|-?\d+e-?\d+", "#", text)
+    return re.sub(r"\s+", " ", text).strip()

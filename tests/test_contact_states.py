@@ -190,3 +190,42 @@ def test_walking_through_the_command_line(walking, tmp_path, capsys):
     ev = sim["strides"][0]["events"]
     assert [e["name"] for e in ev] == ["TD_L", "LO_R", "Apex"]
     assert abs(ev[0]["time"] - o.events[0]["time"]) < 1e-5      # the 7-digit apex given
+
+
+def test_seed_finds_walking_without_a_hand_made_seed(compiled, tmp_path, capsys):
+    """Item 4 of issue 15: `slipgen seed` samples the walking section (R in stance: its foot
+    states follow from the constraint, only y, alpha_R, alpha_L and dalpha_L are sampled) and
+    finds the walking orbit of the README, periodic under re-simulation."""
+    import json
+
+    from slipgen.cli import main
+
+    out = tmp_path / "walk"
+    assert main(["seed", "extended_slip_biped", "--gait", WALK, "--fix", "dx=0.3",
+                 "--range", "y=0.85:1", "--range", "dalpha_L=-2:2", "--samples", "16",
+                 "--max-orbits", "1", "--out", str(out), "--json"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert doc["stats"]["names"] == ["y", "alpha_R", "alpha_L", "dalpha_L"]
+    o = doc["orbits"][0]
+    assert o["apex"]["y"] == pytest.approx(0.9695335, abs=1e-6)
+    assert o["apex"]["dalpha_L"] == pytest.approx(1.0913689, abs=1e-6)
+    assert o["resimulation_residual"] < 1e-9
+    # one structural zero (L's swing rate, forgotten at its touchdown); 0.13268 is physical
+    labels = dict(zip(map(lambda m: round(abs(complex(*m) if isinstance(m, list) else m), 4),
+                          o["multipliers"]), o["multiplier_labels"]))
+    assert labels[0.1327] == "" and o["multiplier_labels"].count("trivial: reset") == 1
+
+
+def test_seed_refuses_the_energys_other_root(compiled):
+    """Without the vertical row (implied by the energy near an orbit) the reduced shooting
+    system has spurious solutions at the same energy with the stance spring stretched; the
+    solver refuses them by name instead of reporting an orbit."""
+    cm = compiled("extended_slip_biped")
+    m = cm.model
+    sv = OrbitSolver(cm, "events:LO_R TD_L Apex swap")
+    p = np.array(m.param_vector(), float)
+    x0 = apex_state(m, {"y": 0.7215, "alpha_R": -0.3918, "alpha_L": 0.714, "dx": 1.0,
+                        "dalpha_L": 1.6427}, p)
+    prob, w0 = sv.from_state(x0, p)
+    with pytest.raises(SolveError, match="y at the end differs from its start"):
+        sv.solve(w0, prob, p, {"dx": 1.0})
