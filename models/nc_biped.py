@@ -11,6 +11,12 @@ both legs (thesis). Parameters of Gan et al. 2018b as used by the thesis: m_b = 
 per foot, k_l = 20 m_b g / l_0, k_alpha from w_alpha^2 = k_alpha / (m_f l_0^2) = 5, normalised by
 m_tot = m_b + 2 m_f = 1.2 kg (dimensionless: m_b = 0.8333, m_f = 0.0833, k_l = 16.667,
 k_alpha = 0.41667). Damping is not stated: b/k = 0.1 for both springs (assumed).
+
+Swing through the ground: the legs are not massless legs of fixed flight length (a foot mass,
+the swing length set by the damped leg spring), but they cannot be shortened to clear the
+ground either, and the thesis (section 3.3.5, Fig. 3.6, "Running biped with foot moving through
+ground") says of this biped that "the swing of the foot through the ground must not be detected
+as a touchdown": a swing foot may pass below the ground, only the scheduled touchdown counts.
 """
 from sympy import cos, sin
 
@@ -31,6 +37,7 @@ alpha_0 = model.parameter("alpha_0", 0.0, "rad", "polar spring rest angle", lowe
 g = model.parameter("g", 1.0, "g", "gravitational acceleration")
 l_thrust = model.control("l_thrust", 0.1, "l_0", "rest-length increase from thrust to liftoff")
 model.set_gravity(g)
+model.swing_through_ground(True, massive_feet=True)     # thesis section 3.3.5 (above)
 
 model.point_mass("body", m_b, (x, y))
 for side, a, l in (("R", alpha_R, l_R), ("L", alpha_L, l_L)):

@@ -556,6 +556,8 @@ def seed_cmd(name, gait, fix, set_, range_, samples, max_orbits, random_seed, ou
     head = (f"{m.name} {gait}: {len(found)} distinct orbit(s) from {stats['samples']} samples "
             f"({stats['completed']} completed the pattern, {stats['refined']} refined on the "
             f"stride map, {stats['solved']} solved); searched {', '.join(stats['names'])}"
+            + (f"\n  closest refinement: stride-map residual {stats['best_refined']:.3g}"
+               if not found and "best_refined" in stats else "")
             + "".join(f"\n  refused {n}x, e.g. {first}" for n, first in stats["refused"].values()))
     emit({"model": m.name, "gait": gait, "fixes": fixes, "stats": stats, "orbits": rows},
          as_json, "\n".join([head] + lines))

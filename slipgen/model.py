@@ -188,12 +188,19 @@ class Template:
         self.forward: sp.Symbol | None = None
         self.gaits: dict[str, dict] = {}
         self.swing_through = True
+        self.swing_through_massive = False
 
-    def swing_through_ground(self, allowed: bool) -> None:
-        """Whether the foot of a massless leg of fixed flight length may pass below the ground
-        in swing (default True, as the thesis section 3.3 and Gan et al.: only the pattern's
-        scheduled touchdown counts). Legs with a massive foot never may."""
+    def swing_through_ground(self, allowed: bool, massive_feet: bool = False) -> None:
+        """Whether a swing foot may pass below the ground (only the pattern's scheduled
+        touchdown counts: its guard crossed from above, after a minimum swing time). Default:
+        the foot of a massless leg of fixed flight length may (Gan et al.; the leg cannot be
+        shortened to clear the ground), a massive foot may not (its first crossing is its
+        touchdown). massive_feet=True lets the massive feet of a model with more than one leg
+        swing through as well, as the thesis's biped (section 3.3.5, Fig. 3.6: its swing length
+        is set by the leg's spring, and the swing through the ground "must not be detected as
+        a touchdown"); a one-leg model keeps the strict rule."""
         self.swing_through = bool(allowed)
+        self.swing_through_massive = bool(allowed and massive_feet)
 
     # -- declarations -------------------------------------------------------------------------
     def coordinates(self, names: str) -> tuple[sp.Symbol, ...]:
@@ -356,6 +363,7 @@ class Model:
         self.vertical = tpl.vertical
         self.forward = tpl.forward
         self.swing_through = getattr(tpl, "swing_through", True)
+        self.swing_through_massive = getattr(tpl, "swing_through_massive", False)
         self._validate()
         self._validate_roles()
 
@@ -520,10 +528,15 @@ class Model:
         return hashlib.sha256(self.source.encode()).hexdigest()[:16]
 
     def swings_through_ground(self, leg_name: str) -> bool:
-        """May this leg's foot pass below the ground in swing (a massless leg of fixed
-        flight length, when the model allows it)?"""
+        """May this leg's foot pass below the ground in swing (Template.swing_through_ground:
+        a massless leg of fixed flight length, when the model allows it; a massive foot of a
+        model with more than one leg, when the model declares it)?"""
         leg = self.legs[self.leg_names.index(leg_name)]
-        return bool(self.swing_through and leg.massless and leg.flight_length is not None)
+        if not self.swing_through:
+            return False
+        if leg.massless:
+            return leg.flight_length is not None
+        return bool(self.swing_through_massive and len(self.legs) > 1)
 
     def held_in_flight(self, legs: Sequence[str] | None = None) -> list[int]:
         """State indices a massless leg holds fixed in flight (length and its rate; the angle

@@ -160,7 +160,9 @@ def seed_search(cm, gait: str, fixes: dict, params: dict | None = None, samples:
                                xtol=1e-12, ftol=1e-12, gtol=1e-12, max_nfev=60 * (len(v0) + 1))
         except (ValueError, np.linalg.LinAlgError):
             continue
-        if np.max(np.abs(ls.fun)) > 1e-5:
+        best = float(np.max(np.abs(ls.fun)))
+        stats["best_refined"] = min(stats.get("best_refined", np.inf), best)
+        if best > 1e-5:
             continue
         stats["refined"] += 1
         x0, p = unpack(ls.x)

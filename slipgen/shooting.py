@@ -271,11 +271,9 @@ class ShootingProblem:
 
         stance legs: length > 1% of the rest length (a fully compressed spring; polar
         coordinates are singular at l = 0), vertical contact force >= 0 (liftoff end excluded);
-        legs in flight: foot height >= 0 (the touchdown end excluded) for a massless leg the
-        model does not let swing through the ground and for the foot of a one-leg pattern;
-        otherwise the foot height is reported ('swing foot height', SWING_REPORT), not
-        enforced (massless legs swinging through the ground; massive feet of multi-leg
-        patterns, unchecked as before: nc_biped's shipped RP swings its foot 0.19 l below).
+        legs in flight: foot height >= 0 (the touchdown end excluded) for a leg the model does
+        not let swing through the ground (Model.swings_through_ground); otherwise the foot
+        height is reported ('swing foot height', SWING_REPORT), not enforced.
         """
         c, s = phase.flags(self.legs)
         legs = self.cm.functions["legs"].map(X.shape[1])(X, p)
@@ -297,11 +295,7 @@ class ShootingProblem:
 
     def _strict(self, leg: str) -> bool:
         """Is a foot below the ground in flight a violation for this leg?"""
-        m = self.model
-        if m.swings_through_ground(leg):
-            return False
-        massless = m.legs[self.legs.index(leg)].massless
-        return massless or len(self.legs) == 1
+        return not self.model.swings_through_ground(leg)
 
     def _path_margins(self, phase, X, p, last_segment):
         """The smallest margin of each path condition over one segment."""

@@ -229,3 +229,23 @@ def test_seed_refuses_the_energys_other_root(compiled):
     prob, w0 = sv.from_state(x0, p)
     with pytest.raises(SolveError, match="y at the end differs from its start"):
         sv.solve(w0, prob, p, {"dx": 1.0})
+
+
+def test_nc_biped_swings_its_massive_feet_through_the_ground_as_the_thesis(compiled):
+    """Thesis section 3.3.5 (Fig. 3.6): the biped's swing foot may pass below the ground, only
+    the scheduled touchdown counts; nc_biped declares it for its massive feet. A one-leg model
+    with a massive foot (nc_hopper) keeps the strict rule."""
+    from slipgen.orbit import solve_gait
+
+    cm = compiled("nc_biped")
+    m = cm.model
+    assert m.swings_through_ground("R") and m.swings_through_ground("L")
+    assert not compiled("nc_hopper").model.swings_through_ground(
+        compiled("nc_hopper").model.leg_names[0])
+    sv = orbit_solver(cm, "RP")
+    assert all(sv.sim.through[k] for k, ph in enumerate(sv.pattern.phases)
+               if ph.end.kind == "touchdown")
+    o = solve_gait(cm, "RP", {"y": 1.3})
+    # L swings 0.19 l_0 below the ground in R's stance: reported, not a violation
+    assert o.stats["swing_depth"]["L"] == pytest.approx(0.194, abs=0.005)
+    assert sv.resimulate(o) < 1e-9
