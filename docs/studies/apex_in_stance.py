@@ -1,0 +1,97 @@
+"""Can extended_slip_biped run with its apex in stance ('events:LO_R TD_L Apex swap')?
+
+Such a half stride is: the apex (a maximum of y) in R's stance, R's liftoff with the body
+falling, a flight, L's touchdown, L's stance up to its apex. Its legs are massless, so in single
+stance the body moves as a SLIP body (k = 20) about the pinned foot and in flight ballistically;
+the swing legs do not act on it. Periodicity then asks of one stance, from touchdown at the
+leg angle th_td (foot ahead) with velocity (u, -v_td) to liftoff at th_lo (foot behind) with
+(u_lo, -v_lo):
+
+    an apex (dy through zero from above) inside it, v_lo > 0 (falling at liftoff), and u_lo = u
+    (the flight keeps dx; with the energy this also makes the flight from liftoff land at the
+    touchdown height, cos th_td < cos th_lo, i.e. th_td > th_lo)
+
+This study samples touchdown states (Sobol, th_td in [0.02, 1.45], u in [0.05, 10],
+v_td in [0, 4], or the box given as 'th,u,v' lower and upper corners) and integrates R's stance with the model's own compiled stance dynamics until
+the contact force vanishes. It prints how many stances hold an apex and fall at liftoff, and,
+of those, the smallest gain of forward speed u_lo - u and the largest th_td - th_lo: both must
+reach zero for an orbit to exist.
+
+    .venv/bin/python docs/studies/apex_in_stance.py [samples [lower upper]]
+"""
+import sys
+
+import numpy as np
+from scipy.integrate import solve_ivp
+from scipy.stats import qmc
+
+from slipgen.calls import NumericFunction
+from slipgen.codegen import compile_model
+from slipgen.model import leg_index, load_model
+
+cm = compile_model(load_model("extended_slip_biped"))
+m = cm.model
+p = np.array(m.param_vector(), float)
+names = m.state_names
+ix = {n: names.index(n) for n in names}
+c = [1.0, 0.0]                                   # R in stance, L in flight
+s = [0.0, 0.0]
+f = NumericFunction(cm.mode("dynamics", c))
+lam = NumericFunction(cm.mode("contact_force", c))
+
+
+def rhs(t, x):
+    return np.ravel(f(x, p, s))
+
+
+def liftoff(t, x):
+    return float(np.ravel(lam(x, p, s))[1])
+
+
+liftoff.terminal, liftoff.direction = True, -1
+
+
+def touchdown_state(th, u, v):
+    """Body at the hip of leg R, its foot on the ground at rest, rest length, angle th."""
+    x = np.zeros(m.nx)
+    x[ix["y"]], x[ix["alpha_R"]], x[ix["l_R"]], x[ix["l_L"]] = np.cos(th), th, 1.0, 1.0
+    x[ix["dx"]], x[ix["dy"]] = u, -v
+    # foot at rest: d/dt (x + l sin a, y - l cos a) = 0 gives (dl, da)
+    A = np.array([[np.sin(th), np.cos(th)], [-np.cos(th), np.sin(th)]])
+    x[ix["dl_R"]], x[ix["dalpha_R"]] = np.linalg.solve(A, [-u, v])
+    return x
+
+
+n = int(sys.argv[1]) if len(sys.argv) > 1 else 1024
+BOX = ([0.02, 0.05, 0.0], [1.45, 10.0, 4.0]) if len(sys.argv) < 3 else \
+    ([float(a) for a in sys.argv[2].split(",")], [float(b) for b in sys.argv[3].split(",")])
+lo, hi = np.array(BOX[0]), np.array(BOX[1])
+samples = qmc.scale(qmc.Sobol(3, scramble=True, seed=0).random(n), lo, hi)
+held, gains, angles, worst = 0, [], [], None
+for th, u, v in samples:
+    x0 = touchdown_state(th, u, v)
+    if x0[ix["dl_R"]] >= 0:          # the leg would be stretched at once: no stance
+        continue
+    sol = solve_ivp(rhs, (0.0, 20.0), x0, events=liftoff, rtol=1e-10, atol=1e-12,
+                    dense_output=True)
+    if not sol.t_events[0].size:
+        continue
+    xe = sol.y_events[0][0]
+    legs = cm.call("legs", xe, p)
+    if xe[ix["l_R"]] < 0.05 or abs(xe[ix["l_R"]] - 1.0) > 1e-6 or abs(legs[
+            leg_index(0, "foot_y")]) > 1e-6:
+        continue
+    dy = sol.sol(np.linspace(0.0, sol.t_events[0][0], 2000))[ix["dy"]]
+    has_apex = np.any((dy[:-1] > 0) & (dy[1:] <= 0))
+    if has_apex and xe[ix["dy"]] < 0:
+        held += 1
+        gains.append(xe[ix["dx"]] - u)
+        angles.append(th - (-xe[ix["alpha_R"]]))
+        if worst is None or abs(gains[-1]) < abs(worst[3]):
+            worst = (th, u, v, gains[-1], -xe[ix["alpha_R"]], -xe[ix["dy"]])
+print(f"{n} touchdown states; {held} stances hold an apex and fall at liftoff")
+if held:
+    print(f"  forward-speed gain u_lo - u: min {min(gains):.4g}, max {max(gains):.4g}")
+    print(f"  th_td - th_lo: max {max(angles):.4g} (an orbit needs > 0)")
+    print("  closest to du = 0: th_td=%.4f u=%.4f v_td=%.4f du=%.4g th_lo=%.4f v_lo=%.4f"
+          % worst)
