@@ -13,11 +13,13 @@ leg angle th_td (foot ahead) with velocity (u, -v_td) to liftoff at th_lo (foot 
 
 This study samples touchdown states (Sobol, th_td in [0.02, 1.45], u in [0.05, 10],
 v_td in [0, 4], or the box given as 'th,u,v' lower and upper corners) and integrates R's stance with the model's own compiled stance dynamics until
-the contact force vanishes. It prints how many stances hold an apex and fall at liftoff, and,
-of those, the smallest gain of forward speed u_lo - u and the largest th_td - th_lo: both must
-reach zero for an orbit to exist.
+the contact force vanishes. It prints how many stances hold an apex and fall at liftoff, how
+many of those bounce back (the foot still ahead at liftoff), and, of those that pass over the
+foot, the range of the forward-speed gain u_lo - u and of th_lo - th_td: an orbit needs a
+stance with du = 0 and th_lo < th_td.
 
     .venv/bin/python docs/studies/apex_in_stance.py [samples [lower upper]]
+    .venv/bin/python docs/studies/apex_in_stance.py scan U V_TD TH0 TH1   (th_td at fixed u, v)
 """
 import sys
 
@@ -62,12 +64,36 @@ def touchdown_state(th, u, v):
     return x
 
 
+def stance(th, u, v):
+    """(du, th_lo, v_lo, apexes) of R's stance from touchdown (th, u, -v); None if none."""
+    x0 = touchdown_state(th, u, v)
+    if x0[ix["dl_R"]] >= 0:
+        return None
+    sol = solve_ivp(rhs, (0.0, 20.0), x0, events=liftoff, rtol=1e-11, atol=1e-12,
+                    dense_output=True)
+    if not sol.t_events[0].size:
+        return None
+    xe = sol.y_events[0][0]
+    dy = sol.sol(np.linspace(0.0, sol.t_events[0][0], 4000))[ix["dy"]]
+    return (xe[ix["dx"]] - u, -xe[ix["alpha_R"]], -xe[ix["dy"]],
+            int(np.sum((dy[:-1] > 0) & (dy[1:] <= 0))))
+
+
+if len(sys.argv) > 1 and sys.argv[1] == "scan":     # scan U V_TD TH0 TH1: th_td at fixed u, v
+    u, v, th0, th1 = map(float, sys.argv[2:6])
+    for th in np.linspace(th0, th1, 41):
+        r = stance(th, u, v)
+        if r:
+            print(f"th_td={th:.4f} du={r[0]:.3e} th_lo={r[1]:.5f} v_lo={r[2]:.5f} "
+                  f"apexes={r[3]}")
+    sys.exit(0)
+
 n = int(sys.argv[1]) if len(sys.argv) > 1 else 1024
 BOX = ([0.02, 0.05, 0.0], [1.45, 10.0, 4.0]) if len(sys.argv) < 3 else \
     ([float(a) for a in sys.argv[2].split(",")], [float(b) for b in sys.argv[3].split(",")])
 lo, hi = np.array(BOX[0]), np.array(BOX[1])
 samples = qmc.scale(qmc.Sobol(3, scramble=True, seed=0).random(n), lo, hi)
-held, gains, angles, worst = 0, [], [], None
+held, back, gains, angles, worst = 0, 0, [], [], None
 for th, u, v in samples:
     x0 = touchdown_state(th, u, v)
     if x0[ix["dl_R"]] >= 0:          # the leg would be stretched at once: no stance
@@ -83,15 +109,22 @@ for th, u, v in samples:
         continue
     dy = sol.sol(np.linspace(0.0, sol.t_events[0][0], 2000))[ix["dy"]]
     has_apex = np.any((dy[:-1] > 0) & (dy[1:] <= 0))
-    if has_apex and xe[ix["dy"]] < 0:
-        held += 1
-        gains.append(xe[ix["dx"]] - u)
-        angles.append(th - (-xe[ix["alpha_R"]]))
-        if worst is None or abs(gains[-1]) < abs(worst[3]):
-            worst = (th, u, v, gains[-1], -xe[ix["alpha_R"]], -xe[ix["dy"]])
-print(f"{n} touchdown states; {held} stances hold an apex and fall at liftoff")
-if held:
-    print(f"  forward-speed gain u_lo - u: min {min(gains):.4g}, max {max(gains):.4g}")
-    print(f"  th_td - th_lo: max {max(angles):.4g} (an orbit needs > 0)")
+    if not (has_apex and xe[ix["dy"]] < 0):
+        continue
+    held += 1
+    th_lo = -xe[ix["alpha_R"]]
+    if th_lo <= 0:                   # bounced back: the body never passed over the foot
+        back += 1
+        continue
+    gains.append(xe[ix["dx"]] - u)
+    angles.append(th_lo - th)
+    if worst is None or abs(gains[-1]) < abs(worst[3]):
+        worst = (th, u, v, gains[-1], th_lo, -xe[ix["dy"]])
+print(f"{n} touchdown states; {held} stances hold an apex and fall at liftoff, {back} of them "
+      f"bouncing back (foot still ahead at liftoff)")
+if gains:
+    print(f"  the {len(gains)} that pass over the foot: forward-speed gain u_lo - u in "
+          f"[{min(gains):.4g}, {max(gains):.4g}], th_lo - th_td in [{min(angles):.4g}, "
+          f"{max(angles):.4g}] (an orbit needs du = 0 and th_lo < th_td)")
     print("  closest to du = 0: th_td=%.4f u=%.4f v_td=%.4f du=%.4g th_lo=%.4f v_lo=%.4f"
           % worst)
