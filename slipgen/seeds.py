@@ -14,7 +14,7 @@ its event-based re-simulation (an orbit that cannot is refused, as by `solve`); 
 multipliers, and the refusals are counted by reason.
 
 Box (in the model's length and velocity scales L, V, overridable by `ranges`): the vertical
-coordinate in [1.05 L, 2 L]; coordinates with a spring acting on them at its rest value +-0.2
+coordinate in [1.05 L, 2 L] (in [0.8 L, L] for a section in stance); coordinates with a spring acting on them at its rest value +-0.2
 (lengths in L, angles in rad), other coordinates +-0.2; velocities +-V (the forward rate in
 [0, V]); controls in [0, 3 |default|] (or [0, 0.5] for a default of 0). A leg in stance at the
 section is not sampled in its dependent states: they are solved from its foot constraints.
@@ -50,8 +50,8 @@ def search_box(model, pattern_prob, p: np.ndarray, fixes: dict, ranges: dict | N
         if n in fixes or a not in pattern_prob.independent:  # a stance foot's states follow
             continue
         if i < model.nq:
-            if model.q[i] == model.vertical:
-                a, b = 1.05 * L, 2.0 * L
+            if model.q[i] == model.vertical:   # below the leg length with a foot on the ground
+                a, b = (0.8 * L, 1.0 * L) if pattern_prob.stance0 else (1.05 * L, 2.0 * L)
             else:
                 c = rest.get(i, 0.0)
                 a, b = c - 0.2 * (L if i in rest else 1.0), c + 0.2 * (L if i in rest else 1.0)
