@@ -23,7 +23,7 @@ LENGTH_SCALE = "l_0"   # the parameter that sets a model's length unit (1 when i
 LEG_FIELDS = ("foot_x", "foot_y", "foot_dx", "foot_dy", "length", "length_rate", "angle")
 
 ROLES = ("forward", "vertical", "forward_rate", "vertical_rate")
-FORMAT = 2          # of the described data; part of the metadata's validity
+FORMAT = 3          # of the described data; part of the metadata's validity
 
 
 def leg_index(i: int, field: str) -> int:
@@ -239,10 +239,15 @@ class NumericModel:
         return not self.nonconservative_reasons()
 
     def swings_through_ground(self, leg_name: str) -> bool:
-        """May this leg's foot pass below the ground in swing (a massless leg of fixed
-        flight length, when the model allows it)?"""
+        """May this leg's foot pass below the ground in swing (Template.swing_through_ground:
+        a massless leg of fixed flight length, when the model allows it; a massive foot of a
+        model with more than one leg, when the model declares it)?"""
         leg = self.legs[self.leg_names.index(leg_name)]
-        return bool(self.swing_through and leg.massless and leg.flight_length is not None)
+        if not self.swing_through:
+            return False
+        if leg.massless:
+            return leg.flight_length is not None
+        return bool(self.swing_through_massive and len(self.legs) > 1)
 
     def held_in_flight(self, legs: Sequence[str] | None = None) -> list[int]:
         """State indices a massless leg holds fixed in flight (length and its rate; the angle
@@ -317,6 +322,7 @@ class ModelInfo(NumericModel):
         self.content = data["content"]
         self.switch_controls = {k: list(v) for k, v in data["switch_controls"].items()}
         self.swing_through = bool(data["swing_through"])
+        self.swing_through_massive = bool(data["swing_through_massive"])
         self.source_path = Path(data["source_path"]) if data.get("source_path") else None
         self._roles = data["roles"]
         self._thrust_legs = list(data["thrust_legs"])
@@ -483,6 +489,7 @@ def describe(model) -> dict:
         "dampers": [d.name for d in model.dampers], "torques": [t.name for t in model.torques],
         "gaits": model.gaits, "hash": model.hash, "content": content_hash(model),
         "switch_controls": switch, "swing_through": bool(model.swing_through),
+        "swing_through_massive": bool(model.swing_through_massive),
         "roles": {r: model.role(r) for r in ROLES}, "thrust_legs": list(model.thrust_legs),
         "symmetry": symmetry,
         "expressions": {"mass": _code(mass, model, "total mass"),
