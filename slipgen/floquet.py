@@ -21,6 +21,7 @@ import dataclasses
 
 import numpy as np
 
+from .modelinfo import swing_kind
 from .orbit import Orbit, OrbitSolver
 from .simulate import Simulator
 
@@ -129,10 +130,8 @@ def trivial_zeros(prob) -> int:
     n = m.reset_deficiency([ph.contact for ph in pat.phases], pat.symmetry)
     # a massless leg in stance at the section has no swing rate on the section to forget
     # (its rates are dependent states): walking's half stride has one zero, not two
-    from .model import SwingSpring
-
     held = {l.name for l in m.legs if l.name in pat.section_contact and l.massless
-            and isinstance(l.swing, SwingSpring)}
+            and swing_kind(l) == "spring"}
     if pat.symmetry == "tied":           # a pair exchanged by the symmetry counts once
         sym = m.leg_symmetry()
         held = {min(n_, sym.leg(n_)) for n_ in held}
