@@ -455,8 +455,10 @@ def _children(pid: int) -> list[int]:
     return [int(x) for x in r.stdout.split()]
 
 
-def _start_batch(tmp_path, n=30, workers=2):
-    ys = [round(1.2 + 0.05 * k, 2) for k in range(n)]
+def _start_batch(tmp_path, n=120, workers=2):
+    # enough jobs that the batch is still running when the test interrupts it (chunked
+    # dispatch finished 30 warm 10 ms solves before the signal arrived)
+    ys = [round(1.2 + 0.01 * k, 2) for k in range(n)]
     f = tmp_path / "jobs.toml"
     f.write_text(SOLVES.format(ys=", ".join(map(str, ys))))
     out = tmp_path / "o"
