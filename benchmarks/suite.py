@@ -60,13 +60,13 @@ def codegen_section(quick: bool):
             "7-dof model at most 10 s; warm load well under 1 s.")
 
 
-def _wall(cmd: list[str], repeat: int) -> float:
+def _wall(cmd: list[str], repeat: int, env: dict | None = None) -> float:
     import subprocess
 
     ts = []
     for _ in range(repeat):
         t0 = time.perf_counter()
-        r = subprocess.run(cmd, capture_output=True, text=True)
+        r = subprocess.run(cmd, capture_output=True, text=True, env=env)
         ts.append(time.perf_counter() - t0)
         if r.returncode != 0:
             raise RuntimeError(f"{' '.join(cmd)}: {r.stderr.strip()[-200:]}")
@@ -84,23 +84,31 @@ def startup_section(quick: bool):
     n = 3 if quick else 7
     solve = cli + ["solve", "nc_hopper", "--gait", "HP", "--fix", "y=1.5"]
     cont = cli + ["continue", "nc_hopper", "--gait", "HP", "--from", "y=1.3", "--to", "y=3.0"]
-    for c in (solve, cont):                  # warm the cache (libraries and descriptions)
-        subprocess.run(c, capture_output=True)
+    import os
+
+    # Python's own bytecode cache as on a default install (with PYTHONDONTWRITEBYTECODE in the
+    # environment, slipgen's modules, installed editable, are compiled from source every run)
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"}
+    for c in (solve, cont):       # warm the caches (libraries, descriptions, bytecode)
+        subprocess.run(c, capture_output=True, env=env)
     probe = ("import sys, runpy; sys.argv = ['slipgen', 'solve', 'nc_hopper', '--gait', 'HP', "
              "'--fix', 'y=1.5']\ntry:\n runpy.run_module('slipgen.cli', run_name='__main__')\n"
              "except SystemExit:\n pass\nprint('sympy' in sys.modules, file=sys.stderr)")
-    sympy_loaded = subprocess.run([exe, "-c", probe], capture_output=True,
-                                  text=True).stderr.strip().splitlines()[-1]
-    base = _wall([exe, "-c", "import numpy, casadi"], n)
+    sympy_loaded = subprocess.run([exe, "-c", probe], capture_output=True, text=True,
+                                  env=env).stderr.strip().splitlines()[-1]
+    base = _wall([exe, "-c", "import numpy, casadi"], n, env)
     rows = [["python -c \"import numpy, casadi\"", f"{base * 1e3:.0f}", "1.00"]]
     for label, c in (("slipgen solve nc_hopper --gait HP --fix y=1.5", solve),
                      ("slipgen continue nc_hopper --gait HP --from y=1.3 --to y=3.0", cont)):
-        t = _wall(c, n)
+        t = _wall(c, n, env)
         rows.append([label, f"{t * 1e3:.0f}", f"{t / base:.2f}"])
     return ("Start-up: whole-process wall time on a cached model",
             ["command", "wall ms", "/ bare numpy + casadi"], rows,
             f"Best of {n}. A cached model's description is read from the cache (no sympy, the "
             f"model file is not executed; sympy imported by the solve: {sympy_loaded}). "
+            "Python's bytecode cache on, as on a default install (an earlier run with "
+            "PYTHONDONTWRITEBYTECODE=1 inherited from the shell, slipgen's modules compiled "
+            "from source in every process, measured 2.03x). "
             "Goal (issue 18): a warm solve at most 2x bare Python with numpy and casadi.")
 
 
