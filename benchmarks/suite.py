@@ -84,8 +84,6 @@ def startup_section(quick: bool):
     n = 3 if quick else 7
     solve = cli + ["solve", "nc_hopper", "--gait", "HP", "--fix", "y=1.5"]
     cont = cli + ["continue", "nc_hopper", "--gait", "HP", "--from", "y=1.3", "--to", "y=3.0"]
-    import os
-
     # Python's own bytecode cache as on a default install (with PYTHONDONTWRITEBYTECODE in the
     # environment, slipgen's modules, installed editable, are compiled from source every run)
     env = {k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"}

@@ -94,6 +94,14 @@ def test_description_answers_as_the_template(name):
     assert mi.scales(p)["gravity"] == pytest.approx(float(m.gravity.subs(vals)), rel=1e-14)
 
 
+def _python(code: str) -> subprocess.CompletedProcess:
+    """`python -c code` in a fresh process (from the tests directory), which must succeed."""
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                       timeout=300, cwd=Path(__file__).parent)
+    assert r.returncode == 0, r.stderr
+    return r
+
+
 def test_warm_solve_imports_no_sympy_and_equals_the_cold_one(compiled):
     """A solve on a cached model reads the description: sympy is never imported, model.py is
     never loaded, and the result equals the one from the executed template."""
@@ -106,9 +114,7 @@ def test_warm_solve_imports_no_sympy_and_equals_the_cold_one(compiled):
             "except SystemExit as e:\n assert not e.code, e.code\n"
             "print(json.dumps(['sympy' in sys.modules, 'slipgen.model' in sys.modules]),"
             " file=sys.stderr)")
-    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                       timeout=300, cwd=Path(__file__).parent)
-    assert r.returncode == 0, r.stderr
+    r = _python(code)
     assert json.loads(r.stderr.strip().splitlines()[-1]) == [False, False]
     warm = json.loads(r.stdout)
     cold_code = ("import json; from slipgen import jobs; from slipgen.model import load_model\n"
@@ -116,10 +122,7 @@ def test_warm_solve_imports_no_sympy_and_equals_the_cold_one(compiled):
                  "o = jobs.solve(CompiledModel(load_model('nc_hopper')), 'HP', {'y': 1.5})\n"
                  "print(json.dumps({'apex': o.apex, 'multipliers': o.multipliers,"
                  " 'sympy': 'sympy' in __import__('sys').modules}))")
-    r = subprocess.run([sys.executable, "-c", cold_code], capture_output=True, text=True,
-                       timeout=300, cwd=Path(__file__).parent)
-    assert r.returncode == 0, r.stderr
-    cold = json.loads(r.stdout)
+    cold = json.loads(_python(cold_code).stdout)
     assert cold["sympy"]                                   # the template was executed
     assert warm["apex"] == cold["apex"] and warm["multipliers"] == cold["multipliers"]
 

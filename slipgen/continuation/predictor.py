@@ -110,10 +110,14 @@ class PredictorCorrector:
             if self.parameter == "energy":         # its fix row is in the energy unit
                 g = g / prob.scales["energy"]
             J0 = np.vstack([J0, g])                # the fix row: d lambda / dw
+
+        def fun_r(w):
+            return Fr(w, self.p, v)
+
         res = newton(lambda w: F(w, self.p, v), w0, tol=self.opt.tol, max_iter=30,
-                     feasible=prob.feasible, fun_r=lambda w: Fr(w, self.p, v), J0=J0)
+                     feasible=prob.feasible, fun_r=fun_r, J0=J0)
         self.n_newton += res.iterations
-        res.fun_r = lambda w: Fr(w, self.p, v)
+        res.fun_r = fun_r
         return res
 
     # -- the main loop ----------------------------------------------------------------------------
