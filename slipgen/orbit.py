@@ -29,6 +29,8 @@ DEFAULT_ACCURACY = 1e-9   # the orbit against its event-based re-simulation, rel
                           # section state: the shooting mesh is refined until it holds
 MAX_REFINEMENTS = 4
 MAX_REFINE = 16.0         # the mesh step is never divided by more than this
+MIN_REFINE = 0.5          # nor multiplied by more than 1 / this (continuation coarsens the
+                          # explicit phases' mesh where its error sits far below the accuracy)
 IMPLIED_TOL = 1e-6        # an implied periodicity row missed by more: not an orbit
 DEFAULT_SEGMENTS = 0.5    # shooting segments per unit time scale (at least one per phase)
 STABLE_RATE = 0.6         # largest rho * h for the explicit scheme (DOP853 is stable to ~4)
@@ -235,8 +237,9 @@ class OrbitSolver:
         """Steps per phase: h = step * sqrt(l/g), and no more than STABLE_RATE / rho where rho
         is the phase's fastest local rate (spectral radius of df/dx at its start and end, from
         the last stride), so that the explicit scheme stays inside its stability region;
-        divided by `refine` where the accuracy asks for a finer mesh. A stiff phase, where that
-        bound would cut the default step (DEFAULT_STEP) by more than STIFF_FACTOR (the
+        divided by `refine` where the accuracy asks for a finer mesh (refine < 1, a coarser
+        mesh, leaves the stability bound and the implicit step as they are). A stiff phase,
+        where that bound would cut the default step (DEFAULT_STEP) by more than STIFF_FACTOR (the
         pantograph's damped foot mode in flight), takes the implicit scheme (L-stable: no
         bound) instead, at IMPLICIT_STEP (scaled as `step` is against DEFAULT_STEP)."""
         ts = self.timescale(p)
@@ -253,6 +256,10 @@ class OrbitSolver:
                 else:
                     h[k] = min(h[k], bound[k])
         h = h / self.refine
+        if self.refine < 1:         # coarser than the default: explicit steps stay stable,
+            for k in range(T.size):     # the implicit scheme at its own step
+                h[k] = h[k] * self.refine if methods[k] != self.method else \
+                    min(h[k], bound[k]) if rates is not None else h[k]
         segs, steps, first = [], [], [1.0] * T.size
         for k, (Tk, hk) in enumerate(zip(T, h)):
             m = max(1, int(np.ceil(Tk / ts * self.segments)))

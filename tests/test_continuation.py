@@ -213,6 +213,62 @@ def test_raff_remy_special_points_are_located_and_no_converged_point_is_wasted(r
     assert all(j <= 0.3 or s < 1e-4 for j, s in zip(jumps, steps))
 
 
+def test_a_mesh_coarsened_where_its_error_allows_keeps_the_branchs_results(raff_remy):
+    """Raff & Remy's SLIP sits at the event-based check's floor (mesh error ~5e-14) on the
+    default mesh: continuation doubles the explicit steps (fewer RK steps, a cheaper exact
+    Jacobian at every later point) once the point there moves its multipliers by < 1e-7, and
+    the special points stay where the default mesh puts them (to 1e-7) with every point
+    still within 1e-11 of its event-based re-simulation."""
+    cm, br = raff_remy
+    ref = continue_gait(cm, "HP", "y", 1.01, 2.0, params=RAFF_REMY, coarsen=False)[0]
+    steps = [sum(o.discretisation["steps"]) for o in br.points]
+    steps_ref = [sum(o.discretisation["steps"]) for o in ref.points]
+    assert np.median(steps) < 0.7 * np.median(steps_ref)
+    assert [s["type"] for s in br.special_points] == [s["type"] for s in ref.special_points]
+    for s, r in zip(br.special_points, ref.special_points):
+        assert s["value"] == pytest.approx(r["value"], abs=1e-7)
+    assert max(o.stats["mesh_error"] for o in br.points) < 1e-11
+
+
+def test_a_coarse_mesh_is_left_where_its_error_grows(compiled):
+    """nc_hopper HP from y = 1.3: at y = 1.37 (mesh error 6e-13) the stance phases go from 11
+    to 6 steps; at the next point the coarse mesh's error has grown to 1.3e-10, beyond
+    COARSEN_KEEP of the accuracy, and that point is solved on the default mesh again. Every
+    point on a coarse mesh is within COARSEN_KEEP of the accuracy."""
+    from slipgen.continuation.predictor import COARSEN_KEEP
+
+    cm = compiled("nc_hopper")
+    br = continue_gait(cm, "HP", "y", 1.3, 3.0)[0]
+    err = [o.stats["mesh_error"] for o in br.points]
+    steps = [sum(o.discretisation["steps"]) for o in br.points]
+    coarse = [i for i in range(1, len(steps)) if steps[i] < 0.75 * steps[i - 1]]
+    assert coarse and br.stop_reason == "parameter bound y = 3"
+    for i in coarse:
+        assert err[i] < COARSEN_KEEP * 1e-9
+        assert i + 1 < len(steps) and steps[i + 1] > 1.25 * steps[i]      # left at once
+
+
+def test_a_coarse_mesh_that_moves_the_multipliers_is_refused(compiled, monkeypatch):
+    """The coarse mesh must leave the point's multipliers where they were (to COARSEN_MU,
+    matched nearest to nearest): with no move allowed, the branch of the test above keeps the
+    default mesh throughout; the distance pairs multipliers however they are ordered."""
+    from slipgen.continuation import predictor
+    from slipgen.continuation.problem import Point
+    from slipgen.orbit import Orbit
+
+    def pt(mu):
+        o = Orbit.__new__(Orbit)
+        o.multipliers = [[m.real, m.imag] for m in mu]
+        return Point(None, None, 0.0, o, {}, None)
+
+    a, b = pt([0.5 + 0.5j, 0.5 - 0.5j, 3.0]), pt([3.0 + 3e-6, 0.5 - 0.5j, 0.5 + 0.5j])
+    assert predictor._multiplier_distance(a, b) == pytest.approx(1e-6)
+    monkeypatch.setattr(predictor, "COARSEN_MU", 0.0)
+    br = continue_gait(compiled("nc_hopper"), "HP", "y", 1.3, 3.0)[0]
+    steps = [sum(o.discretisation["steps"]) for o in br.points]
+    assert all(s >= 0.75 * r for s, r in zip(steps[1:], steps))
+
+
 def test_a_root_near_one_end_of_a_wide_bracket_is_located(compiled):
     """RP's half-stride multiplier through -1 (y = 1.1059281) bracketed by y = 1.0967 and
     1.10638: the secant lands next to the near end every time, with test values falling fast.

@@ -153,8 +153,8 @@ def test_a_corrector_residual_is_iterated_away_not_refined(compiled):
     towards round-off on the same mesh, every point meets 1e-9 without a finer mesh (the
     'mesh error floor' of unstable families was this)."""
     cm = compiled("nc_hopper")
-    ref = continue_gait(cm, "HP", "y", 1.3, 2.0, max_points=15)[0]
-    br = continue_gait(cm, "HP", "y", 1.3, 2.0, max_points=15, tol=1e-6)[0]
+    ref = continue_gait(cm, "HP", "y", 1.3, 2.0, max_points=15, coarsen=False)[0]
+    br = continue_gait(cm, "HP", "y", 1.3, 2.0, max_points=15, tol=1e-6, coarsen=False)[0]
     assert br.stop_reason.startswith("parameter bound") and len(br.points) == len(ref.points)
     assert max(o.stats["mesh_error"] for o in br.points) <= 1e-9
     assert {tuple(o.discretisation["steps"]) for o in br.points} == \

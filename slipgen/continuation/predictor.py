@@ -23,7 +23,7 @@ from ..errors import SimulationError
 
 from .. import __version__
 from ..newton import newton
-from ..orbit import Orbit
+from ..orbit import MIN_REFINE, Orbit
 from . import pattern_change
 from .problem import Branch, Point
 from .special_points import ILL_CONDITIONED, multiplier_jump
@@ -34,6 +34,11 @@ FLOOR_SKIP = 10        # points after such a floor before refinement is tried ag
 NOT_A_MESH_ERROR = 1e-4   # a larger difference from the event-based stride is not the mesh's
                           # (the stride takes other events): no refinement is tried
 POLISH_ITER = 3           # chord steps past the corrector's tolerance, towards round-off
+COARSEN_BELOW = 1e-3      # a point whose mesh error is below this fraction of the accuracy
+COARSEN_KEEP = 1e-2       # is tried on a mesh twice as coarse (explicit phases), kept if its
+                          # error there stays below this fraction and its multipliers move by
+COARSEN_MU = 1e-7         # less than this (relative to max(1, |mu|)); left at the first point
+                          # whose error there reaches COARSEN_KEEP of the accuracy
 
 
 class PredictorCorrector:
@@ -344,8 +349,15 @@ class PredictorCorrector:
         refinement that does not halve the error is undone, and the caller stops there)."""
         err = self._mesh_error(pt.prob, pt.w)
         floor_until = self._floor_until
-        if err is not None and err < 1e-3 * self.solver.accuracy and self.solver.refine > 1:
-            self.solver.refine = max(1.0, self.solver.refine / 2)   # coarser where it is easy
+        if self.solver.refine < 1 and not (err is not None and
+                                          err < COARSEN_KEEP * self.solver.accuracy):
+            pt, err = self._uncoarsened(pt, err)
+        elif err is not None and err < COARSEN_BELOW * self.solver.accuracy:
+            if self.solver.refine > 1:      # back towards the default step where it is easy
+                self.solver.refine = max(1.0, self.solver.refine / 2)
+            elif self.opt.coarsen and self.solver.refine > MIN_REFINE and \
+                    self.n_points_made >= self._coarse_until:
+                pt, err = self._coarsened(pt, err)
         tried = False
         for _ in range(3):
             refine = err is not None and self.solver.accuracy < err < NOT_A_MESH_ERROR and \
@@ -372,6 +384,35 @@ class PredictorCorrector:
             pt.orbit.stats["mesh_floor"] = True      # refinement no longer reduces the error
         self.n_points_made += 1
         return self._record(pt, err)
+
+    def _coarsened(self, pt: Point, err: float) -> tuple[Point, float]:
+        """(point, mesh error): pt solved again on a mesh twice as coarse (at most 1 /
+        MIN_REFINE the default step; OrbitSolver.discretisation_for), where its mesh error
+        there stays below COARSEN_KEEP of the accuracy; else pt, and no new try for FLOOR_SKIP
+        points. Fewer steps per stride: a cheaper exact Jacobian at every later point."""
+        before = self.solver.refine
+        self.solver.refine = max(MIN_REFINE, before / 2)
+        new = self._rediscretise(pt, True)
+        err_new = None if new is None or new is pt else self._mesh_error(new.prob, new.w)
+        if err_new is not None and err_new < COARSEN_KEEP * self.solver.accuracy and \
+                _multiplier_distance(pt, new) < COARSEN_MU:
+            return new, err_new
+        self.solver.refine = before
+        self._coarse_until = self.n_points_made + FLOOR_SKIP
+        return pt, err
+
+    def _uncoarsened(self, pt: Point, err: float | None) -> tuple[Point, float | None]:
+        """(point, mesh error) back on the default mesh (refine 1): a coarse mesh's point whose
+        error reaches COARSEN_KEEP of the accuracy (or that the event-based stride cannot
+        check)."""
+        before = self.solver.refine
+        self.solver.refine = 1.0
+        self._coarse_until = self.n_points_made + FLOOR_SKIP
+        new = self._rediscretise(pt, True)
+        if new is None or new is pt:
+            self.solver.refine = before if new is None else 1.0
+            return pt, err
+        return new, self._mesh_error(new.prob, new.w)
 
     def _rediscretise(self, pt: Point, force: bool) -> Point | None:
         """The point solved again on the mesh discretisation_for gives now (None: failed)."""
@@ -435,3 +476,14 @@ class PredictorCorrector:
             pt.orbit.stats["mesh_note"] = "not checked: the event-based stride does not " \
                                           "follow this orbit"
         return pt
+
+
+def _multiplier_distance(a: Point, b: Point) -> float:
+    """max over the multipliers of a of the distance to the nearest of b's and back, relative
+    to max(1, |mu|); inf when they cannot be compared."""
+    x = np.array([complex(*m) for m in a.orbit.multipliers or []])
+    y = np.array([complex(*m) for m in b.orbit.multipliers or []])
+    if x.size != y.size or x.size == 0:
+        return np.inf
+    d = np.abs(x[:, None] - y[None, :]) / np.maximum(1.0, np.abs(x))[:, None]
+    return float(max(np.max(np.min(d, axis=1)), np.max(np.min(d, axis=0))))

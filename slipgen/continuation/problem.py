@@ -31,6 +31,8 @@ class ContinuationOptions:
     limit_step: float = 1e-3     # a limit ends the branch once steps this short still cross it
     max_mu_jump: float = 0.3     # largest change of a non-trivial multiplier in one step
     pattern_changes: bool = True  # locate pattern changes (pattern_change.py) and stop there
+    coarsen: bool = True         # a mesh coarser than the default where the error allows
+                                 # (predictor.COARSEN_*); off: the default mesh or finer only
 
 
 @dataclasses.dataclass
@@ -117,6 +119,7 @@ class ContinuationProblem:
         self.n_newton = 0
         self.n_points_made = 0      # points through the mesh check (predictor._remesh)
         self._floor_until = -1      # no refinement before this point: it did not help
+        self._coarse_until = 0      # no coarser mesh tried before this point (predictor)
         self.on_point = None
         self._last = None
 
