@@ -230,14 +230,21 @@ def test_a_mesh_coarsened_where_its_error_allows_keeps_the_branchs_results(raff_
     assert max(o.stats["mesh_error"] for o in br.points) < 1e-11
 
 
-def test_a_coarse_mesh_is_left_where_its_error_grows(compiled):
-    """nc_hopper HP from y = 1.3: at y = 1.37 (mesh error 6e-13) the stance phases go from 11
-    to 6 steps; at the next point the coarse mesh's error has grown to 1.3e-10, beyond
-    COARSEN_KEEP of the accuracy, and that point is solved on the default mesh again. Every
-    point on a coarse mesh is within COARSEN_KEEP of the accuracy."""
+def test_a_coarse_mesh_is_left_where_its_error_grows(compiled, monkeypatch):
+    """nc_hopper HP from y = 1.3, coarsened below 1e-3 of the accuracy (the error model does
+    not predict that it pays: 2^8 times 6e-13 is above COARSEN_KEEP): at y = 1.37 the stance
+    phases go from 11 to 6 steps; at the next point the coarse mesh's error has grown to
+    1.3e-10, beyond COARSEN_KEEP of the accuracy, and that point is solved on the default
+    mesh again. Every point on a coarse mesh is within COARSEN_KEEP of the accuracy. With the
+    error model's threshold the branch is not coarsened at all."""
+    from slipgen.continuation import predictor
     from slipgen.continuation.predictor import COARSEN_KEEP
 
     cm = compiled("nc_hopper")
+    plain = [sum(o.discretisation["steps"]) for o in
+             continue_gait(cm, "HP", "y", 1.3, 3.0)[0].points]
+    assert all(s >= 0.75 * r for s, r in zip(plain[1:], plain))
+    monkeypatch.setattr(predictor, "coarsen_below", lambda order: 1e-3)
     br = continue_gait(cm, "HP", "y", 1.3, 3.0)[0]
     err = [o.stats["mesh_error"] for o in br.points]
     steps = [sum(o.discretisation["steps"]) for o in br.points]
@@ -264,6 +271,7 @@ def test_a_coarse_mesh_that_moves_the_multipliers_is_refused(compiled, monkeypat
     a, b = pt([0.5 + 0.5j, 0.5 - 0.5j, 3.0]), pt([3.0 + 3e-6, 0.5 - 0.5j, 0.5 + 0.5j])
     assert predictor._multiplier_distance(a, b) == pytest.approx(1e-6)
     monkeypatch.setattr(predictor, "COARSEN_MU", 0.0)
+    monkeypatch.setattr(predictor, "coarsen_below", lambda order: 1e-3)
     br = continue_gait(compiled("nc_hopper"), "HP", "y", 1.3, 3.0)[0]
     steps = [sum(o.discretisation["steps"]) for o in br.points]
     assert all(s >= 0.75 * r for s, r in zip(steps[1:], steps))

@@ -34,11 +34,11 @@ FLOOR_SKIP = 10        # points after such a floor before refinement is tried ag
 NOT_A_MESH_ERROR = 1e-4   # a larger difference from the event-based stride is not the mesh's
                           # (the stride takes other events): no refinement is tried
 POLISH_ITER = 3           # chord steps past the corrector's tolerance, towards round-off
-COARSEN_BELOW = 1e-3      # a point whose mesh error is below this fraction of the accuracy
-COARSEN_KEEP = 1e-2       # is tried on a mesh twice as coarse (explicit phases), kept if its
-                          # error there stays below this fraction and its multipliers move by
-COARSEN_MU = 1e-7         # less than this (relative to max(1, |mu|)); left at the first point
-                          # whose error there reaches COARSEN_KEEP of the accuracy
+COARSEN_KEEP = 1e-2       # a mesh twice as coarse (explicit phases) is kept while the mesh
+                          # error stays below this fraction of the accuracy (and is tried where
+                          # the error model, 2^order times the error, predicts so), if the
+COARSEN_MU = 1e-7         # point's multipliers move by less than this (relative to
+                          # max(1, |mu|)); left at the first point whose error reaches it
 
 
 class PredictorCorrector:
@@ -352,7 +352,8 @@ class PredictorCorrector:
         if self.solver.refine < 1 and not (err is not None and
                                           err < COARSEN_KEEP * self.solver.accuracy):
             pt, err = self._uncoarsened(pt, err)
-        elif err is not None and err < COARSEN_BELOW * self.solver.accuracy:
+        elif err is not None and err < coarsen_below(pt.prob.disc.order) * \
+                self.solver.accuracy:
             if self.solver.refine > 1:      # back towards the default step where it is easy
                 self.solver.refine = max(1.0, self.solver.refine / 2)
             elif self.opt.coarsen and self.solver.refine > MIN_REFINE and \
@@ -476,6 +477,13 @@ class PredictorCorrector:
             pt.orbit.stats["mesh_note"] = "not checked: the event-based stride does not " \
                                           "follow this orbit"
         return pt
+
+
+def coarsen_below(order: int) -> float:
+    """The mesh error, as a fraction of the accuracy, below which a mesh twice as coarse is
+    tried: where the error model of the mesh's order keeps it below COARSEN_KEEP there (a
+    check at the event-based stride's floor, ~1e-14, does not grow)."""
+    return COARSEN_KEEP / 2.0 ** order
 
 
 def _multiplier_distance(a: Point, b: Point) -> float:
