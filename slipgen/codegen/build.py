@@ -26,9 +26,10 @@ from .. import __version__
 from ..calls import NumericFunction
 from ..errors import CodegenError
 from ..modelinfo import ModelInfo, NumericModel, info, model_path, template
-from .names import function_names, has_jacobian, mode_bits
+from .names import function_names, has_jacobian, mode_bits, unoptimised
 
-DEFAULT_OPTIONS = {"cflags": ["-O1", "-fPIC", "-shared"], "compiler": "gcc"}
+DEFAULT_OPTIONS = {"cflags": ["-O1", "-fPIC", "-shared"], "compiler": "gcc",
+                   "event_cflags": ["-O0"]}     # the optimisation level of names.UNOPTIMISED
 
 
 def cache_dir() -> Path:
@@ -195,12 +196,19 @@ class CompiledModel:
         from concurrent.futures import ThreadPoolExecutor
 
         flags = [f for f in self.options["cflags"] if f != "-shared"]
+        once = [f for f in flags if not f.startswith("-O")] + \
+            list(self.options.get("event_cflags", []))
+
+        def cost(i):            # compiler time grows with the code and its optimisation
+            return sources[i].stat().st_size * (0.2 if unoptimised(sources[i].stem) else 1.0)
+
         objs = [src.with_suffix(".o") for src in sources]
-        # largest first, so the long ones do not start last
-        order = sorted(range(len(sources)), key=lambda i: -sources[i].stat().st_size)
+        # the longest first, so they do not start last
+        order = sorted(range(len(sources)), key=lambda i: -cost(i))
         with ThreadPoolExecutor(max_workers=os.cpu_count() or 2) as pool:
-            list(pool.map(lambda i: self._run([self.options["compiler"], *flags, "-c",
-                                               str(sources[i]), "-o", str(objs[i])]), order))
+            list(pool.map(lambda i: self._run(
+                [self.options["compiler"], *(once if unoptimised(sources[i].stem) else flags),
+                 "-c", str(sources[i]), "-o", str(objs[i])]), order))
         return objs
 
     # -- numeric conveniences -------------------------------------------------------------------
