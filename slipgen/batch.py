@@ -15,7 +15,9 @@ Job file:
 
     solve:    floquet, check, energetics
     continue: from = { y = 1.1 }, to = { y = 3.0 }, max_points, ds, ds_max, switch, limits
-    atlas:    depth, y_min, y_max, max_points, branch_points, ds_max, limits
+    atlas:    depth, y_min, y_max, max_points, branch_points, ds_max, limits,
+              start = ["walk.json"] (orbit files whose families start the atlas too, as
+              `atlas --start`; relative to the job file; the job's key holds their contents)
     design:   seed, generations, popsize, target_model, study, compare_gaits, swing_study,
               units (model = "pantograph")
     optimize: minimize = "cost_of_transport" (or maximize), free = ["alpha_0"],
@@ -60,7 +62,7 @@ COMMANDS = ("solve", "continue", "atlas", "design", "optimize")
 COMMON = {"command", "model", "gait", "fix", "set", "control", "sweep", "timeout", "name"}
 EXTRA = {c: set(recipes.option_fields(c)) | ({"from", "to"} if c == "continue" else set())
          | ({"minimize", "maximize", "free", "bound", "constraint"} if c == "optimize"
-            else set())
+            else set()) | ({"start"} if c == "atlas" else set())
          for c in COMMANDS}
 TYPES = {k: t for c in COMMANDS for k, t in recipes.option_fields(c).items()}
 INT_FIELDS = {k for k, t in TYPES.items() if t == "int"}
@@ -80,7 +82,10 @@ class Job:
 
     @functools.cached_property
     def key(self) -> str:
-        return hashlib.sha256(json.dumps(self.spec, sort_keys=True).encode()).hexdigest()[:12]
+        h = hashlib.sha256(json.dumps(self.spec, sort_keys=True).encode())
+        for f in self.spec.get("start") or []:     # an edited start orbit is another job
+            h.update(Path(f).read_bytes())
+        return h.hexdigest()[:12]
 
     @property
     def label(self) -> str:
@@ -121,6 +126,9 @@ def load_jobs(path: str | Path) -> list[Job]:
         if not isinstance(spec, dict):
             raise JobFileError(f"job {n}: not a table")
         spec = {**defaults, **spec}
+        if isinstance(spec.get("start"), list):
+            spec["start"] = [str((path.parent / f).resolve()) if isinstance(f, str) else f
+                             for f in spec["start"]]
         for expanded in _expand(n, spec):
             _validate(n, expanded)
             jobs.append(Job(len(jobs) + 1, expanded))
@@ -225,6 +233,8 @@ def _validate(n: int, s: dict) -> None:
             fail(k, f"must be a string, got {s[k]!r}")
     if cmd == "optimize":
         _validate_optimize(s, m, fail)
+    if "start" in s:
+        _start_orbits(s, m, fail)
     for k in ("set", "control"):
         for name, val in (s.get(k) or {}).items():
             try:
@@ -239,6 +249,32 @@ def _validate(n: int, s: dict) -> None:
         recipes.options(cmd, s)         # every option within its range
     except recipes.OptionError as e:
         fail(e.field, str(e))
+
+
+def _start_orbits(s: dict, m, fail=None) -> list:
+    """An atlas job's start = [orbit files]: each an orbit of the job's model; the model
+    has a forward speed to continue them in."""
+    from .io import read_json
+    from .orbit import Orbit
+
+    files = s["start"]
+    if not isinstance(files, list) or not all(isinstance(f, str) for f in files):
+        fail("start", "must be a list of orbit file names")
+    if files and m.role("forward_rate") is None:
+        fail("start", f"model {m.name} has no forward speed to continue in")
+    out = []
+    for f in files:
+        try:
+            o = Orbit.from_dict(read_json(f), f)
+            if o.model != m.name:
+                raise ModelError(f"{f} is an orbit of model {o.model}, not {m.name}")
+            o.check(m, f)
+        except (OSError, SlipgenError) as e:
+            if fail is None:
+                raise
+            fail("start", str(e))
+        out.append(o)
+    return out
 
 
 def _validate_optimize(s: dict, m, fail) -> None:
@@ -334,7 +370,8 @@ def _execute(spec: dict, result_path: Path) -> dict:
 
     shutil.rmtree(tmp, ignore_errors=True)
     if cmd == "atlas":
-        info = recipes.atlas(cm, spec.get("gait"), tmp, opts)
+        seeds = _start_orbits(spec, m) if spec.get("start") else []
+        info = recipes.atlas(cm, spec.get("gait"), tmp, opts, seeds=tuple(seeds))
     else:
         info = recipes.design(tmp, opts)
     shutil.rmtree(out_dir, ignore_errors=True)

@@ -165,3 +165,41 @@ def test_unreachable_scheduler_is_a_clear_error(tmp_path, capsys):
     assert main(["batch", str(f), "--out", str(tmp_path / "o"), "--scheduler",
                  "tcp://127.0.0.1:9"]) == 2
     assert "cannot reach the dask scheduler" in capsys.readouterr().err
+
+
+def test_an_atlas_job_starts_families_from_its_start_orbits(compiled, tmp_path):
+    """An atlas job's start = [orbit files] (relative to the job file) does what `atlas
+    --start` does: the walking orbit's family (W, no flight phase) is in the atlas beside the
+    in-place family. Its key holds the file's contents (an edited orbit is another job); a
+    missing file or another model's orbit is refused before anything runs, naming the field."""
+    import numpy as np
+
+    from slipgen.io import write_json
+    from slipgen.orbit import apex_state, orbit_solver, solve_gait
+
+    cm = compiled("extended_slip_biped")
+    m = cm.model
+    walk = orbit_solver(cm, "events:TD_L LO_R Apex swap")
+    p = np.array(m.param_vector(), float)
+    prob, w0 = walk.from_state(apex_state(m, {"y": 0.97, "dx": 0.3, "dalpha_L": 1.1}, p), p)
+    write_json(tmp_path / "walk.json", walk.solve(w0, prob, p, {"dx": 0.3}).to_dict())
+    job = ('[[jobs]]\ncommand = "atlas"\nmodel = "extended_slip_biped"\ngait = "HP"\n'
+           'depth = 0\ny_min = 1.05\ny_max = 1.1\nmax_points = 3\nbranch_points = 4\n'
+           'start = ["{f}"]\n')
+    jobs = load_jobs(write(tmp_path, job.format(f="walk.json")))
+    assert jobs[0].spec["start"] == [str(tmp_path / "walk.json")]
+    s = run_batch(jobs, tmp_path / "out", workers=1, progress=False)
+    assert s["counts"]["done"] == 1
+    res = json.loads((tmp_path / "out" / "jobs" / jobs[0].filename).read_text())
+    fams = {r["name"]: r for r in res["summary"]["branches"]}
+    walking = [r for r in fams.values() if r["parent"] == "seed"]
+    assert len(walking) == 1 and walking[0]["name"].startswith("W")
+    assert any(r["pattern"] == "HP" for r in fams.values())
+    key = jobs[0].key
+    (tmp_path / "walk.json").write_text((tmp_path / "walk.json").read_text() + "\n")
+    assert load_jobs(tmp_path / "jobs.toml")[0].key != key
+    with pytest.raises(JobFileError, match=r"field start: no such file"):
+        load_jobs(write(tmp_path, job.format(f="nowhere.json"), "bad.toml"))
+    write_json(tmp_path / "hop.json", solve_gait(compiled("nc_hopper"), "HP", {"y": 1.5}).to_dict())
+    with pytest.raises(JobFileError, match=r"field start: .*orbit of model nc_hopper"):
+        load_jobs(write(tmp_path, job.format(f="hop.json"), "bad2.toml"))
