@@ -189,7 +189,8 @@ def test_raff_remy_special_points_are_located_and_no_converged_point_is_wasted(r
     """HP of the k = 40 SLIP over y in [1.01, 2]: the branch point at the closed-form
     y = 1 + pi^2 / 40 (flight time half a swing period), the period doublings there and at
     y = 1.2828093 (HP stable above it) and the branch point at 1.6144333, each located to 1e-6
-    (values as before the step-control change, which found them with 73 points against 55).
+    (values as before the step-control changes, which found them with 73 and then 52-55
+    points against 27: multipliers paired crosswise made spurious jumps that halved the step).
     A point a multiplier jump rejects is used once the points before it pass the same test:
     almost none of them is thrown away (about one in three was: 38 corrector solves for 73
     points), and every accepted step passes it."""
@@ -205,7 +206,7 @@ def test_raff_remy_special_points_are_located_and_no_converged_point_is_wasted(r
         assert v == pytest.approx(ref, abs=1e-6)
     assert all(s["located_to"] < 1e-6 for s in br.special_points)
     assert br.stop_reason == "parameter bound y = 2"
-    assert br.stats["discarded_points"] <= 3 and len(br.points) <= 60
+    assert br.stats["discarded_points"] <= 3 and len(br.points) <= 32
     assert br.stats["newton_iterations"] < 300          # 371 when rejected points were redone
     pt = [Point(None, None, 0.0, o, {}, None) for o in br.points]
     jumps = [multiplier_jump(a, b) for a, b in zip(pt, pt[1:])]
@@ -213,12 +214,30 @@ def test_raff_remy_special_points_are_located_and_no_converged_point_is_wasted(r
     assert all(j <= 0.3 or s < 1e-4 for j, s in zip(jumps, steps))
 
 
+def test_a_multiplier_jump_pairs_each_multiplier_with_its_nearest_move():
+    """The two members of a complex pair near +1 listed in the other order are no jump (by
+    sorted modulus they were paired crosswise: 2 |Im mu| = 0.6); a real move near -1 is."""
+    from slipgen.continuation import multiplier_jump
+    from slipgen.continuation.problem import Point
+    from slipgen.orbit import Orbit
+
+    def pt(mu):
+        o = Orbit.__new__(Orbit)
+        o.multipliers = [[1.0, 0.0]] + [[m.real, m.imag] for m in mu]
+        o.multiplier_labels = ["trivial"] + [None] * len(mu)
+        return Point(None, None, 0.0, o, {}, None)
+
+    a = pt([0.9 + 0.3j, 0.9 - 0.3j, -0.2])
+    assert multiplier_jump(a, pt([0.9 - 0.3j, 0.9001 + 0.3j, -0.2])) == pytest.approx(1e-4)
+    assert multiplier_jump(a, pt([0.9 + 0.3j, 0.9 - 0.3j, -0.9])) == pytest.approx(0.7)
+
+
 def test_a_mesh_coarsened_where_its_error_allows_keeps_the_branchs_results(raff_remy):
     """Raff & Remy's SLIP sits at the event-based check's floor (mesh error ~5e-14) on the
     default mesh: continuation doubles the explicit steps (fewer RK steps, a cheaper exact
     Jacobian at every later point) once the point there moves its multipliers by < 1e-7, and
-    the special points stay where the default mesh puts them (to 1e-7) with every point
-    still within 1e-11 of its event-based re-simulation."""
+    the special points stay where the default mesh puts them (within their location
+    tolerance, 1e-6) with every point still within 1e-11 of its event-based re-simulation."""
     cm, br = raff_remy
     ref = continue_gait(cm, "HP", "y", 1.01, 2.0, params=RAFF_REMY, coarsen=False)[0]
     steps = [sum(o.discretisation["steps"]) for o in br.points]
@@ -226,7 +245,7 @@ def test_a_mesh_coarsened_where_its_error_allows_keeps_the_branchs_results(raff_
     assert np.median(steps) < 0.7 * np.median(steps_ref)
     assert [s["type"] for s in br.special_points] == [s["type"] for s in ref.special_points]
     for s, r in zip(br.special_points, ref.special_points):
-        assert s["value"] == pytest.approx(r["value"], abs=1e-7)
+        assert s["value"] == pytest.approx(r["value"], abs=1e-6)
     assert max(o.stats["mesh_error"] for o in br.points) < 1e-11
 
 

@@ -29,17 +29,23 @@ from .problem import Point, point_dict
 
 def multiplier_jump(a: Point, b: Point) -> float:
     """Largest change between non-trivial multipliers of two points that are near +1 or -1
-    (sorted by modulus, capped at modulus 2)."""
+    (capped at modulus 2), each of a's paired with one of b's so that the sum of the changes
+    is least (an assignment; pairing by sorted modulus matched the two members of a complex
+    pair crosswise whenever their order flipped, a spurious jump of 2 |Im mu| that halved the
+    step: half the points on Raff & Remy's SLIP and Gan's RP were spent on it)."""
+    from scipy.optimize import linear_sum_assignment
+
     def nt(o):
         if not o.multipliers:
             return np.array([])
         mu = [complex(*m) for m, l in zip(o.multipliers, o.multiplier_labels) if not l]
-        return np.array(sorted((min(abs(m), 2.0) * np.exp(1j * np.angle(m)) for m in mu),
-                               key=abs))
+        return np.array([min(abs(m), 2.0) * np.exp(1j * np.angle(m)) for m in mu])
 
     x, y = nt(a.orbit), nt(b.orbit)
     if x.size != y.size or x.size == 0:
         return 0.0
+    rows, cols = linear_sum_assignment(np.abs(x[:, None] - y[None, :]))
+    x, y = x[rows], y[cols]
     # only moves near +1 or -1 can hide crossings of the test functions
     near = np.minimum.reduce([np.abs(x - 1), np.abs(x + 1), np.abs(y - 1), np.abs(y + 1)]) < 0.5
     return float(np.max(np.abs(x - y)[near])) if np.any(near) else 0.0
