@@ -110,6 +110,9 @@ def startup_section(quick: bool):
             "Goal (issue 18): a warm solve at most 2x bare Python with numpy and casadi.")
 
 
+PEER_POINTS = 74     # the peer's points over Raff & Remy's branch (issue 18)
+
+
 def continuation_cost_section(quick: bool):
     """ms per continuation point on the two branches of issue 18 (wall and CPU)."""
     from slipgen import jobs
@@ -131,14 +134,19 @@ def continuation_cost_section(quick: bool):
         k = len(br.points)
         rows.append([f"{label}, y {a} -> {b}", k, len(br.special_points),
                      f"{wall * 1e3:.1f}", f"{wall / k * 1e3:.2f}", f"{cpu / k * 1e3:.2f}",
-                     f"{peer / (wall / k * 1e3):.0f}x" if peer else "-"])
+                     f"{peer / (wall / k * 1e3):.0f}x" if peer else "-",
+                     f"{PEER_POINTS * peer / (wall * 1e3):.0f}x" if peer else "-"])
     return ("Continuation cost per point (the whole run, start solve included, over its points)",
             ["branch", "points", "special points", "wall ms (branch)", "wall ms / point",
-             "CPU ms / point", "vs the peer's 290 ms / point"], rows,
+             "CPU ms / point", "vs the peer's 290 ms / point",
+             f"vs the peer's branch ({PEER_POINTS} x 290 ms)"], rows,
             "Best of 5 runs after one that builds the functions (`continue` defaults: exact "
             "multipliers, test functions, location of special points, the mesh-accuracy check "
             "at every point). The peer: ConservativeHybridDynamicalSystems in Octave on the same "
-            "branch, 290 ms per point (issue 18). Goals: at most 2.9 ms and 1.5 ms per point.")
+            f"branch, 290 ms per point over {PEER_POINTS} points (issue 18). Per point counts "
+            "the special points' location in the branch's points (fewer points over the same "
+            "branch cost more each); the last column compares whole branches. Goals: at most "
+            "2.9 ms and 1.5 ms per point.")
 
 
 def pantograph_section(quick: bool):
