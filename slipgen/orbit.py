@@ -598,12 +598,12 @@ def implied_mismatch(prob: ShootingProblem, w, p_fixed) -> tuple[str, float]:
     constraint) that misses it most: (name, |S x_end - x0| / max(1, |x0|)). Zero on an orbit;
     not on a solution of the reduced system that is none (the energy's other root: the same
     energy at another height with a stance spring stretched)."""
-    p = prob.full_params(w, p_fixed)
-    x0 = np.asarray(prob.start_state(np.asarray(w)[prob.i_z], p), float).ravel()
-    end = prob.apply_swap(prob.phase_end_states(w, p_fixed)[-1])
     rows = [i for i in prob.free_section if i not in prob.periodic_rows]
     if not rows:
         return "", 0.0
+    p = prob.full_params(w, p_fixed)
+    x0 = np.asarray(prob.start_state(np.asarray(w)[prob.i_z], p), float).ravel()
+    end = prob.apply_swap(prob.phase_end_states(w, p_fixed)[-1])
     err = np.abs(end[rows] - x0[rows]) / max(1.0, float(np.max(np.abs(x0[prob.section]))))
     iy = prob.model.q.index(prob.model.vertical)
     # the vertical coordinate first: where it misses, the stance states following it do too

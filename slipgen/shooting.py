@@ -101,6 +101,19 @@ class Discretisation:
         return min(rk.order(self.phase_method(k)) for k in range(len(self.segments)))
 
 
+def _in_sequence(step):
+    """F(x, U, R) -> [x_1 .. x_N], x_n = step(x_{n-1}, U[:, n-1], R[:, n-1])[0]: an implicit
+    step (outputs x+ and its stages) unrolled over the columns of U."""
+    def F(x, U, R):
+        out = []
+        for n in range(U.shape[1]):
+            x = step(x, U[:, n], R[:, n])
+            x = x[0] if isinstance(x, (list, tuple)) else x
+            out.append(x)
+        return ca.horzcat(*out)
+    return F
+
+
 class ShootingProblem:
     """The shooting system of one model and pattern, with its unknown layout."""
 
@@ -308,7 +321,11 @@ class ShootingProblem:
     # -- integration ----------------------------------------------------------------------------
     @cached_property
     def _segment_funcs(self):
-        """Per phase: N compiled RK steps (steps.py) of its scheme folded into one map, and N."""
+        """Per phase: F(x, U, R) -> the states after each of N compiled RK steps (steps.py;
+        nx x N, step n with the columns U[:, n], R[:, n]) of its scheme, and N. Explicit steps
+        are folded into one map; implicit ones are called one by one (the map's derivative
+        of a step with a second output, its stages, was measured to cost twice the step's own
+        Jacobian; the same calls in sequence are exactly the same function)."""
         modes = [tuple(tuple(v) for v in ph.flags(self.legs)) for ph in self.pattern.phases]
         methods = [self.disc.phase_method(k) for k in range(self.P)]
         steps = {}
@@ -316,7 +333,8 @@ class ShootingProblem:
             mine = sorted({mo for mo, me in zip(modes, methods) if me == meth})
             for mode, f in self.step_builder(self.cm, mine, meth, tuple(self.free_idx)).items():
                 steps[mode, meth] = f
-        return [(steps[mode, meth].mapaccum(N), N)
+        return [(_in_sequence(steps[mode, meth]) if rk.is_implicit(meth)
+                 else steps[mode, meth].mapaccum(N), N)
                 for mode, meth, N in zip(modes, methods, self.disc.steps)]
 
     def path_conditions(self, phase, X, p, last_segment, segment=None):
@@ -413,8 +431,6 @@ class ShootingProblem:
                 else:
                     U = ca.repmat(u, 1, N)
                 Xs = F(x, U, ca.repmat(r, 1, N))
-                if isinstance(Xs, (list, tuple)):       # an implicit step: (x+, its stages)
-                    Xs = Xs[0]
                 segments.append((k, j, x, Xs))
                 xe = Xs[:, -1]
                 last_in_phase = j == mk - 1
@@ -747,6 +763,8 @@ class ShootingProblem:
             for j in range(mk):
                 if j > 0 or k > 0:
                     nodes.append(z[:self.nx].copy())
+                if len(nodes) == self.S - 1:
+                    break                      # the last segment ends at no node
                 z, _ = sim.integrate(k, z, p_full, T[k] / mk, start=j == 0)
                 if j == mk - 1:
                     z = sim.apply_reset(k, z, p_full)[1]
