@@ -157,39 +157,82 @@ def stage_matrix(A, h, jacobians):
                                                 for i in range(ns)])
 
 
-def solve_stages(FJ, x, h, params: list, method: str):
+def second_order(x, f, n: int) -> bool:
+    """Is x' = f(x) in second-order form, x = (q, u) with q' = u exactly (symbolically)?"""
+    return x.shape[0] == 2 * n and all(ca.is_equal(f[i], x[n + i], 1) for i in range(n))
+
+
+def solve_stages(FJ, x, h, params: list, method: str, n: int | None = None):
     """(K, K stacked) of one implicit step from x (MX): Newton on G(K) = K_i - f(y_i) from
     K_i = f(x), FJ(y, *params) -> (f(y), f_x(y), ...); NaN where it has not converged (the
-    module docstring). x, h and params are MX expressions."""
+    module docstring). x, h and params are MX expressions.
+
+    With n (the system in second-order form, second_order: x = (q, u), f = (u, a(q, u))) the
+    stages K_i = (P_i, V_i) have P_i = u + h (A V)_i, linear, and Newton runs on the velocity
+    stages alone: V_i = a(q + h c_i u + h^2 (A^2 V)_i, u + h (A V)_i), of dimension s n
+    instead of s 2n (the same solution; its Jacobian reduced_matrix)."""
     A, B = rk.tableau(method)
     ns, nx = len(B), x.shape[0]
-    Ks, es, xs, hs = ca.MX.sym("K", ns * nx), ca.MX.sym("e"), ca.MX.sym("x", nx), ca.MX.sym("h")
+    m = nx if n is None else n                      # the unknowns per stage
+    Vs, es, xs, hs = ca.MX.sym("K", ns * m), ca.MX.sym("e"), ca.MX.sym("x", nx), ca.MX.sym("h")
     ps = [ca.MX.sym(f"p{i}", q.sparsity()) for i, q in enumerate(params)]
-    Kl = [Ks[i * nx:(i + 1) * nx] for i in range(ns)]
-    ev = [FJ(xs + hs * sum(A[i][j] * Kl[j] for j in range(ns)), *ps) for i in range(ns)]
-    dK = ca.solve(stage_matrix(A, hs, [e[1] for e in ev]),
-                  ca.vertcat(*[Kl[i] - ev[i][0] for i in range(ns)]), "qr")
-    # one Newton iteration (K, e) -> (K - dK, |dK|_inf), and the same only while e is above
+    Vl = [Vs[i * m:(i + 1) * m] for i in range(ns)]
+    if n is None:
+        ev = [FJ(xs + hs * sum(A[i][j] * Vl[j] for j in range(ns)), *ps) for i in range(ns)]
+        dV = ca.solve(stage_matrix(A, hs, [e[1] for e in ev]),
+                      ca.vertcat(*[Vl[i] - ev[i][0] for i in range(ns)]), "qr")
+        full = lambda V, x_, h_: V                                        # noqa: E731
+    else:
+        Ks = _stages_of(Vl, xs, hs, A, n)
+        ev = [FJ(xs + hs * sum(A[i][j] * Ks[j] for j in range(ns)), *ps) for i in range(ns)]
+        dV = ca.solve(reduced_matrix(A, hs, [e[1] for e in ev], n),
+                      ca.vertcat(*[Vl[i] - ev[i][0][n:] for i in range(ns)]), "qr")
+
+        def full(V, x_, h_):
+            return ca.vertcat(*_stages_of([V[i * n:(i + 1) * n] for i in range(ns)], x_, h_,
+                                          A, n))
+    # |dK|_inf of the full stages (dP = h (A dV) when reduced)
+    dK = full(dV, ca.MX.zeros(nx), hs) if n is not None else dV
+    # one Newton iteration (V, e) -> (V - dV, |dK|_inf), and the same only while e is above
     # the tolerance (a short-circuit switch: a converged step skips the work)
-    ins = [Ks, es, xs, hs] + ps
-    it = ca.Function("newton_iteration", ins, [Ks - dK, ca.norm_inf(dK)])
-    maybe = ca.Function.if_else("newton_if_needed", it, ca.Function("converged", ins, [Ks, es]))
-    Kall, e = ca.repmat(FJ(x, *params)[0], ns, 1), ca.MX(np.inf)
-    for n in range(NEWTON_MAX):
-        args = [Kall, e, x, h] + list(params)
-        if n < NEWTON_MIN:
-            Kall, e = it(*args)
+    ins = [Vs, es, xs, hs] + ps
+    it = ca.Function("newton_iteration", ins, [Vs - dV, ca.norm_inf(dK)])
+    maybe = ca.Function.if_else("newton_if_needed", it, ca.Function("converged", ins, [Vs, es]))
+    f0 = FJ(x, *params)[0]
+    V, e = ca.repmat(f0 if n is None else f0[n:], ns, 1), ca.MX(np.inf)
+    for k in range(NEWTON_MAX):
+        args = [V, e, x, h] + list(params)
+        if k < NEWTON_MIN:
+            V, e = it(*args)
         else:
-            Kall, e = maybe(e > NEWTON_TOL * (1 + ca.norm_inf(Kall)), *args)
+            V, e = maybe(e > NEWTON_TOL * (1 + ca.norm_inf(full(V, x, h))), *args)
+    Kall = full(V, x, h)
     ok = e <= NEWTON_TOL * (1 + ca.norm_inf(Kall))
     Kall = ca.if_else(ok, Kall, ca.DM.nan(ns * nx, 1))
     return [Kall[i * nx:(i + 1) * nx] for i in range(ns)], Kall
 
 
-def implicit_step(FJ, x, h, params: list, method: str):
+def _stages_of(V, x, h, A, n: int) -> list:
+    """The full stages K_i = (u + h (A V)_i, V_i) from the velocity stages V_i."""
+    u = x[n:]
+    return [ca.vertcat(u + h * sum(A[i][j] * V[j] for j in range(len(V))), V[i])
+            for i in range(len(V))]
+
+
+def reduced_matrix(A, h, jacobians, n: int):
+    """dG/dV of the velocity stage equations (solve_stages with n): I - [h^2 (A^2)_ij a_q(y_i)
+    + h a_ij a_u(y_i)], a_q and a_u the lower blocks of f_x(y_i)."""
+    ns = len(A)
+    A2 = np.asarray(A) @ np.asarray(A)
+    blocks = [[A2[i][j] * h * h * jacobians[i][n:, :n] + A[i][j] * h * jacobians[i][n:, n:]
+               for j in range(ns)] for i in range(ns)]
+    return ca.MX.eye(ns * n) - ca.blockcat(blocks)
+
+
+def implicit_step(FJ, x, h, params: list, method: str, n: int | None = None):
     """(x+, K stacked): one step of an implicit scheme (solve_stages) in MX."""
     _, B = rk.tableau(method)
-    K, Kall = solve_stages(FJ, x, h, params, method)
+    K, Kall = solve_stages(FJ, x, h, params, method, n)
     return x + h * sum(b * k for b, k in zip(B, K)), Kall
 
 
@@ -204,19 +247,23 @@ def _implicit_step_functions(cm: CompiledModel, c, s, method: str,
     ns = len(B)
     xm, um, rm = ca.MX.sym("x", nx), ca.MX.sym("u", 1 + nf), ca.MX.sym("r", nr)
     hm, pFm = um[0], um[1:]
-    xn, Kall = implicit_step(FJ, xm, hm, [pFm, rm], method)
+    n = cm.model.nq if second_order(x, f, cm.model.nq) else None
+    xn, Kall = implicit_step(FJ, xm, hm, [pFm, rm], method, n)
     step = ca.Function("rkstep", [xm, um, rm], [xn, Kall], ["x", "u", "r"], ["xn", "K"])
 
     # the Jacobian at the stages the step returned (out_K): no second Newton solve
     outx, outK = ca.MX.sym("out_xn", ca.Sparsity(nx, 1)), ca.MX.sym("out_K", ns * nx)
     K = [outK[i * nx:(i + 1) * nx] for i in range(ns)]
     ev = [FJ(xm + hm * sum(A[i][j] * K[j] for j in range(ns)), pFm, rm) for i in range(ns)]
-    M = stage_matrix(A, hm, [e[1] for e in ev])
-    rhs = []
-    for i in range(ns):
-        aK = sum(A[i][j] * K[j] for j in range(ns))
-        rhs.append(ca.horzcat(ev[i][1], ca.mtimes(ev[i][1], aK), ev[i][2]))
-    dKdv = ca.solve(M, ca.vertcat(*rhs), "qr")
+    if n is None:
+        M = stage_matrix(A, hm, [e[1] for e in ev])
+        rhs = []
+        for i in range(ns):
+            aK = sum(A[i][j] * K[j] for j in range(ns))
+            rhs.append(ca.horzcat(ev[i][1], ca.mtimes(ev[i][1], aK), ev[i][2]))
+        dKdv = ca.solve(M, ca.vertcat(*rhs), "qr")
+    else:
+        dKdv = _reduced_stage_jacobian(A, hm, xm, K, ev, n, nf)
     eh = ca.DM.zeros(1, nx + 1 + nf)
     eh[0, nx] = 1.0
     bK = sum(B[i] * K[i] for i in range(ns))
@@ -228,6 +275,38 @@ def _implicit_step_functions(cm: CompiledModel, c, s, method: str,
                       ["x", "u", "r", "out_xn", "out_K"],
                       ["jac_xn_x", "jac_xn_u", "jac_xn_r", "jac_K_x", "jac_K_u", "jac_K_r"])
     return [step, jac]
+
+
+def _reduced_stage_jacobian(A, h, x, K, ev, n: int, nf: int):
+    """dK/dv, v = (x, h, p_F), of the stages K_i = (P_i, V_i) of a second-order system
+    (solve_stages with n) by the implicit function theorem on the velocity stage equations
+    V_i = a(q_i, u_i), q_i = q + h c_i u + h^2 (A^2 V)_i, u_i = u + h (A V)_i:
+
+        reduced_matrix dV = [a_q,i | h c_i a_q,i + a_u,i | a_q,i (c_i u + 2 h (A^2 V)_i)
+                             + a_u,i (A V)_i | a_p,i]
+        dP_i = [0 | I | (A V)_i | 0] + h (A dV)_i
+
+    (a_q, a_u, a_p the lower blocks of f_x(y_i) and f_pF(y_i), ev[i] = FJ(y_i))."""
+    ns = len(A)
+    A2 = np.asarray(A) @ np.asarray(A)
+    c = [sum(A[i]) for i in range(ns)]
+    u = x[n:]
+    V = [K[i][n:] for i in range(ns)]
+    AV = [sum(A[i][j] * V[j] for j in range(ns)) for i in range(ns)]
+    rhs = []
+    for i in range(ns):
+        Jq, Ju, Jp = ev[i][1][n:, :n], ev[i][1][n:, n:], ev[i][2][n:, :]
+        A2V = sum(A2[i][j] * V[j] for j in range(ns))
+        rhs.append(ca.horzcat(Jq, h * c[i] * Jq + Ju,
+                              ca.mtimes(Jq, c[i] * u + 2 * h * A2V) + ca.mtimes(Ju, AV[i]), Jp))
+    dV = ca.solve(reduced_matrix(A, h, [e[1] for e in ev], n), ca.vertcat(*rhs), "qr")
+    dVl = [dV[i * n:(i + 1) * n, :] for i in range(ns)]
+    out = []
+    for i in range(ns):
+        dP = ca.horzcat(ca.MX.zeros(n, n), ca.MX.eye(n), AV[i], ca.MX.zeros(n, nf)) \
+            + h * sum(A[i][j] * dVl[j] for j in range(ns))
+        out += [dP, dVl[i]]
+    return ca.vertcat(*out)
 
 
 def compiled_steps(cm: CompiledModel, modes: list[tuple], method: str,
