@@ -269,19 +269,20 @@ class OrbitSolver:
     @staticmethod
     def _graded_steps(T: float, h: float, h0: float, n: int) -> tuple[int, float]:
         """(steps, first) of a segment of duration T: steps h0 GROWTH^i below the equal step
-        hu, then equal steps hu <= h (at least 4); first = h0 / hu (Discretisation)."""
-        hu = min(h, T / (4 + 1 / (rk.GROWTH - 1)))
-        for _ in range(30):                 # hu and the ramp below it made consistent
-            ramp = sum(h0 * rk.GROWTH ** i for i in range(Discretisation.ramp_steps(h0 / hu)))
-            if ramp >= T:
-                hu *= 0.5
-                continue
-            n_eq = max(4, int(np.ceil((T - ramp) / h)))
-            new = (T - ramp) / n_eq
-            if abs(new - hu) <= 1e-12 * hu:
+        hu, then equal steps hu <= h (at least 4); first = h0 / hu (Discretisation). The ramp
+        is the shortest one, r steps (summing to h0 (G^r - 1) / (G - 1)), that reaches the
+        equal step filling the rest of T: h0 G^r >= hu."""
+        G = rk.GROWTH
+        hu = n_eq = None
+        for r in range(1000):
+            ramp = h0 * (G ** r - 1) / (G - 1)
+            if ramp >= T:                   # no room for more growing steps
                 break
-            hu = new
-        if h0 >= hu:
+            n_eq = max(4, int(np.ceil((T - ramp) / h)))
+            hu = (T - ramp) / n_eq
+            if h0 * G ** r >= hu:
+                break
+        if hu is None or h0 >= hu:
             return n, 1.0
         return n_eq + Discretisation.ramp_steps(h0 / hu), h0 / hu
 
