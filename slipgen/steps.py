@@ -162,61 +162,60 @@ def second_order(x, f, n: int) -> bool:
     return x.shape[0] == 2 * n and all(ca.is_equal(f[i], x[n + i], 1) for i in range(n))
 
 
+def _newton_iteration(FJ, A, nx: int, params: list, n: int | None):
+    """(K, e, x, h, *params) -> (K - d, |d|_inf): one Newton iteration on the stage
+    equations G(K) = 0, d = (dG/dK)^-1 G. For a system in second-order form (n: solve_stages)
+    by block elimination: with G = (G_P, G_V) per stage,
+
+        reduced_matrix d_V = G_V + h a_q,i (A G_P)_i,   d_P = G_P + h (A d_V)_i
+
+    (a 3n system instead of 3 * 2n; the same iterate)."""
+    ns = len(A)
+    Ks, es, xs, hs = ca.MX.sym("K", ns * nx), ca.MX.sym("e"), ca.MX.sym("x", nx), ca.MX.sym("h")
+    ps = [ca.MX.sym(f"p{i}", q.sparsity()) for i, q in enumerate(params)]
+    Kl = [Ks[i * nx:(i + 1) * nx] for i in range(ns)]
+    ev = [FJ(xs + hs * sum(A[i][j] * Kl[j] for j in range(ns)), *ps) for i in range(ns)]
+    G = [Kl[i] - ev[i][0] for i in range(ns)]
+    if n is None:
+        d = ca.solve(stage_matrix(A, hs, [e[1] for e in ev]), ca.vertcat(*G), "qr")
+    else:
+        AGP = [sum(A[i][j] * G[j][:n] for j in range(ns)) for i in range(ns)]
+        dV = ca.solve(reduced_matrix(A, hs, [e[1] for e in ev], n),
+                      ca.vertcat(*[G[i][n:] + hs * ca.mtimes(ev[i][1][n:, :n], AGP[i])
+                                   for i in range(ns)]), "qr")
+        dVl = [dV[i * n:(i + 1) * n] for i in range(ns)]
+        d = ca.vertcat(*[ca.vertcat(G[i][:n] + hs * sum(A[i][j] * dVl[j] for j in range(ns)),
+                                    dVl[i]) for i in range(ns)])
+    ins = [Ks, es, xs, hs] + ps
+    return ca.Function("newton_iteration", ins, [Ks - d, ca.norm_inf(d)])
+
+
 def solve_stages(FJ, x, h, params: list, method: str, n: int | None = None):
     """(K, K stacked) of one implicit step from x (MX): Newton on G(K) = K_i - f(y_i) from
     K_i = f(x), FJ(y, *params) -> (f(y), f_x(y), ...); NaN where it has not converged (the
     module docstring). x, h and params are MX expressions.
 
-    With n (the system in second-order form, second_order: x = (q, u), f = (u, a(q, u))) the
-    stages K_i = (P_i, V_i) have P_i = u + h (A V)_i, linear, and Newton runs on the velocity
-    stages alone: V_i = a(q + h c_i u + h^2 (A^2 V)_i, u + h (A V)_i), of dimension s n
-    instead of s 2n (the same solution; its Jacobian reduced_matrix)."""
+    With n, a system in second-order form (second_order: x = (q, u), f = (u, a(q, u))), the
+    stages K_i = (P_i, V_i) and the position equations P_i = u + h (A V)_i are linear: each
+    Newton correction is solved for the velocity stages alone and the position ones follow
+    (_newton_iteration), of dimension s n instead of s 2n."""
     A, B = rk.tableau(method)
     ns, nx = len(B), x.shape[0]
-    m = nx if n is None else n                      # the unknowns per stage
-    Vs, es, xs, hs = ca.MX.sym("K", ns * m), ca.MX.sym("e"), ca.MX.sym("x", nx), ca.MX.sym("h")
-    ps = [ca.MX.sym(f"p{i}", q.sparsity()) for i, q in enumerate(params)]
-    Vl = [Vs[i * m:(i + 1) * m] for i in range(ns)]
-    if n is None:
-        ev = [FJ(xs + hs * sum(A[i][j] * Vl[j] for j in range(ns)), *ps) for i in range(ns)]
-        dV = ca.solve(stage_matrix(A, hs, [e[1] for e in ev]),
-                      ca.vertcat(*[Vl[i] - ev[i][0] for i in range(ns)]), "qr")
-        full = lambda V, x_, h_: V                                        # noqa: E731
-    else:
-        Ks = _stages_of(Vl, xs, hs, A, n)
-        ev = [FJ(xs + hs * sum(A[i][j] * Ks[j] for j in range(ns)), *ps) for i in range(ns)]
-        dV = ca.solve(reduced_matrix(A, hs, [e[1] for e in ev], n),
-                      ca.vertcat(*[Vl[i] - ev[i][0][n:] for i in range(ns)]), "qr")
-
-        def full(V, x_, h_):
-            return ca.vertcat(*_stages_of([V[i * n:(i + 1) * n] for i in range(ns)], x_, h_,
-                                          A, n))
-    # |dK|_inf of the full stages (dP = h (A dV) when reduced)
-    dK = full(dV, ca.MX.zeros(nx), hs) if n is not None else dV
-    # one Newton iteration (V, e) -> (V - dV, |dK|_inf), and the same only while e is above
-    # the tolerance (a short-circuit switch: a converged step skips the work)
-    ins = [Vs, es, xs, hs] + ps
-    it = ca.Function("newton_iteration", ins, [Vs - dV, ca.norm_inf(dK)])
-    maybe = ca.Function.if_else("newton_if_needed", it, ca.Function("converged", ins, [Vs, es]))
-    f0 = FJ(x, *params)[0]
-    V, e = ca.repmat(f0 if n is None else f0[n:], ns, 1), ca.MX(np.inf)
+    it = _newton_iteration(FJ, A, nx, params, n)
+    # the later iterations only while e is above the tolerance (a short-circuit switch: a
+    # converged step skips the work)
+    maybe = ca.Function.if_else("newton_if_needed", it,
+                                ca.Function("converged", it.mx_in(), it.mx_in()[:2]))
+    Kall, e = ca.repmat(FJ(x, *params)[0], ns, 1), ca.MX(np.inf)
     for k in range(NEWTON_MAX):
-        args = [V, e, x, h] + list(params)
+        args = [Kall, e, x, h] + list(params)
         if k < NEWTON_MIN:
-            V, e = it(*args)
+            Kall, e = it(*args)
         else:
-            V, e = maybe(e > NEWTON_TOL * (1 + ca.norm_inf(full(V, x, h))), *args)
-    Kall = full(V, x, h)
+            Kall, e = maybe(e > NEWTON_TOL * (1 + ca.norm_inf(Kall)), *args)
     ok = e <= NEWTON_TOL * (1 + ca.norm_inf(Kall))
     Kall = ca.if_else(ok, Kall, ca.DM.nan(ns * nx, 1))
     return [Kall[i * nx:(i + 1) * nx] for i in range(ns)], Kall
-
-
-def _stages_of(V, x, h, A, n: int) -> list:
-    """The full stages K_i = (u + h (A V)_i, V_i) from the velocity stages V_i."""
-    u = x[n:]
-    return [ca.vertcat(u + h * sum(A[i][j] * V[j] for j in range(len(V))), V[i])
-            for i in range(len(V))]
 
 
 def reduced_matrix(A, h, jacobians, n: int):

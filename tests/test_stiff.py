@@ -223,3 +223,72 @@ def test_ipopt_runs_through_the_implicit_steps(compiled):
     for da in (-1e-3, 1e-3):                            # a minimum over alpha_0
         o2 = solve_gait(cm, "HP", {"y": 0.26}, params={"alpha_0": opt["free"]["alpha_0"] + da})
         assert o2.controls["l_thrust"] > o.controls["l_thrust"]
+
+
+def test_second_order_stage_newton_equals_the_full_one(panto):
+    """A Radau IIA step of a system in second-order form solves each Newton correction for the
+    velocity stages alone (the position stages are linear in them and follow): the same step
+    and stages as Newton on the full stage system, right after liftoff (the stiff transient,
+    up to steps where Newton on the velocity stages alone, positions eliminated, was seen to
+    find another root) and at the apex. The flow's augmented state (x, E_d) is not in that
+    form."""
+
+    from slipgen import steps
+
+    cm, pat, p, x0, liftoff = panto
+    n = cm.model.nq
+    c, s = pat.phases[3].flags(cm.model.leg_names)
+    x, pF, r, f = steps._mode_rhs(cm, c, s, ())
+    assert steps.second_order(x, f, n)
+    e = ca.SX.sym("e")
+    assert not steps.second_order(ca.vertcat(x, e), ca.vertcat(f, x[n] ** 2), n)
+    assert not steps.second_order(x, ca.vertcat(f[n:], f[:n]), n)
+    FJ = ca.Function("fj", [x, pF, r], [f, ca.jacobian(f, x), ca.jacobian(f, pF)])
+    xm, hm, rm = ca.MX.sym("x", x.shape[0]), ca.MX.sym("h"), ca.MX.sym("r", r.shape[0])
+    pm = ca.MX(0, 1)
+    out = [ca.Function(f"step{k}", [xm, hm, rm], list(steps.implicit_step(
+        FJ, xm, hm, [pm, rm], "radau5", k))) for k in (None, n)]
+    for xs, h in ((liftoff, 0.005), (liftoff, 0.03), (liftoff, 0.05), (x0, 0.04)):
+        (xa, Ka), (xb, Kb) = ([np.array(v).ravel() for v in F(xs, h, p)] for F in out)
+        assert np.all(np.isfinite(xb)) and np.abs(xb - xs).max() > 1e-6
+        assert np.abs(xa - xb).max() < 1e-13 * (1 + np.abs(xa).max())
+        assert np.abs(Ka - Kb).max() < 1e-12 * (1 + np.abs(Ka).max())
+
+
+def test_implicit_steps_are_called_in_sequence_in_the_shooting_graph(implicit_orbit):
+    """The shooting residual calls each Radau step of a stiff phase itself (their map's
+    derivative cost twice the steps' Jacobians); explicit phases keep one map per segment."""
+    import collections
+
+    cm, solver, o = implicit_orbit
+    prob = solver.problem_of(o)
+    f = solver.residual_only(prob, list(o.fixes)).function
+    calls = collections.Counter(f.instruction_MX(k).which_function().name()
+                                for k in range(f.n_instructions())
+                                if f.instruction_id(k) == ca.OP_CALL)
+    d = prob.disc
+    implicit = [k for k in range(len(d.segments)) if rk.is_implicit(d.phase_method(k))]
+    assert implicit == [0, 3]
+    assert calls["rkstep"] == sum(d.segments[k] * d.steps[k] for k in implicit)
+    assert calls["mapaccum_rkstep"] == sum(d.segments[k] for k in range(len(d.segments))
+                                           if k not in implicit)
+
+
+@pytest.mark.parametrize("T", [0.05, 0.317, 1.3])
+@pytest.mark.parametrize("rho", [300.0, 1255.0, 5e4])
+def test_graded_steps_reach_the_equal_step(T, rho):
+    """The graded start of a segment: steps from h0 = TRANSIENT_RATE / rho growing by GROWTH
+    up to the equal steps (at least 4, none above h) that fill the segment."""
+    from slipgen.shooting import Discretisation
+
+    h, h0 = 0.0445, rk.TRANSIENT_RATE / rho
+    n, first = OrbitSolver._graded_steps(T, h, h0, 8)
+    d = Discretisation([1], [n], "radau5", None, [first])
+    steps = T * d.step_fractions(0, 0)
+    assert steps.sum() == pytest.approx(T, rel=1e-14)
+    ramp = Discretisation.ramp_steps(first)
+    eq = steps[ramp:]
+    assert len(eq) >= 4 and np.ptp(eq) < 1e-14 * T and eq[0] <= h * (1 + 1e-12)
+    assert np.allclose(steps[1:ramp] / steps[:ramp - 1], rk.GROWTH, rtol=1e-12)
+    assert h0 / rk.GROWTH < steps[0] < h0 * rk.GROWTH
+    assert steps[ramp - 1] < eq[0] <= steps[ramp - 1] * rk.GROWTH ** 2
