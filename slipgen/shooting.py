@@ -102,8 +102,8 @@ class Discretisation:
 
 
 def _in_sequence(step):
-    """F(x, U, R) -> [x_1 .. x_N], x_n = step(x_{n-1}, U[:, n-1], R[:, n-1])[0]: an implicit
-    step (outputs x+ and its stages) unrolled over the columns of U."""
+    """F(x, U, R) -> [x_1 .. x_N], x_n = step(x_{n-1}, U[:, n-1], R[:, n-1])[0]: an RK step
+    (an implicit one outputs x+ and its stages) unrolled over the columns of U."""
     def F(x, U, R):
         out = []
         for n in range(U.shape[1]):
@@ -322,10 +322,11 @@ class ShootingProblem:
     @cached_property
     def _segment_funcs(self):
         """Per phase: F(x, U, R) -> the states after each of N compiled RK steps (steps.py;
-        nx x N, step n with the columns U[:, n], R[:, n]) of its scheme, and N. Explicit steps
-        are folded into one map; implicit ones are called one by one (the map's derivative
-        of a step with a second output, its stages, was measured to cost twice the step's own
-        Jacobian; the same calls in sequence are exactly the same function)."""
+        nx x N, step n with the columns U[:, n], R[:, n]) of its scheme, and N. The steps are
+        called one by one: the same function as CasADi's map of them, whose derivative was
+        measured to cost twice the steps' own Jacobians for an implicit step (whose second
+        output is its stages) and 10-25% more for the explicit ones (the shooting Jacobian of
+        nc_hopper, Gan's RP, nc_biped and quad_bound, the values identical)."""
         modes = [tuple(tuple(v) for v in ph.flags(self.legs)) for ph in self.pattern.phases]
         methods = [self.disc.phase_method(k) for k in range(self.P)]
         steps = {}
@@ -333,8 +334,7 @@ class ShootingProblem:
             mine = sorted({mo for mo, me in zip(modes, methods) if me == meth})
             for mode, f in self.step_builder(self.cm, mine, meth, tuple(self.free_idx)).items():
                 steps[mode, meth] = f
-        return [(_in_sequence(steps[mode, meth]) if rk.is_implicit(meth)
-                 else steps[mode, meth].mapaccum(N), N)
+        return [(_in_sequence(steps[mode, meth]), N)
                 for mode, meth, N in zip(modes, methods, self.disc.steps)]
 
     def path_conditions(self, phase, X, p, last_segment, segment=None):

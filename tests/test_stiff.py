@@ -255,9 +255,10 @@ def test_second_order_stage_newton_equals_the_full_one(panto):
         assert np.abs(Ka - Kb).max() < 1e-12 * (1 + np.abs(Ka).max())
 
 
-def test_implicit_steps_are_called_in_sequence_in_the_shooting_graph(implicit_orbit):
-    """The shooting residual calls each Radau step of a stiff phase itself (their map's
-    derivative cost twice the steps' Jacobians); explicit phases keep one map per segment."""
+def test_steps_are_called_in_sequence_in_the_shooting_graph(implicit_orbit):
+    """The shooting residual calls each RK step itself, Radau steps of a stiff phase and
+    DOP853 steps alike (a map's derivative cost twice the implicit steps' Jacobians and
+    10-25% more for the explicit ones): one call per step, no map."""
     import collections
 
     cm, solver, o = implicit_orbit
@@ -269,9 +270,8 @@ def test_implicit_steps_are_called_in_sequence_in_the_shooting_graph(implicit_or
     d = prob.disc
     implicit = [k for k in range(len(d.segments)) if rk.is_implicit(d.phase_method(k))]
     assert implicit == [0, 3]
-    assert calls["rkstep"] == sum(d.segments[k] * d.steps[k] for k in implicit)
-    assert calls["mapaccum_rkstep"] == sum(d.segments[k] for k in range(len(d.segments))
-                                           if k not in implicit)
+    assert calls["rkstep"] == sum(d.segments[k] * d.steps[k] for k in range(len(d.segments)))
+    assert not [name for name in calls if name.startswith("mapaccum")]
 
 
 @pytest.mark.parametrize("T", [0.05, 0.317, 1.3])
