@@ -317,6 +317,25 @@ class OrbitSolver:
             rates.append(r)
         return np.array(rates)
 
+    def forget(self, orbit: "Orbit | None" = None) -> None:
+        """Start over as a new solver would, the compiled functions kept: the default mesh
+        step (refine 1), the simulators' step sizes forgotten, the stiffness rates taken from
+        orbit's event-based stride (when given and it completes). What a computation finds
+        then depends on its own start only, not on what the process ran before (a batch
+        worker's earlier jobs, the atlas's earlier families)."""
+        self.refine = 1.0
+        for sim in (self.sim, *self._checkers.values(), *self._guessers.values()):
+            sim.forget()
+        self._stride_sim = self.sim
+        if orbit is not None:
+            p = orbit.param_vector(self.model)
+            disc = self.problem_of(orbit).disc
+            sim = self.simulator(1e-12, disc) if disc.methods else self.sim   # stiff: graded
+            try:
+                self.calibrate(sim.stride(orbit.apex_vector(self.model), p), p)
+            except SimulationError:
+                pass
+
     def calibrate(self, stride, p: np.ndarray) -> None:
         """Take the phases' stiffness rates (for the mesh's step sizes) from this stride."""
         self._rates = self._phase_rates(stride, p)

@@ -192,6 +192,11 @@ class Simulator:
             h0 *= rk.GROWTH
         return out
 
+    def forget(self) -> None:
+        """Drop the step sizes, step counts and time scale learned on earlier strides: the
+        next stride calibrates afresh, as in a new process."""
+        self._h, self._h0, self._steps, self._ts = {}, {}, {}, None
+
     # -- event-based ------------------------------------------------------------------------------
     def stride(self, x0, p) -> Stride:
         """One pass through the pattern from x0 (an apex state), events located to tolerance.

@@ -296,6 +296,24 @@ def test_a_coarse_mesh_that_moves_the_multipliers_is_refused(compiled, monkeypat
     assert all(s >= 0.75 * r for s, r in zip(steps[1:], steps))
 
 
+def test_a_branch_does_not_depend_on_what_the_process_ran_before(compiled):
+    """The same branch after an unrelated one in the same process is the same, orbit for
+    orbit (meshes, apex states, mesh errors): each run starts as a new solver would
+    (OrbitSolver.forget: the simulators' learned step sizes and the stiffness rates of the
+    last stride dropped). Before, the first orbit's mesh took 21 steps in its first phase
+    instead of 20 after the other branch, and the atlas found a family more or less in one
+    process than in another."""
+    cm = compiled("nc_hopper")
+
+    def run():
+        br = continue_gait(cm, "HP", "y", 1.3, 3.0)[0]
+        return [(o.discretisation, o.unknowns, o.stats["mesh_error"]) for o in br.points]
+
+    first = run()
+    continue_gait(cm, "HP", "y", 1.1, 8.78, max_points=60)
+    assert run() == first
+
+
 def test_a_root_near_one_end_of_a_wide_bracket_is_located(compiled):
     """RP's half-stride multiplier through -1 (y = 1.1059281) bracketed by y = 1.0967 and
     1.10638: the secant lands next to the near end every time, with test values falling fast.

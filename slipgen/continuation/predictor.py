@@ -135,6 +135,7 @@ class PredictorCorrector:
     def run(self, start: Orbit, lam_from: float, lam_to: float,
             direction_tangent: np.ndarray | None = None, label: str = "") -> Branch:
         t0 = time.perf_counter()
+        self.solver.forget(start)        # the branch from its start alone, not the process's past
         prob = self.solver.problem_of(start)
         w = np.array(start.unknowns, float)
         direction = 1.0 if lam_to >= lam_from else -1.0
