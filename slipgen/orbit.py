@@ -319,11 +319,13 @@ class OrbitSolver:
 
     def forget(self, orbit: "Orbit | None" = None) -> None:
         """Start over as a new solver would, the compiled functions kept: the default mesh
-        step (refine 1), the simulators' step sizes forgotten, the stiffness rates taken from
+        step (refine 1), no Jacobian kept from an earlier solve, the simulators' step sizes
+        forgotten, the stiffness rates taken from
         orbit's event-based stride (when given and it completes). What a computation finds
         then depends on its own start only, not on what the process ran before (a batch
         worker's earlier jobs, the atlas's earlier families)."""
         self.refine = 1.0
+        self._jacobians.clear()      # Newton's start from a neighbouring solve's Jacobian
         for sim in (self.sim, *self._checkers.values(), *self._guessers.values()):
             sim.forget()
         self._stride_sim = self.sim

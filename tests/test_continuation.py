@@ -299,8 +299,8 @@ def test_a_coarse_mesh_that_moves_the_multipliers_is_refused(compiled, monkeypat
 def test_a_branch_does_not_depend_on_what_the_process_ran_before(compiled):
     """The same branch after an unrelated one in the same process is the same, orbit for
     orbit (meshes, apex states, mesh errors): each run starts as a new solver would
-    (OrbitSolver.forget: the simulators' learned step sizes and the stiffness rates of the
-    last stride dropped). Before, the first orbit's mesh took 21 steps in its first phase
+    (OrbitSolver.forget: the simulators' learned step sizes, the stiffness rates of the last
+    stride and the last solve's Jacobian dropped). Before, the first orbit's mesh took 21 steps in its first phase
     instead of 20 after the other branch, and the atlas found a family more or less in one
     process than in another."""
     cm = compiled("nc_hopper")
@@ -309,6 +309,7 @@ def test_a_branch_does_not_depend_on_what_the_process_ran_before(compiled):
         br = continue_gait(cm, "HP", "y", 1.3, 3.0)[0]
         return [(o.discretisation, o.unknowns, o.stats["mesh_error"]) for o in br.points]
 
+    solve_gait(cm, "HP", {"y": 1.3})             # leaves its Jacobian for a neighbour's solve
     first = run()
     continue_gait(cm, "HP", "y", 1.1, 8.78, max_points=60)
     assert run() == first
