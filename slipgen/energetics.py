@@ -36,6 +36,21 @@ from .simulate import Simulator, mirrored
 
 GAUSS_NODES = 6          # Gauss-Legendre nodes per panel
 PANEL = 0.1              # panel length, in units of the time scale sqrt(l_0 / g)
+_SIMULATORS: dict = {}   # the ledger's event-based simulators, one per model, pattern and tol
+
+
+def _simulators(cm: CompiledModel, pattern: HybridPattern, tol: float) -> list[Simulator]:
+    """The ledger's simulators of a pattern (and of its mirror image for a half stride),
+    made once per process: a new one per ledger built its phase flows and calibrated its
+    step sizes again, most of a solve's ledger (5 of 10 ms on nc_hopper)."""
+    key = (cm.key, cm.model.name, pattern.name, pattern.symmetry, tuple(pattern.event_names),
+           tol)
+    if key not in _SIMULATORS:
+        sims = [Simulator(cm, pattern, tol)]
+        if pattern.symmetry == "swap":
+            sims.append(Simulator(cm, mirrored(pattern), tol))
+        _SIMULATORS[key] = sims
+    return _SIMULATORS[key]
 
 
 def model_constants(model, p) -> tuple[float, float]:
@@ -89,9 +104,7 @@ def stride_energetics(cm: CompiledModel, pattern: HybridPattern, x0, p,
     p = np.asarray(p, float)
     legs = m.leg_names
     controls = switch_controls(m)
-    sims = [Simulator(cm, pattern, tol)]
-    if pattern.symmetry == "swap":
-        sims.append(Simulator(cm, mirrored(pattern), tol))
+    sims = _simulators(cm, pattern, tol)
     power = damper_powers(cm)
     ix = m.q.index(m.forward) if m.forward is not None else None
     nx = m.nx
