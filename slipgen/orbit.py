@@ -255,11 +255,14 @@ class OrbitSolver:
                     h[k] = IMPLICIT_STEP / DEFAULT_STEP * self.step * ts
                 else:
                     h[k] = min(h[k], bound[k])
-        h = h / self.refine
-        if self.refine < 1:         # coarser than the default: explicit steps stay stable,
-            for k in range(T.size):     # the implicit scheme at its own step
-                h[k] = h[k] * self.refine if methods[k] != self.method else \
-                    min(h[k], bound[k]) if rates is not None else h[k]
+        # refine > 1 divides every step; refine < 1 (coarser than the default) widens the
+        # explicit steps only, never past their stability bound
+        for k in range(T.size):
+            if self.refine >= 1:
+                h[k] /= self.refine
+            elif methods[k] == self.method:
+                h[k] = h[k] / self.refine if rates is None else \
+                    min(h[k] / self.refine, bound[k])
         segs, steps, first = [], [], [1.0] * T.size
         for k, (Tk, hk) in enumerate(zip(T, h)):
             m = max(1, int(np.ceil(Tk / ts * self.segments)))
@@ -320,10 +323,9 @@ class OrbitSolver:
     def forget(self, orbit: "Orbit | None" = None) -> None:
         """Start over as a new solver would, the compiled functions kept: the default mesh
         step (refine 1), no Jacobian kept from an earlier solve, the simulators' step sizes
-        forgotten, the stiffness rates taken from
-        orbit's event-based stride (when given and it completes). What a computation finds
-        then depends on its own start only, not on what the process ran before (a batch
-        worker's earlier jobs, the atlas's earlier families)."""
+        forgotten, the stiffness rates taken from orbit's event-based stride (when given and
+        it completes). What a computation finds then depends on its own start only, not on
+        what the process ran before (the atlas's earlier families, a batch worker's jobs)."""
         self.refine = 1.0
         self._jacobians.clear()      # Newton's start from a neighbouring solve's Jacobian
         for sim in (self.sim, *self._checkers.values(), *self._guessers.values()):

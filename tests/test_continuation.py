@@ -276,7 +276,7 @@ def test_a_coarse_mesh_is_left_where_its_error_grows(compiled, monkeypatch):
 
 def test_a_coarse_mesh_that_moves_the_multipliers_is_refused(compiled, monkeypatch):
     """The coarse mesh must leave the point's multipliers where they were (to COARSEN_MU,
-    matched nearest to nearest): with no move allowed, the branch of the test above keeps the
+    paired by least total change): with no move allowed, the branch of the test above keeps the
     default mesh throughout; the distance pairs multipliers however they are ordered."""
     from slipgen.continuation import predictor
     from slipgen.continuation.problem import Point

@@ -34,11 +34,10 @@ FLOOR_SKIP = 10        # points after such a floor before refinement is tried ag
 NOT_A_MESH_ERROR = 1e-4   # a larger difference from the event-based stride is not the mesh's
                           # (the stride takes other events): no refinement is tried
 POLISH_ITER = 3           # chord steps past the corrector's tolerance, towards round-off
-COARSEN_KEEP = 1e-2       # a mesh twice as coarse (explicit phases) is kept while the mesh
-                          # error stays below this fraction of the accuracy (and is tried where
-                          # the error model, 2^order times the error, predicts so), if the
-COARSEN_MU = 1e-7         # point's multipliers move by less than this (relative to
-                          # max(1, |mu|)); left at the first point whose error reaches it
+COARSEN_KEEP = 1e-2       # a mesh twice as coarse (explicit phases) is kept while the points'
+                          # mesh errors stay below this fraction of the accuracy,
+COARSEN_MU = 1e-7         # and taken only if the point's multipliers move by less than this
+                          # there (relative to max(1, |mu|)); coarsen_below: where it is tried
 
 
 class PredictorCorrector:
@@ -350,16 +349,15 @@ class PredictorCorrector:
         refinement that does not halve the error is undone, and the caller stops there)."""
         err = self._mesh_error(pt.prob, pt.w)
         floor_until = self._floor_until
-        if self.solver.refine < 1 and not (err is not None and
-                                          err < COARSEN_KEEP * self.solver.accuracy):
+        acc = self.solver.accuracy
+        if self.solver.refine < 1 and not (err is not None and err < COARSEN_KEEP * acc):
             pt, err = self._uncoarsened(pt, err)
-        elif err is not None and err < coarsen_below(pt.prob.disc.order) * \
-                self.solver.accuracy:
-            if self.solver.refine > 1:      # back towards the default step where it is easy
-                self.solver.refine = max(1.0, self.solver.refine / 2)
-            elif self.opt.coarsen and self.solver.refine > MIN_REFINE and \
-                    self.n_points_made >= self._coarse_until:
-                pt, err = self._coarsened(pt, err)
+        elif self.solver.refine > 1 and err is not None and err < 1e-3 * acc:
+            self.solver.refine = max(1.0, self.solver.refine / 2)   # back towards the default
+        elif self.opt.coarsen and MIN_REFINE < self.solver.refine <= 1 and err is not None \
+                and err < coarsen_below(pt.prob.disc.order) * acc and \
+                self.n_points_made >= self._coarse_until:
+            pt, err = self._coarsened(pt, err)
         tried = False
         for _ in range(3):
             refine = err is not None and self.solver.accuracy < err < NOT_A_MESH_ERROR and \
@@ -488,11 +486,15 @@ def coarsen_below(order: int) -> float:
 
 
 def _multiplier_distance(a: Point, b: Point) -> float:
-    """max over the multipliers of a of the distance to the nearest of b's and back, relative
-    to max(1, |mu|); inf when they cannot be compared."""
+    """Largest change of a multiplier from a to b relative to max(1, |mu|), each of a's paired
+    with one of b's by least total change (as multiplier_jump); inf when they cannot be
+    compared."""
+    from scipy.optimize import linear_sum_assignment
+
     x = np.array([complex(*m) for m in a.orbit.multipliers or []])
     y = np.array([complex(*m) for m in b.orbit.multipliers or []])
     if x.size != y.size or x.size == 0:
         return np.inf
     d = np.abs(x[:, None] - y[None, :]) / np.maximum(1.0, np.abs(x))[:, None]
-    return float(max(np.max(np.min(d, axis=1)), np.max(np.min(d, axis=0))))
+    rows, cols = linear_sum_assignment(d)
+    return float(np.max(d[rows, cols]))
