@@ -257,11 +257,16 @@ def _start_orbits(s: dict, m, fail=None) -> list:
     from .io import read_json
     from .orbit import Orbit
 
+    def bad(msg):
+        if fail is None:
+            raise ModelError(f"start: {msg}")
+        fail("start", msg)
+
     files = s["start"]
     if not isinstance(files, list) or not all(isinstance(f, str) for f in files):
-        fail("start", "must be a list of orbit file names")
+        bad("must be a list of orbit file names")
     if files and m.role("forward_rate") is None:
-        fail("start", f"model {m.name} has no forward speed to continue in")
+        bad(f"model {m.name} has no forward speed to continue in")
     out = []
     for f in files:
         try:
@@ -270,9 +275,7 @@ def _start_orbits(s: dict, m, fail=None) -> list:
                 raise ModelError(f"{f} is an orbit of model {o.model}, not {m.name}")
             o.check(m, f)
         except (OSError, SlipgenError) as e:
-            if fail is None:
-                raise
-            fail("start", str(e))
+            bad(str(e))
         out.append(o)
     return out
 
