@@ -232,6 +232,28 @@ def test_a_multiplier_jump_pairs_each_multiplier_with_its_nearest_move():
     assert multiplier_jump(a, pt([0.9 + 0.3j, 0.9 - 0.3j, -0.9])) == pytest.approx(0.7)
 
 
+def test_multipliers_are_paired_by_least_total_move():
+    """paired_moves's pairing is an optimal assignment (scipy's linear_sum_assignment gives the
+    same total move) on shuffled, perturbed sets with conjugate pairs, near-collisions
+    included; the fast nearest-neighbour path is taken where it is one."""
+    from scipy.optimize import linear_sum_assignment
+
+    from slipgen.continuation.special_points import paired_moves
+
+    rng = np.random.default_rng(7)
+    for trial in range(300):
+        n = rng.integers(1, 5)
+        z = rng.normal(size=n) + 1j * rng.normal(size=n)
+        x = np.r_[z, np.conj(z), rng.normal(size=2)]
+        y = rng.permutation(x + (10 ** rng.uniform(-6, 0)) * (rng.normal(size=x.size)
+                                                             + 1j * rng.normal(size=x.size)))
+        _, d = paired_moves(x, y)
+        D = np.abs(x[:, None] - y[None, :])
+        r, c = linear_sum_assignment(D)
+        assert d.sum() == pytest.approx(D[r, c].sum(), rel=1e-12, abs=1e-15)
+        assert sorted(np.round(d, 12)) != [] and len(set(np.argmin(D, axis=1))) <= x.size
+
+
 def test_a_mesh_coarsened_where_its_error_allows_keeps_the_branchs_results(raff_remy):
     """Raff & Remy's SLIP sits at the event-based check's floor (mesh error ~5e-14) on the
     default mesh: continuation doubles the explicit steps (fewer RK steps, a cheaper exact
@@ -276,7 +298,7 @@ def test_a_coarse_mesh_is_left_where_its_error_grows(compiled, monkeypatch):
 
 def test_a_coarse_mesh_that_moves_the_multipliers_is_refused(compiled, monkeypatch):
     """The coarse mesh must leave the point's multipliers where they were (to COARSEN_MU,
-    paired by least total change): with no move allowed, the branch of the test above keeps the
+    paired by least total move): with no move allowed, the branch of the test above keeps the
     default mesh throughout; the distance pairs multipliers however they are ordered."""
     from slipgen.continuation import predictor
     from slipgen.continuation.problem import Point

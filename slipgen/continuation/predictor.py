@@ -17,7 +17,6 @@ from __future__ import annotations
 import time
 
 import numpy as np
-import scipy.linalg
 
 from ..errors import SimulationError
 
@@ -26,7 +25,7 @@ from ..newton import newton
 from ..orbit import MIN_REFINE, Orbit
 from . import pattern_change
 from .problem import Branch, Point
-from .special_points import ILL_CONDITIONED, multiplier_jump
+from .special_points import ILL_CONDITIONED, multiplier_jump, paired_moves
 
 FLOOR_FACTOR = 100.0   # a point whose mesh error finer steps no longer reduce (the event-based
                        # re-simulation's own error) is kept up to this multiple of the tolerance
@@ -81,6 +80,8 @@ class PredictorCorrector:
         1e2-1e4), is most of the orbit's difference from its event-based re-simulation; that is
         not a mesh error, and a finer mesh does not reduce it. Used where the mesh error check
         fails, before any refinement."""
+        import scipy.linalg         # here: importing it costs a short `continue` 0.15-0.25 s
+
         w, J = res.w, res.jacobian
         if J is None or J.shape[0] != J.shape[1]:
             return w
@@ -486,15 +487,12 @@ def coarsen_below(order: int) -> float:
 
 
 def _multiplier_distance(a: Point, b: Point) -> float:
-    """Largest change of a multiplier from a to b relative to max(1, |mu|), each of a's paired
-    with one of b's by least total change (as multiplier_jump); inf when they cannot be
+    """Largest move of a multiplier between a and b relative to max(1, |mu|), the multipliers
+    paired by least total move (paired_moves, as multiplier_jump); inf when they cannot be
     compared."""
-    from scipy.optimize import linear_sum_assignment
-
     x = np.array([complex(*m) for m in a.orbit.multipliers or []])
     y = np.array([complex(*m) for m in b.orbit.multipliers or []])
     if x.size != y.size or x.size == 0:
         return np.inf
-    d = np.abs(x[:, None] - y[None, :]) / np.maximum(1.0, np.abs(x))[:, None]
-    rows, cols = linear_sum_assignment(d)
-    return float(np.max(d[rows, cols]))
+    _, d = paired_moves(x, y)
+    return float(np.max(d / np.maximum(1.0, np.abs(x))))

@@ -27,14 +27,30 @@ ILL_CONDITIONED = 1e4    # a special point whose largest multiplier exceeds this
 from .problem import Point, point_dict
 
 
-def multiplier_jump(a: Point, b: Point) -> float:
-    """Largest change between non-trivial multipliers of two points that are near +1 or -1
-    (capped at modulus 2), each of a's paired with one of b's so that the sum of the changes
-    is least (an assignment; pairing by sorted modulus matched the two members of a complex
-    pair crosswise whenever their order flipped, a spurious jump of 2 |Im mu| that halved the
-    step: half the points on Raff & Remy's SLIP and Gan's RP were spent on it)."""
-    from scipy.optimize import linear_sum_assignment
+def paired_moves(x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(x, y reordered, |x - y|): each of x paired with one of y so that the sum of the moves
+    is least (an assignment). Where every multiplier's nearest in the other set is a distinct
+    one, and nearest back, that pairing is the assignment (each move at its least); only
+    otherwise is scipy's linear_sum_assignment called (importing scipy.optimize costs a short
+    command 0.15-0.25 s). Pairing by sorted modulus matched the two members of a complex pair
+    crosswise whenever their order flipped (a spurious move of 2 |Im mu|); nearest moves alone,
+    without a pairing, missed both period doublings of Gan's HP."""
+    D = np.abs(x[:, None] - y[None, :])
+    jx, jy = np.argmin(D, axis=1), np.argmin(D, axis=0)
+    if np.array_equal(jy[jx], np.arange(x.size)):
+        cols = jx
+    else:
+        from scipy.optimize import linear_sum_assignment
 
+        _, cols = linear_sum_assignment(D)
+    return y[cols], D[np.arange(x.size), cols]
+
+
+def multiplier_jump(a: Point, b: Point) -> float:
+    """Largest move of a non-trivial multiplier between two points, near +1 or -1 (capped at
+    modulus 2), the multipliers paired by least total move (paired_moves: the spurious moves
+    of crosswise pairs had halved the step for half the points on Raff & Remy's SLIP and Gan's
+    RP)."""
     def nt(o):
         if not o.multipliers:
             return np.array([])
@@ -44,11 +60,10 @@ def multiplier_jump(a: Point, b: Point) -> float:
     x, y = nt(a.orbit), nt(b.orbit)
     if x.size != y.size or x.size == 0:
         return 0.0
-    rows, cols = linear_sum_assignment(np.abs(x[:, None] - y[None, :]))
-    x, y = x[rows], y[cols]
+    y, d = paired_moves(x, y)
     # only moves near +1 or -1 can hide crossings of the test functions
     near = np.minimum.reduce([np.abs(x - 1), np.abs(x + 1), np.abs(y - 1), np.abs(y + 1)]) < 0.5
-    return float(np.max(np.abs(x - y)[near])) if np.any(near) else 0.0
+    return float(np.max(d[near])) if np.any(near) else 0.0
 
 
 class SpecialPoints:
