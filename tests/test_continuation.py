@@ -234,13 +234,14 @@ def test_a_multiplier_jump_pairs_each_multiplier_with_its_nearest_move():
 
 def test_multipliers_are_paired_by_least_total_move():
     """paired_moves's pairing is an optimal assignment (scipy's linear_sum_assignment gives the
-    same total move) on shuffled, perturbed sets with conjugate pairs, near-collisions
-    included; the fast nearest-neighbour path is taken where it is one."""
+    same total move) on shuffled, perturbed sets with conjugate pairs, both where the mutual
+    nearest neighbours pair them and where they do not (large moves: collisions)."""
     from scipy.optimize import linear_sum_assignment
 
     from slipgen.continuation.special_points import paired_moves
 
     rng = np.random.default_rng(7)
+    mutual = 0
     for trial in range(300):
         n = rng.integers(1, 5)
         z = rng.normal(size=n) + 1j * rng.normal(size=n)
@@ -251,7 +252,9 @@ def test_multipliers_are_paired_by_least_total_move():
         D = np.abs(x[:, None] - y[None, :])
         r, c = linear_sum_assignment(D)
         assert d.sum() == pytest.approx(D[r, c].sum(), rel=1e-12, abs=1e-15)
-        assert sorted(np.round(d, 12)) != [] and len(set(np.argmin(D, axis=1))) <= x.size
+        jx, jy = np.argmin(D, axis=1), np.argmin(D, axis=0)
+        mutual += np.array_equal(jy[jx], np.arange(x.size))
+    assert 50 < mutual < 290
 
 
 def test_a_mesh_coarsened_where_its_error_allows_keeps_the_branchs_results(raff_remy):
