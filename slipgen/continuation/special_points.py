@@ -152,6 +152,7 @@ class SpecialPoints:
                  "anti_plus_one": ("symmetry_breaking", "untie"),
                  "anti_minus_one": ("symmetry_breaking", "untie_swap")}
         located = {}
+        seen = [a, b]           # every point made between a and b, for the next test's bracket
         for key, (kind, switch) in kinds.items():
             if key not in a.tests or key not in b.tests:
                 continue
@@ -165,7 +166,7 @@ class SpecialPoints:
                 if same:
                     sp, self.located_to = same
                 else:
-                    sp = self._locate(a, b, key) if self.opt.locate else b
+                    sp = self._locate(a, b, key, seen) if self.opt.locate else b
                 located[key] = (sp, self.located_to)
                 o = sp.orbit
                 # the old branch's direction through the point: the bracket's secant (at a
@@ -185,13 +186,26 @@ class SpecialPoints:
                             "tangent": [float(v) for v in sec],
                             "discretisation": o.discretisation, "orbit": point_dict(o)})
 
-    def _locate(self, a: Point, b: Point, key: str) -> Point:
+    def _locate(self, a: Point, b: Point, key: str, seen: list | None = None) -> Point:
         """Bracketing secant (Illinois) in arclength on test function `key` between a and b,
-        until the continuation parameter is known to locate_tol (folds: the arclength)."""
+        until the continuation parameter is known to locate_tol (folds: the arclength). The
+        points made while locating another test function between a and b (`seen`, extended
+        with this location's) narrow the starting bracket: the nearest of them on either side
+        of the first sign change (where two special points coincide, as HP's branch point and
+        period doubling at y = 1 + pi^2 / 40, the second is located at once)."""
         prob = a.prob
         s_lo, s_hi = 0.0, float(np.linalg.norm(b.w - a.w))
         lo_pt, hi_pt = a, b
         f_lo, f_hi = a.tests[key], b.tests[key]
+        seen = [a, b] if seen is None else seen
+        known = sorted((float(a.t @ (pt.w - a.w)), pt) for pt in seen
+                       if pt.tests.get(key) is not None and pt.prob is prob)
+        for (s0, p0), (s1, p1) in zip(known, known[1:]):
+            if 0.0 <= s0 < s1 <= s_hi and np.sign(p0.tests[key]) == np.sign(f_lo) and \
+                    np.sign(p1.tests[key]) == np.sign(f_hi):
+                s_lo, lo_pt, f_lo, s_hi, hi_pt, f_hi = s0, p0, p0.tests[key], s1, p1, \
+                    p1.tests[key]
+                break
         side = 0
         stalled = 0
         for _ in range(40):
@@ -212,6 +226,7 @@ class SpecialPoints:
             mid = self.make_point(prob, res.w, self.tangent(prob, res.w, a.t))
             if key not in mid.tests:     # undefined there (a kink of the untied map): as far
                 break                    # as it goes
+            seen.append(mid)
             fm = mid.tests[key]
             # no progress: outside the bracket, or next to one of its ends with a test value
             # not much smaller than there (near a root close to an end the secant lands next
