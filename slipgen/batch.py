@@ -126,10 +126,10 @@ def load_jobs(path: str | Path) -> list[Job]:
         if not isinstance(spec, dict):
             raise JobFileError(f"job {n}: not a table")
         spec = {**defaults, **spec}
-        if isinstance(spec.get("start"), list):
-            spec["start"] = [str((path.parent / f).resolve()) if isinstance(f, str) else f
-                             for f in spec["start"]]
         for expanded in _expand(n, spec):
+            if isinstance(expanded.get("start"), list):     # a sweep's values included
+                expanded["start"] = [str((path.parent / f).resolve()) if isinstance(f, str)
+                                     else f for f in expanded["start"]]
             _validate(n, expanded)
             jobs.append(Job(len(jobs) + 1, expanded))
     keys = [j.key for j in jobs]

@@ -232,7 +232,8 @@ def models(as_json, models_dir):
 
 @command()
 @click.argument("names", nargs=-1)
-@click.option("--opt", default="-O1", show_default=True, help="compiler optimisation flag")
+@click.option("--opt", default="-O1", show_default=True,
+              help="compiler optimisation flag (the impact maps stay at -O0)")
 @json_opt
 @models_opt
 def generate(names, opt, as_json, models_dir):

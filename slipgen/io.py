@@ -86,6 +86,8 @@ def read_json(path: str | Path) -> dict:
         raise ModelError(f"no such file: {path}") from None
     except json.JSONDecodeError as e:
         raise ModelError(f"{path} is not valid JSON (line {e.lineno}: {e.msg})") from None
+    except UnicodeDecodeError:
+        raise ModelError(f"{path} is not valid JSON (not UTF-8 text)") from None
 
 
 def _format_multiplier(mu, label):

@@ -324,9 +324,10 @@ class OrbitSolver:
         """Start over as a new solver would, the compiled functions kept: the default mesh
         step (refine 1), no Jacobian kept from an earlier solve, the simulators' step sizes
         forgotten, the stiffness rates taken from orbit's event-based stride (when given and
-        it completes). What a computation finds then depends on its own start only, not on
+        it completes; else from the next stride that calibrates them). What a computation finds then depends on its own start only, not on
         what the process ran before (the atlas's earlier families, a batch worker's jobs)."""
         self.refine = 1.0
+        self._rates = None           # until a stride calibrates them (below, or from_state)
         self._jacobians.clear()      # Newton's start from a neighbouring solve's Jacobian
         for sim in (self.sim, *self._checkers.values(), *self._guessers.values()):
             sim.forget()

@@ -203,3 +203,25 @@ def test_an_atlas_job_starts_families_from_its_start_orbits(compiled, tmp_path):
     write_json(tmp_path / "hop.json", solve_gait(compiled("nc_hopper"), "HP", {"y": 1.5}).to_dict())
     with pytest.raises(JobFileError, match=r"field start: .*orbit of model nc_hopper"):
         load_jobs(write(tmp_path, job.format(f="hop.json"), "bad2.toml"))
+
+
+def test_start_orbits_from_a_sweep_are_found_beside_the_job_file(compiled, tmp_path,
+                                                                  monkeypatch):
+    """A sweep over an atlas job's start lists resolves each file against the job file's
+    directory (not the working directory), as the plain field does; a file that is not UTF-8
+    text is refused by name, without a traceback."""
+    from slipgen.io import write_json
+    from slipgen.orbit import solve_gait
+
+    (tmp_path / "jobs").mkdir()
+    write_json(tmp_path / "jobs" / "rp.json",
+               solve_gait(compiled("extended_slip_biped"), "RP").to_dict())
+    (tmp_path / "jobs" / "bin.json").write_bytes(b"\xff\xfe{}")
+    job = ('[[jobs]]\ncommand = "atlas"\nmodel = "extended_slip_biped"\ngait = "HP"\n'
+           '[jobs.sweep]\nstart = [{lists}]\n')
+    monkeypatch.chdir(tmp_path)                 # not the job file's directory
+    jobs = load_jobs(write(tmp_path / "jobs", job.format(lists='["rp.json"], []')))
+    assert [j.spec["start"] for j in jobs] == [[str(tmp_path / "jobs" / "rp.json")], []]
+    with pytest.raises(JobFileError, match=r"field start: .*bin.json is not valid JSON "
+                                           r"\(not UTF-8 text\)"):
+        load_jobs(write(tmp_path / "jobs", job.format(lists='["bin.json"]'), "bad.toml"))

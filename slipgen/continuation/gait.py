@@ -31,7 +31,7 @@ def continue_gait(cm, gait: str, parameter: str, start: float, end: float,
     mesh = {"step": step, "accuracy": accuracy}
     solver = orbit_solver(cm, gait, free_params=free, **mesh) if free else \
         orbit_solver(cm, gait, **mesh)
-    solver.forget()                # each run starts from the default mesh, calibrated afresh
+    solver.forget()                # each run starts as a new solver would (default mesh)
     opt = ContinuationOptions(**{k: v for k, v in opts.items()
                                  if k in ContinuationOptions.__dataclass_fields__})
     seed_fixes = {**fixes, parameter: start}

@@ -406,12 +406,10 @@ class PredictorCorrector:
         """(point, mesh error) back on the default mesh (refine 1): a coarse mesh's point whose
         error reaches COARSEN_KEEP of the accuracy (or that the event-based stride cannot
         check)."""
-        before = self.solver.refine
-        self.solver.refine = 1.0
+        self.solver.refine = 1.0             # for this point and, if it fails, the next
         self._coarse_until = self.n_points_made + FLOOR_SKIP
         new = self._rediscretise(pt, True)
         if new is None or new is pt:
-            self.solver.refine = before if new is None else 1.0
             return pt, err
         return new, self._mesh_error(new.prob, new.w)
 

@@ -28,7 +28,7 @@ from .problem import Point, point_dict
 
 
 def paired_moves(x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(x, y reordered, |x - y|): each of x paired with one of y so that the sum of the moves
+    """(y reordered, |x - y|): each of x paired with one of y so that the sum of the moves
     is least (an assignment). Where every multiplier's nearest in the other set is a distinct
     one, and nearest back, that pairing is the assignment (each move at its least); only
     otherwise is scipy's linear_sum_assignment called (importing scipy.optimize costs a short
