@@ -254,7 +254,6 @@ def _validate(n: int, s: dict) -> None:
 def _start_orbits(s: dict, m, fail=None) -> list:
     """An atlas job's start = [orbit files]: each an orbit of the job's model; the model
     has a forward speed to continue them in."""
-    from .io import read_json
     from .orbit import Orbit
 
     def bad(msg):
@@ -270,13 +269,9 @@ def _start_orbits(s: dict, m, fail=None) -> list:
     out = []
     for f in files:
         try:
-            o = Orbit.from_dict(read_json(f), f)
-            if o.model != m.name:
-                raise ModelError(f"{f} is an orbit of model {o.model}, not {m.name}")
-            o.check(m, f)
+            out.append(Orbit.read(f, m))
         except (OSError, SlipgenError) as e:
             bad(str(e))
-        out.append(o)
     return out
 
 

@@ -97,16 +97,10 @@ def _animation_suffixes() -> set[str]:
 
 
 def _read_orbit(path, model=None):
-    """An orbit file, checked against `model` (names, lengths) when given."""
-    from .io import read_json
+    """An orbit file, checked against `model` when given (Orbit.read)."""
     from .orbit import Orbit
 
-    orbit = Orbit.from_dict(read_json(path), str(path))
-    if model is not None:
-        if orbit.model != model.name:
-            raise ModelError(f"{path} is an orbit of model {orbit.model}, not {model.name}")
-        orbit.check(model, str(path))
-    return orbit
+    return Orbit.read(path, model)
 
 
 def emit(data, as_json: bool, text: str | None = None) -> None:

@@ -139,6 +139,20 @@ class Orbit:
                                   "'first' (fractions in (0, 1])")
         return cls(**{k: v for k, v in d.items() if k in fields})
 
+    @classmethod
+    def read(cls, path, model: Model | None = None) -> "Orbit":
+        """An orbit file, checked against `model` (its name, gait, states and parameters)
+        when given."""
+        from .io import read_json
+
+        orbit = cls.from_dict(read_json(path), str(path))
+        if model is not None:
+            if orbit.model != model.name:
+                raise ModelError(f"{path} is an orbit of model {orbit.model}, not "
+                                 f"{model.name}")
+            orbit.check(model, str(path))
+        return orbit
+
     def check(self, model: Model, source: str = "orbit file") -> None:
         """The orbit's names fit `model`: its gait (a shipped one, or an event list the model's
         legs can follow), every state and every parameter."""
