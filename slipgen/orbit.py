@@ -351,6 +351,7 @@ class OrbitSolver:
             disc = self.problem_of(orbit).disc
             sim = self.simulator(1e-12, disc) if disc.methods else self.sim   # stiff: graded
             try:
+                sim.expect(np.diff([0.0] + [e["time"] for e in orbit.events]))
                 self.calibrate(sim.stride(orbit.apex_vector(self.model), p), p)
             except SimulationError:
                 pass

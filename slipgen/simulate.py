@@ -6,9 +6,12 @@ E_d' = d(qd) . qd the dissipated energy. Event-based: steps of size h_k are
 taken in chunks; the phase's guard is evaluated at every node, and the step in which it first
 changes sign is cut at the event by Newton on the step length (g(Phi_d(z)) = 0, g' = grad g . F).
 The step of each phase is set by the DOP853 error estimate on the first stride (h <- h
-min(10, 0.9 err^(-1/8)) per accepted chunk, as in Hairer & Wanner's controller) and then kept,
-only shrinking when a chunk fails the tolerance: later strides (finite differences, Newton on
-the stride map) integrate on the same grid, so the stride map stays smooth. A phase marked
+min(10, 0.9 err^(-1/8)) per accepted chunk, as in Hairer & Wanner's controller; a phase that
+ends before its errors reach 1e-3 of the tolerance keeps the step that would bring them there)
+and then kept, only shrinking when a chunk fails the tolerance: later strides (finite
+differences, Newton on the stride map) integrate on the same grid, so the stride map stays
+smooth. Chunks hold the steps a phase should take: its duration over its step when the stride
+is told its durations (Simulator.expect), else the steps of the last stride, then doubling. A phase marked
 graded (a stiff mode after a mode switch) spends its fast transient, rho t < TRANSIENT_SPAN,
 in single steps min(h0 GROWTH^i, h_k) from h0 = rk.TRANSIENT_RATE / rho (rho the spectral
 radius of df/dx at its start on the first stride; kept, like h_k), with DOP853 at most
@@ -44,6 +47,7 @@ SAFETY, MIN_FACTOR, MAX_FACTOR = 0.9, 0.2, 10.0       # step-size controller (Ha
 MAX_PHASE_STEPS = 200_000      # a phase needing more is refused, not crawled through
 DIP_SAMPLES = 8                # interior samples of a step whose guard may hide a crossing
 TRANSIENT_SPAN = 40.0          # a graded phase's transient lasts rho t < this (e^-40 ~ 4e-18)
+CALIBRATION_ERROR = 1e-3       # error norms above it follow the h^(1/expo) model (calibration)
 EXPLICIT_RAMP = 1.0            # rho h of the transient's largest explicit step (DOP853 stable)
 
 
@@ -126,6 +130,7 @@ class Simulator:
             (ph.end.kind == "apex" and bool(ph.contact)))
             for k, ph in enumerate(pattern.phases)]
         self.min_time = [0.0] * len(pattern.phases)
+        self._durations: list[float] | None = None     # the next stride's (expect)
 
     def set_schedule(self, durations, fraction: float = MIN_SWING_FRACTION) -> None:
         """Follow a gait's schedule: a touchdown of a leg swinging through the ground counts
@@ -133,6 +138,22 @@ class Simulator:
         dip of the swing foot below the ground earlier in the phase is passed over."""
         self.min_time = [fraction * float(T) if th and ph.end.kind == "touchdown" else 0.0
                          for T, th, ph in zip(durations, self.through, self.pattern.phases)]
+        self.expect(durations)
+
+    def expect(self, durations) -> None:
+        """The phase durations the next stride should take (a hint that sizes its chunks
+        only; it does not change the stride)."""
+        self._durations = [float(T) for T in durations]
+
+    def _expected_steps(self, k: int, h: float) -> int:
+        """The steps phase k should take to its event: its expected duration over its step
+        (a phase with a calibrated explicit step, in a stride given its durations by expect
+        or set_schedule), else the steps it took on the last stride (8 on the first). Chunks
+        are sized to it."""
+        if self._durations is not None and k in self._h and not self.graded[k] and \
+                not rk.is_implicit(self.methods[k]):
+            return max(1, math.ceil(self._durations[k] / h))
+        return self._steps.get(k, 8)
 
     @property
     def flows(self) -> list[PhaseFlow]:
@@ -208,6 +229,8 @@ class Simulator:
         except BaseException:
             self._h, self._steps, self._h0 = h_before, steps_before, h0_before
             raise
+        finally:
+            self._durations = None
 
     def _stride(self, x0, p) -> Stride:
         x, p = self._check_inputs(x0, p)
@@ -232,7 +255,7 @@ class Simulator:
             cap = np.inf if rk.is_implicit(self.methods[k]) else \
                 hr * EXPLICIT_RAMP / rk.TRANSIENT_RATE
             expo = fl.spec.error_exponent
-            expected = self._steps.get(k, 8)
+            expected = self._expected_steps(k, h)
             t_phase, taken, first = 0.0, 0, True
             bound = np.inf          # calibration: the largest step every chunk would accept
             while True:
@@ -248,7 +271,9 @@ class Simulator:
                 if calibrating and not ramping and h < last:
                     h, last = last, 0.0           # past it: calibrate on from its last step
                 hs = min(hr, h, cap) if ramping else h
-                K = 1 if ramping else _chunk_size(expected - taken + 1)
+                K = 1 if ramping else _chunk_size(
+                    expected - taken + 1 if self.through[k] or calibrating else
+                    max(expected - taken + 1, taken - expected))
                 Z, G, Gd, (j, e, lmin, E0, e_all) = fl.chunk(K, z, hs, tol)
                 if first:
                     if not self.through[k]:
@@ -276,7 +301,7 @@ class Simulator:
                 if lmin <= 0:
                     raise SimulationError(f"leg fully compressed (length <= 0) in phase {k + 1}"
                                           f" of {self.pattern.name}")
-                if calibrating and e > 1e-3 and not ramping:
+                if calibrating and e > CALIBRATION_ERROR and not ramping:
                     # the h^(1/expo) error model holds near the tolerance (far below it the
                     # estimate sits on round-off): the step this chunk would accept
                     bound = min(bound, h * SAFETY * e ** -expo)
@@ -300,6 +325,14 @@ class Simulator:
                 elif calibrating:
                     h = min(h * MAX_FACTOR, bound, self.max_step or np.inf)
             if calibrating:
+                if bound == np.inf and not ramping and not rk.is_implicit(self.methods[k]):
+                    # a phase that ended while its steps still grew, every error estimate
+                    # far below the tolerance (its length, not the accuracy, bounded them),
+                    # keeps the step that brings its last chunk's error to CALIBRATION_ERROR
+                    # of the tolerance, up to the phase's length
+                    h = min(h * (MAX_FACTOR if not e > 0 else
+                                 min(MAX_FACTOR, SAFETY * (e / CALIBRATION_ERROR) ** -expo)),
+                            max(h, t_phase), self.max_step or np.inf)
                 self._h[k] = min(h, bound)
             self._steps[k] = taken
             t += t_phase
@@ -579,7 +612,11 @@ def _crossing_from_above(G, K: int, t0: float, h: float, t_min: float) -> int:
 
 
 def _chunk_size(wanted: int) -> int:
-    """The smallest chunk holding `wanted` steps (the largest chunk if none does)."""
+    """The smallest chunk holding `wanted` steps (the largest chunk if none does). A phase's
+    chunks hold the steps it took on the last stride, then, past them, as many again as it has
+    taken beyond them (chunks doubling: the steps a chunk computes past its guard's crossing
+    are discarded, at most as many as the phase's overrun); a phase the guard crosses from
+    above ('through') takes one step a call past them (its chunks' errors count every step)."""
     for c in CHUNKS:
         if c >= wanted:
             return c

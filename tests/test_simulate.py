@@ -171,3 +171,61 @@ def test_a_crossing_step_holding_an_earlier_root_pair_yields_its_first_root():
     lin = np.array([0.2, 0.1, -0.1])              # falling through zero at a constant rate
     assert Simulator._dip_crossing(Flow(), Z, z, lin, -np.ones(3), 1, 2, 0.0, 0.1,
                                    0.0) == (1, None)
+
+
+def _counting_chunks(sim):
+    """Wrap the simulator's phase flows so that their chunk calls are counted."""
+    calls = []
+    for fl in sim.flows:
+        def counted(K, z, h, tol, _f=fl.chunk):
+            calls.append(K)
+            return _f(K, z, h, tol)
+        fl.chunk = counted
+    return calls
+
+
+def test_a_stride_given_its_durations_is_the_same_stride_in_fewer_chunks(compiled):
+    """Chunks are sized to the steps a phase should take. A stride told its phase durations
+    (expect, as the mesh check and re-meshing do) computes the same nodes, bit for bit, as one
+    sized by the last stride's step counts, in fewer compiled calls; past the counts it knows,
+    a phase's chunks double instead of going one step a call."""
+    cm = compiled("nc_hopper")
+    pat = gait_pattern(cm.model, "HP")
+    p = cm.params()
+    short, tall = (apex_state(cm.model, {"y": y}, p) for y in (1.3, 2.8))
+    a, b = Simulator(cm, pat), Simulator(cm, pat)
+    for s in (a, b):
+        s.stride(short, p)                  # calibrates
+        s.stride(short, p)                  # step counts of the short stride
+    na, nb = _counting_chunks(a), _counting_chunks(b)
+    ref = a.stride(tall, p)
+    b.expect(np.diff([0.0] + [e.time for e in ref.events]))
+    st = b.stride(tall, p)
+    np.testing.assert_array_equal(st.end, ref.end)
+    assert [e.time for e in st.events] == [e.time for e in ref.events]
+    assert len(nb) < len(na) <= 16                 # one step a call would take 40 more
+    assert b._durations is None                    # the hint serves one stride only
+
+
+def test_a_phase_whose_length_bounded_its_calibration_keeps_a_larger_step(compiled):
+    """Raff & Remy's SLIP hopping in place at y = 1.01: the flight phases end after a few
+    steps of the calibration's first size, errors ~1e-7 of the tolerance. They keep the step
+    that brings that error to 1e-3 of it, not the first one: a stride at y = 2 takes some 2.5x
+    fewer flight steps, still meets the tolerance against a finer simulator, takes no step
+    rejection in flight (its step is kept) and is repeated bit for bit."""
+    cm = compiled("extended_slip_hopper")
+    pat = gait_pattern(cm.model, "HP")
+    p = cm.params({"k": 40.0, "omega_sq": 5.0})
+    sim = Simulator(cm, pat)
+    ts = sim._timescale(apex_state(cm.model, {"y": 1.01}, p), p)
+    sim.stride(apex_state(cm.model, {"y": 1.01}, p), p)
+    h = dict(sim._h)
+    assert h[0] > 2 * 0.01 * ts and h[2] > 2 * 0.01 * ts      # 0.01 ts: the first step
+    x2 = apex_state(cm.model, {"y": 2.0}, p)
+    st = sim.stride(x2, p)
+    assert sim._h[0] == h[0] and sim._h[2] == h[2]
+    T_flight = st.events[0].time
+    assert sim._steps[0] < 0.5 * T_flight / (0.01 * ts)
+    np.testing.assert_array_equal(sim.stride(x2, p).end, st.end)
+    fine = Simulator(cm, pat, tol=1e-14).stride(x2, p)
+    assert np.max(np.abs(st.end - fine.end)) < 1e-10

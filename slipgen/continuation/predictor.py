@@ -429,6 +429,7 @@ class PredictorCorrector:
             return pt
         x0 = prob.start_state(pt.w[prob.i_z], p_full)
         try:
+            self.solver.sim.expect(T)
             stride = self.solver.sim.stride(x0, p_full)
         except SimulationError:
             return None
