@@ -210,6 +210,7 @@ class OrbitSolver:
         self._stride_sim = self.sim          # the seed's stride: with the last mesh's schemes
         self._checkers: dict[tuple, Simulator] = {}    # re-simulation at tight tolerances
         self._guessers: dict = {}                       # per problem: nodes of initial guesses
+        self._last_check = None                         # (key, scheduled_stride's result)
 
     def timescale(self, p: np.ndarray) -> float:
         return self.model.scales(p)["time"]
@@ -346,13 +347,13 @@ class OrbitSolver:
         for sim in (self.sim, *self._checkers.values(), *self._guessers.values()):
             sim.forget()
         self._stride_sim = self.sim
+        self._last_check = None
         if orbit is not None:
             p = orbit.param_vector(self.model)
-            disc = self.problem_of(orbit).disc
-            sim = self.simulator(1e-12, disc) if disc.methods else self.sim   # stiff: graded
             try:
-                sim.expect(np.diff([0.0] + [e["time"] for e in orbit.events]))
-                self.calibrate(sim.stride(orbit.apex_vector(self.model), p), p)
+                # the checker's stride (as mesh_error's, which it serves next): one calibration
+                self.calibrate(self.scheduled_stride(self.problem_of(orbit),
+                                                     np.array(orbit.unknowns, float), p)[2], p)
             except SimulationError:
                 pass
 
@@ -514,20 +515,28 @@ class OrbitSolver:
             self._problems[key] = Untied(prob)
         return self._problems[key]
 
-    def _scheduled_stride(self, prob: ShootingProblem, w, p_fixed):
+    def scheduled_stride(self, prob: ShootingProblem, w, p_fixed):
         """(x0, durations, stride): the event-based stride at 1e-12 from the section state of
-        w, on the gait's schedule (swing feet land at their scheduled touchdown)."""
+        w, on the gait's schedule (swing feet land at their scheduled touchdown). The last one
+        is kept: the mesh check, re-meshing and forget ask for the same point's (read-only)."""
+        w = np.asarray(w, float)
+        key = (prob.disc.key(), w.tobytes(), np.asarray(p_fixed, float).tobytes())
+        last = self._last_check            # one read: threads may share the solver
+        if last is not None and last[0] == key:
+            return last[1]
         p = prob.full_params(w, p_fixed)
-        x0 = np.asarray(prob.start_state(np.asarray(w)[prob.i_z], p), float).ravel()
+        x0 = np.asarray(prob.start_state(w[prob.i_z], p), float).ravel()
         sim = self.simulator(1e-12, prob.disc)
-        T = np.asarray(w)[prob.i_T]
+        T = w[prob.i_T]
         sim.set_schedule(T)
-        return x0, T, sim.stride(x0, p)
+        out = (x0, T, sim.stride(x0, p))
+        self._last_check = (key, out)
+        return out
 
     def mesh_error(self, prob: ShootingProblem, w, p_fixed) -> float:
         """|P_event(z) - P_mesh(z)| / max(1, |z|) on the section: the shooting mesh's error
         against the event-based stride at 1e-12 (P_mesh(z) = z at a solution)."""
-        x0, _, stride = self._scheduled_stride(prob, w, p_fixed)
+        x0, _, stride = self.scheduled_stride(prob, w, p_fixed)
         end = prob.apply_swap(stride.end)
         sec = prob.free_section
         return float(np.max(np.abs(end[sec] - x0[sec])) / max(1.0, np.max(np.abs(x0[sec]))))
@@ -537,7 +546,7 @@ class OrbitSolver:
         first event whose time differs from the orbit's by more than 1e-6 of the stride, or
         the simulator's failure ('' if every event agrees)."""
         try:
-            _, T, stride = self._scheduled_stride(prob, w, p_fixed)
+            _, T, stride = self.scheduled_stride(prob, w, p_fixed)
         except SimulationError as e:
             return f"the event-based stride fails: {e}"
         times = np.cumsum(T)

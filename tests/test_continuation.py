@@ -379,3 +379,23 @@ def test_the_correctors_start_changes_its_iterations_not_its_point(compiled):
     assert np.max(np.abs(started.w - plain.w)) < 1e-9
     assert np.max(np.abs(both.w - plain.w)) < 1e-9
     assert both.iterations < started.iterations < plain.iterations
+
+
+def test_a_branch_simulates_each_point_once(compiled, monkeypatch):
+    """One event-based stride per point: the mesh check's stride (on the gait's schedule) also
+    calibrates the stiffness rates at the run's start and serves re-meshing, instead of a
+    stride of its own each (nc_hopper HP y 1.3 -> 3.0 took 6 strides more than points; now
+    the start solve's two, its check and one re-mesh), with the same branch."""
+    from slipgen import simulate
+
+    cm = compiled("nc_hopper")
+    ref = continue_gait(cm, "HP", "y", 1.3, 3.0)[0]
+    n = []
+    stride = simulate.Simulator.stride
+    monkeypatch.setattr(simulate.Simulator, "stride",
+                        lambda self, x0, p: n.append(1) or stride(self, x0, p))
+    br = continue_gait(cm, "HP", "y", 1.3, 3.0)[0]
+    assert [o.unknowns for o in br.points] == [o.unknowns for o in ref.points]
+    assert len(n) <= len(br.points) + 4
+    for o in br.points:
+        assert o.stats["mesh_error"] < 1e-9

@@ -427,10 +427,8 @@ class PredictorCorrector:
         n_new = np.array(target.segments) * np.array(target.steps)
         if not force and np.all(2 * n_new <= 3 * n_now) and np.all(2 * n_new >= n_now):
             return pt
-        x0 = prob.start_state(pt.w[prob.i_z], p_full)
-        try:
-            self.solver.sim.expect(T)
-            stride = self.solver.sim.stride(x0, p_full)
+        try:       # the point's stride of the mesh check (kept by the solver)
+            stride = self.solver.scheduled_stride(prob, pt.w, self.p)[2]
         except SimulationError:
             return None
         self.solver.calibrate(stride, p_full)
