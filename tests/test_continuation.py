@@ -208,8 +208,10 @@ def test_raff_remy_special_points_are_located_and_no_converged_point_is_wasted(r
     assert br.stop_reason == "parameter bound y = 2"
     assert br.stats["discarded_points"] <= 3 and len(br.points) <= 32
     # 371 when rejected points were redone, 253 when the period doubling at the branch
-    # point was located afresh (65 iterations; 6 from the branch point's bracket)
-    assert br.stats["newton_iterations"] < 225
+    # point was located afresh (65 iterations; 6 from the branch point's bracket), 194 when
+    # each location step's corrector started on the tangent line of the bracket's start
+    # (about 100 of them; from the Hermite interpolant of the bracket's ends, 15)
+    assert br.stats["newton_iterations"] < 130
     pt = [Point(None, None, 0.0, o, {}, None) for o in br.points]
     jumps = [multiplier_jump(a, b) for a, b in zip(pt, pt[1:])]
     steps = np.abs(np.diff(br.values("y")))

@@ -220,7 +220,10 @@ class SpecialPoints:
                 s_lo + s_hi)
             if not (s_lo < s < s_hi) or stalled:
                 s = 0.5 * (s_lo + s_hi)       # bisection after a step without progress
-            res = self.correct(prob, a.w + s * a.t, a.t, a.J)
+            near = lo_pt if s - s_lo <= s_hi - s else hi_pt
+            res = self.correct(prob, a.w + s * a.t, a.t,
+                               near.J if near.J is not None else a.J,
+                               _bracket_guess(a, lo_pt, hi_pt, s))
             if not res.converged:
                 break
             mid = self.make_point(prob, res.w, self.tangent(prob, res.w, a.t))
@@ -250,6 +253,26 @@ class SpecialPoints:
                 side = 1
         self.located_to = abs(hi_pt.lam - lo_pt.lam)
         return hi_pt if abs(hi_pt.tests.get(key, 1)) < abs(lo_pt.tests.get(key, 1)) else lo_pt
+
+
+def _bracket_guess(a: Point, p0: Point, p1: Point, s: float) -> np.ndarray:
+    """The corrector's start in its plane a.t . (w - a.w) = s between the bracket's ends p0
+    and p1 (at sigma_i = a.t . (p_i.w - a.w)): the cubic Hermite interpolant of the branch
+    w(sigma), its slopes dw/dsigma = p.t / (a.t . p.t), or the chord where the branch turns
+    inside the bracket (|a.t . p.t| < 1/2). Either lies in that plane (it interpolates a
+    function linear in w exactly), so it changes the corrector's iterations, not its point."""
+    t = a.t
+    s0, s1 = float(t @ (p0.w - a.w)), float(t @ (p1.w - a.w))
+    c0, c1 = float(t @ p0.t), float(t @ p1.t)
+    if not s1 != s0:
+        return a.w + s * t
+    h = s1 - s0
+    u = (s - s0) / h
+    if min(abs(c0), abs(c1)) < 0.5:
+        return p0.w + u * (p1.w - p0.w)
+    h00, h10 = 2 * u ** 3 - 3 * u ** 2 + 1, u ** 3 - 2 * u ** 2 + u
+    h01, h11 = -2 * u ** 3 + 3 * u ** 2, u ** 3 - u ** 2
+    return h00 * p0.w + h10 * h * p0.t / c0 + h01 * p1.w + h11 * h * p1.t / c1
 
 
 def _product(mu, at: float) -> float:
