@@ -147,16 +147,20 @@ def classify(model, Mono: np.ndarray, energy_gradient: np.ndarray | None = None,
     deficiency) smallest-modulus ones are labelled 'trivial: reset'; for a conservative model
     (Model.conservative, derived from its elements) E(P(z)) = E(z), so grad E is a left
     eigenvector of M with multiplier 1 and ker(grad E^T) is invariant: the other multipliers
-    are those of M restricted there (Q^T M Q, Q an orthonormal basis of the kernel) and the
+    are those of M restricted there (Q^T M Q, Q an orthonormal basis of the kernel: the
+Householder reflection of g's direction, its other columns) and the
     energy multiplier is trace(M) - their sum (1 up to the integration error). The forward
     translation is not on the section. `scale` is kept for callers' signatures.
     """
     if model.conservative and energy_gradient is not None and np.any(energy_gradient):
         g = energy_gradient / np.linalg.norm(energy_gradient)
-        Q = np.linalg.svd(g[None, :])[2][1:].T
+        # Q: the Householder reflection taking g to -+e_1, its other columns (ker g^T)
+        v = g.copy()
+        v[0] += 1.0 if g[0] >= 0 else -1.0
+        Q = (np.eye(g.size) - np.outer(v, (2.0 / float(v @ v)) * v))[:, 1:]
         red = np.linalg.eigvals(Q.T @ Mono @ Q)
         mu_e = np.trace(Mono) - np.sum(red)
-        mu = np.r_[red, mu_e]
+        mu = np.append(red, mu_e)
         labels = ["" for _ in red] + ["trivial: energy"]
     else:
         mu = np.linalg.eigvals(Mono)

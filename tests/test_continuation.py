@@ -141,7 +141,7 @@ def test_monodromy_from_residual_jacobian_equals_stride_map(compiled, case):
         assert prob.stance0 and prob.section_rows and prob.model.conservative
     w = np.array(o.unknowns)
     _, J = c.residual(prob, w)
-    M = c._monodromy(prob, w, J, o)
+    M = c._monodromy(prob, w, J)
     assert M.shape == (len(prob.independent),) * 2
     assert np.allclose(M, monodromy_exact(solver, o), rtol=1e-10, atol=1e-12)
     if prob.model.conservative:        # the energy gradient on the chart, from the same call
@@ -401,3 +401,23 @@ def test_a_branch_simulates_each_point_once(compiled, monkeypatch):
     assert len(n) <= len(br.points) + 4
     for o in br.points:
         assert o.stats["mesh_error"] < 1e-9
+
+
+def test_a_special_points_location_builds_only_the_orbits_it_keeps(compiled, monkeypatch):
+    """The points a location makes are compared by their test functions; their orbits (the
+    summary, energetics and multipliers attached) are made on first use only: on Raff & Remy's
+    branch about one orbit per branch point and special point instead of one per point made
+    (20 more there), with the same special points and orbits."""
+    from slipgen import orbit as orbit_module
+
+    cm = compiled("extended_slip_hopper")
+    made = []
+    make = orbit_module.OrbitSolver.make_orbit
+    monkeypatch.setattr(orbit_module.OrbitSolver, "make_orbit",
+                        lambda self, *a, **k: made.append(1) or make(self, *a, **k))
+    br = continue_gait(cm, "HP", "y", 1.01, 2.0, params=RAFF_REMY)[0]
+    assert len(made) <= len(br.points) + len(br.special_points) + 4
+    assert [s["type"] for s in br.special_points] == [
+        "branch_point", "mu=+1", "period_doubling", "period_doubling", "branch_point", "mu=+1"]
+    for s in br.special_points:          # each special point's orbit is complete
+        assert s["multipliers"] and s["orbit"]["energetics"] is not None

@@ -37,13 +37,24 @@ class ContinuationOptions:
 
 @dataclasses.dataclass
 class Point:
+    """A point of a branch: unknowns w, unit tangent t, the parameter's value lam, its
+    orbit, test functions, shooting problem and exact Jacobian. `made` is the Orbit or what
+    makes it (a function of no arguments), called on the first use of `orbit`: the points a
+    special point's location makes are compared by their test functions, and most are never
+    asked for their orbit."""
     w: np.ndarray
     t: np.ndarray
     lam: float
-    orbit: Orbit
+    made: Any
     tests: dict[str, float]
     prob: ShootingProblem
     J: np.ndarray | None = None
+
+    @property
+    def orbit(self) -> Orbit:
+        if callable(self.made):
+            self.made = self.made()
+        return self.made
 
 
 @dataclasses.dataclass
@@ -150,9 +161,15 @@ class ContinuationProblem:
         return self._evaluate(prob, w)[:2]
 
     def lam(self, prob, w) -> tuple[float, np.ndarray]:
-        _, L = self._fun(prob)
-        v, g = L(w, self.p)
-        return float(v), np.array(g, float).ravel()
+        """The continuation parameter's value at w and its gradient d lambda / dw (the last
+        one kept: the main loop and make_point ask for the same point's)."""
+        key = (prob.disc.key(), np.asarray(w, float).tobytes())
+        last = self.__dict__.get("_last_lam")
+        if last is None or last[0] != key:
+            _, L = self._fun(prob)
+            v, g = L(w, self.p)
+            last = self._last_lam = (key, float(v), np.array(g, float).ravel())
+        return last[1], last[2].copy()
 
     def tangent(self, prob, w, t_prev=None, direction: float = 1.0) -> np.ndarray:
         """Unit null vector of J, oriented along t_prev (or so that lambda moves `direction`).

@@ -71,22 +71,32 @@ class SpecialPoints:
 
     # -- points and test functions -----------------------------------------------------------
     def make_point(self, prob, w, t) -> Point:
+        """The point at w with tangent t: its test functions (fold, branch point, and from
+        the exact monodromy the multipliers' products at +1 and -1, the antisymmetric ones'
+        for a tied gait) now, its orbit (with energetics and multipliers) on first use."""
         lam, g = self.lam(prob, w)
         _, J = self.residual(prob, w)
+        w, t = w.copy(), t.copy()
         tests = {"fold": float(g @ t)}
         sign, logdet = np.linalg.slogdet(np.vstack([J, t]))
         tests["branch_point"] = float(sign * np.exp(min(logdet, 700.0)))
-        orbit = self.solver.make_orbit(prob, w, self.p, list(self.fixes),
-                                       [self.fixes[k] for k in self.fixes],
-                                       {"converged": True})
-        orbit.energetics = shooting_energetics(prob, w, self.p)
+        floquet: dict = {}
+        p, names, values = self.p, list(self.fixes), [self.fixes[k] for k in self.fixes]
+
+        def orbit():
+            o = self.solver.make_orbit(prob, w, p, names, values, {"converged": True})
+            o.energetics = shooting_energetics(prob, w, p)
+            for k, v in floquet.items():
+                setattr(o, k, v)
+            return o
+
         point_J = J
         if self.opt.floquet:
             try:
-                M = self._monodromy(prob, w, J, orbit)
+                M = self._monodromy(prob, w, J)
             except np.linalg.LinAlgError:
                 tests["singular"] = 1.0
-                return Point(w.copy(), t.copy(), lam, orbit, tests, prob, point_J)
+                return Point(w, t, lam, orbit, tests, prob, point_J)
             eg = prob.energy_gradient(w, self.p, self._evaluate(prob, w)[3]) \
                 if self.model.conservative else None
             mu, labels, stable = classify(self.model, M, eg, zeros=trivial_zeros(prob))
@@ -97,7 +107,7 @@ class SpecialPoints:
             if prob.pattern.symmetry == "tied":
                 anti = self._antisymmetric(prob, w, M)
                 if anti is None:            # no antisymmetric multipliers (a kink)
-                    orbit.floquet_note = "untied stride map not differentiable (kink)"
+                    floquet["floquet_note"] = "untied stride map not differentiable (kink)"
                     stable = False if not stable else None
                     tags = ["symmetric"] * len(mu)
                 else:
@@ -112,11 +122,9 @@ class SpecialPoints:
                     order = np.argsort(-np.abs(mu), kind="stable")
                     mu, labels, tags = mu[order], [labels[i] for i in order], \
                         [tags[i] for i in order]
-            orbit.multipliers = [[float(m.real), float(m.imag)] for m in mu]
-            orbit.multiplier_labels = labels
-            orbit.multiplier_symmetry = tags
-            orbit.stable = stable
-        return Point(w.copy(), t.copy(), lam, orbit, tests, prob, point_J)
+            floquet.update(multipliers=[[float(m.real), float(m.imag)] for m in mu],
+                           multiplier_labels=labels, multiplier_symmetry=tags, stable=stable)
+        return Point(w, t, lam, orbit, tests, prob, point_J)
 
     def _antisymmetric(self, prob, w, M_sym):
         """The antisymmetric block's (multipliers, labels) of a tied orbit, from the untied
@@ -136,7 +144,7 @@ class SpecialPoints:
                                  zeros=trivial_zeros(E.prob) - trivial_zeros(prob))
         return mu, labels
 
-    def _monodromy(self, prob, w, J, orbit):
+    def _monodromy(self, prob, w, J):
         """dP/dz from the point's Jacobians already at hand (ShootingProblem.monodromy_from)."""
         return prob.monodromy_from(J, self._evaluate(prob, w)[2], w, self.p)
 
