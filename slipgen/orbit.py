@@ -379,7 +379,16 @@ class OrbitSolver:
         key = (tol, tuple(sorted(sch.items())))
         if key not in self._checkers:
             self._checkers[key] = Simulator(self.cm, self.pattern, tol=tol, **sch)
-        return self._checkers[key]
+        return self._warm(self._checkers[key])
+
+    def _warm(self, sim: Simulator) -> Simulator:
+        """sim, given the step sizes of a calibrated simulator of the same schemes and
+        tolerance when it has none (the seed's stride and the first mesh check, or forget's
+        calibration and a later seed's stride, calibrate once between them)."""
+        for other in (self.sim, *self._checkers.values()):
+            if sim.adopt(other):
+                break
+        return sim
 
     def guess(self, prob: ShootingProblem, stride, p: np.ndarray) -> np.ndarray:
         """The unknowns of `prob` from an event-based stride; its nodes come from timing-based
@@ -395,7 +404,7 @@ class OrbitSolver:
         solved from the foot constraints)."""
         x0 = self.consistent_start(x0, p)
         try:
-            stride = self._stride_sim.stride(x0, p)
+            stride = self._warm(self._stride_sim).stride(x0, p)
         except SimulationError as e:
             raise SolveError(f"seed does not complete the {self.pattern.name} pattern: "
                              f"{e}") from None

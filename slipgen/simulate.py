@@ -6,9 +6,10 @@ E_d' = d(qd) . qd the dissipated energy. Event-based: steps of size h_k are
 taken in chunks; the phase's guard is evaluated at every node, and the step in which it first
 changes sign is cut at the event by Newton on the step length (g(Phi_d(z)) = 0, g' = grad g . F).
 The step of each phase is set by the DOP853 error estimate on the first stride (h <- h
-min(10, 0.9 err^(-1/8)) per accepted chunk, as in Hairer & Wanner's controller; a phase that
-ends before its errors reach 1e-3 of the tolerance keeps the step that would bring them there)
-and then kept, only shrinking when a chunk fails the tolerance: later strides (finite
+min(10, 0.9 err^(-1/8)) per accepted step, as in Hairer & Wanner's controller, one step a call
+until h reaches the bound 0.9 h err^(-1/8) its errors above 1e-3 of the tolerance set, then in
+chunks; a phase that ends before its errors reach 1e-3 of the tolerance keeps the step that
+would bring them there) and then kept, only shrinking when a chunk fails the tolerance: later strides (finite
 differences, Newton on the stride map) integrate on the same grid, so the stride map stays
 smooth. Chunks hold the steps a phase should take: its duration over its step when the stride
 is told its durations (Simulator.expect), else the steps of the last stride, then doubling. A phase marked
@@ -213,6 +214,20 @@ class Simulator:
             h0 *= rk.GROWTH
         return out
 
+    def adopt(self, other: "Simulator") -> bool:
+        """Take other's step sizes, step counts and time scale when this simulator has none
+        and other, of the same model, pattern, schemes and tolerance, has calibrated them: its
+        first stride then starts from them instead of calibrating again. Whether it did."""
+        same = (other.cm is self.cm and other.pattern is self.pattern and
+                other.tol == self.tol and other.max_step == self.max_step and
+                other.max_time == self.max_time and other.methods == self.methods and
+                other.graded == self.graded)
+        if self._h or not other._h or other is self or not same:
+            return False
+        self._h, self._h0, self._steps = dict(other._h), dict(other._h0), dict(other._steps)
+        self._ts = other._ts
+        return True
+
     def forget(self) -> None:
         """Drop the step sizes, step counts and time scale learned on earlier strides: the
         next stride calibrates afresh, as in a new process."""
@@ -271,8 +286,11 @@ class Simulator:
                 if calibrating and not ramping and h < last:
                     h, last = last, 0.0           # past it: calibrate on from its last step
                 hs = min(hr, h, cap) if ramping else h
+                # calibrating, one step a call while the step still grows (below the bound
+                # its errors set); at the bound, chunks as on a calibrated stride
                 K = 1 if ramping else _chunk_size(
-                    expected - taken + 1 if self.through[k] or calibrating else
+                    expected - taken + 1 if self.through[k] or (calibrating and
+                                                                not h >= bound) else
                     max(expected - taken + 1, taken - expected))
                 Z, G, Gd, (j, e, lmin, E0, e_all) = fl.chunk(K, z, hs, tol)
                 if first:

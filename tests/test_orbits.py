@@ -146,6 +146,27 @@ def test_solve_from_neighbour_is_fast_and_consistent(orbits, compiled):
     assert [o2.apex[n] for n in cm.model.state_names] == list(x0)
 
 
+def test_a_solve_calibrates_its_event_based_simulators_once(compiled, monkeypatch):
+    """A solve from the seed simulates the seed's stride and the orbit's accuracy check: the
+    check's simulator (same scheme and tolerance) starts from the step sizes the seed's stride
+    calibrated instead of calibrating again, and the orbit still meets its mesh accuracy."""
+    from slipgen import simulate
+    from slipgen.orbit import orbit_solver
+
+    cm = compiled("nc_hopper")
+    orbit_solver(cm, "HP").forget()
+    starts = []
+    stride = simulate.Simulator._stride
+
+    def counted(self, x0, p):
+        starts.append(len(self._h) == len(self.pattern.phases))    # calibrated at its start
+        return stride(self, x0, p)
+    monkeypatch.setattr(simulate.Simulator, "_stride", counted)
+    o = solve_gait(cm, "HP", fixes={"y": 1.45})
+    assert len(starts) >= 2 and starts.count(False) == 1
+    assert o.stats["mesh_error"] < 1e-9
+
+
 def test_two_stage_transfer_from_passive_gait(compiled):
     """Thesis 3.5.1: passive extended-SLIP HP -> nc_hopper HP by holding the shared states,
     fitting l, dl, l_thrust first, then freeing everything."""

@@ -229,3 +229,25 @@ def test_a_phase_whose_length_bounded_its_calibration_keeps_a_larger_step(compil
     np.testing.assert_array_equal(sim.stride(x2, p).end, st.end)
     fine = Simulator(cm, pat, tol=1e-14).stride(x2, p)
     assert np.max(np.abs(st.end - fine.end)) < 1e-10
+
+
+def test_a_calibrating_stride_takes_chunks_once_its_step_stops_growing(compiled):
+    """The calibrating stride goes one step a call while its step grows; at the bound its
+    errors set, it takes chunks as a calibrated stride does (nc_hopper HP: under 30 compiled
+    calls instead of ~80). The grid it leaves is fixed (the next two strides are the same bit
+    for bit, their step sizes unchanged) and meets the tolerance against a finer simulator."""
+    cm = compiled("nc_hopper")
+    pat = gait_pattern(cm.model, "HP")
+    p = cm.params()
+    x0 = apex_state(cm.model, {"y": 1.5}, p)
+    sim = Simulator(cm, pat)
+    calls = _counting_chunks(sim)
+    first = sim.stride(x0, p)
+    assert len(calls) < 30
+    h = dict(sim._h)
+    second, third = sim.stride(x0, p), sim.stride(x0, p)
+    assert sim._h == h
+    np.testing.assert_array_equal(second.end, third.end)
+    fine = Simulator(cm, pat, tol=1e-14).stride(x0, p)
+    assert np.max(np.abs(first.end - fine.end)) < 1e-10
+    assert np.max(np.abs(second.end - fine.end)) < 1e-10
