@@ -285,9 +285,11 @@ def _validate_optimize(s: dict, m, fail) -> None:
     free = s.get("free", [])
     if not isinstance(free, list) or not all(isinstance(f, str) for f in free):
         fail("free", "must be a list of parameter names")
-    for f in free:
+    for i, f in enumerate(free):
         if f not in m.param_names:
             fail(f"free.{f}", f"not a parameter of {m.name}")
+        if f in free[:i]:
+            fail(f"free.{f}", "given more than once")
     for k in ("minimize", "maximize"):
         if k in s:
             if not isinstance(s[k], str):

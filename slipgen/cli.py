@@ -474,8 +474,16 @@ def solve(name, gait, fix, set_, seed_file, apex, control, passive_file, out, no
     if out:
         write_json(out, orbit.to_dict())
     d = orbit.to_dict()
+    if seed is not None and seed.gait != gait:
+        click.echo(f"slipgen: warning: the seed is an orbit of gait {seed.gait}, solved here as "
+                   f"{gait}", err=True)
+    held = "" if fixes else "\n  held (no --fix given): " + " ".join(
+        f"{k}={v:.8g}" for k, v in orbit.fixes.items())
+    coarse = orbit.stats.get("iterations_before_refinement")
     text = (f"{m.name} {gait}: converged in {orbit.stats['iterations']} Newton iterations "
-            f"({orbit.stats['time_s'] * 1e3:.1f} ms), residual {orbit.residual:.2g}\n  apex: " +
+            + (f"(after {coarse} on coarser meshes) " if coarse else "")
+            + f"({orbit.stats['time_s'] * 1e3:.1f} ms), residual {orbit.residual:.2g}{held}"
+            "\n  apex: " +
             " ".join(f"{k}={v:.8g}" for k, v in orbit.apex.items()) +
             "\n  controls: " + (" ".join(f"{k}={v:.8g}" for k, v in orbit.controls.items()) or "-")
             + f"\n  period {orbit.period:.8g}, energy {orbit.energy:.8g}")
@@ -591,7 +599,7 @@ def floquet_cmd(orbit_file, method, step, as_json, models_dir):
                    f"{m.name}", err=True)
     cm = _compiled(m)
     solver = orbit_solver(cm, orbit.gait)
-    solver.problem_of(orbit, orbit_file)          # unknowns and mesh agree with the gait
+    solver.check_solution(orbit, orbit_file)      # unknowns and mesh agree, and solve it
     fl = floquet(solver, orbit, method, step)
     d = fl.to_dict()
     d.update(model=m.name, gait=orbit.gait)

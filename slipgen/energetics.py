@@ -15,8 +15,9 @@ simulation,
 
 E and the damper powers come from the model's declarations (the compiled energy function; the
 power of each declared damper translated from its sympy expression); D_i is integrated by
-Gauss-Legendre quadrature on the phase flows (exact for the simulated trajectory to the
-integrator's tolerance). Derived figures: mean power = net control work / stride time,
+Gauss-Legendre quadrature on the phase flows, its panels graded from a phase's start where a
+fast mode decays there (panel_edges); the balance residual (E_end - E_start minus the terms)
+measures the quadrature's error, and a solve whose ledger does not close is refused. Derived figures: mean power = net control work / stride time,
 distance = forward displacement per stride, cost of transport = positive control work /
 (m_tot g distance) (null for a gait in place).
 """
@@ -79,17 +80,37 @@ def _gauss(n: int):
     return (t + 1) / 2, w / 2
 
 
+def panel_edges(T: float, h_max: float, rho: float) -> np.ndarray:
+    """Quadrature panels over [0, T]: at most h_max long, and graded from the start where the
+    phase's fastest rate rho (spectral radius of df/dx at its start) exceeds 1 / h_max: a mode
+    damped at rho after the mode switch (the pantograph's foot after liftoff, rho ~ 1250
+    sqrt(g/l_0)) decays as e^(-rho t), resolved by panels 1/rho, 2/rho, 4/rho, ... up to h_max
+    (6 Gauss nodes on a panel of rho h = 1 integrate it to ~1e-10; on h_max, rho h ~ 100,
+    the ledger missed 40% of a phase's damper work)."""
+    edges, t = [0.0], 0.0
+    h = 1.0 / rho if rho * h_max > 1.0 else h_max
+    while h < h_max and t + h < T:
+        t += h
+        edges.append(t)
+        h *= 2.0
+    n = max(1, math.ceil((T - t) / h_max))
+    return np.concatenate([edges, t + (T - t) * np.arange(1, n + 1) / n])
+
+
 def _damper_work(sim: Simulator, k: int, z0: np.ndarray, p, T: float, power, nx: int,
                  ts: float) -> np.ndarray:
-    """int_0^T P_i(x(t)) dt on phase k's flow from z0, panel by panel."""
-    panels = max(1, math.ceil(T / (PANEL * ts)))
+    """int_0^T P_i(x(t)) dt on phase k's flow from z0, by Gauss-Legendre panels (panel_edges)."""
+    c, s = sim.pattern.phases[k].flags(sim.legs)
+    rho = float(np.max(np.abs(np.linalg.eigvals(
+        np.asarray(sim.cm.mode("dfdx", c)(z0[:nx], p, s), float)))))
+    edges = panel_edges(T, PANEL * ts, rho)
     tn, wn = _gauss(GAUSS_NODES)
-    h = T / panels
     total = None
     z, t_now = np.array(z0, float), 0.0
-    for j in range(panels):
+    for a, b in zip(edges[:-1], edges[1:]):
+        h = b - a
         for tk, wk in zip(tn, wn):
-            t_node = (j + tk) * h
+            t_node = a + tk * h
             z, _ = sim.integrate(k, z, p, t_node - t_now)
             t_now = t_node
             val = wk * h * np.atleast_1d(power(z[:nx], p))
@@ -228,7 +249,7 @@ def stride_expressions(prob) -> dict:
     return {"positive_control_work": W_pos, "net_control_work": W_net, "touchdown_loss": L,
             "dissipated": W_net + R - L - dE * f, "mean_power": W_net / T, "distance": dist,
             "speed": dist / T, "stride_time": T,
-            "cost_of_transport": W_pos / (m_tot * g * dist)}
+            "cost_of_transport": W_pos / (m_tot * g * ca.fabs(dist))}
 
 
 ORBIT_FIGURES = ("positive_control_work", "net_control_work", "touchdown_loss", "dissipated",

@@ -204,7 +204,23 @@ def solve(cm, gait: str, fixes: dict | None = None, params: dict | None = None, 
         from .energetics import orbit_energetics
 
         orbit.energetics = orbit_energetics(cm, solver.pattern, orbit)
+        _check_ledger(orbit.energetics)
     return orbit
+
+
+LEDGER_TOL = 1e-8    # largest energy-balance residual of a stride's ledger, of max(1, |E_start|)
+
+
+def _check_ledger(e: dict) -> None:
+    """A ledger whose terms do not sum to the energy change (a quadrature that missed a
+    damper's work) is refused, not reported."""
+    r, scale = e["balance_residual"], max(1.0, abs(e["energy_start"]))
+    if not abs(r) <= LEDGER_TOL * scale:
+        from .errors import SolveError
+
+        raise SolveError(f"the orbit's energy ledger does not close: E_end - E_start minus its "
+                         f"terms is {r:.3g} (tolerance {LEDGER_TOL * scale:.1g}); its damper "
+                         "work is not resolved")
 
 
 def _check_resimulation(cm, orbit) -> None:
@@ -248,6 +264,12 @@ def atlas(cm, gait: str | None, out_dir: Path, opts: AtlasDefaults = ATLAS,
     from .atlas import build_atlas, write_atlas
 
     m = cm.model
+    _check_atlas_options(Path(out_dir), {
+        "model": m.name, "model_hash": m.hash, "gait": gait,
+        "params": dict(zip(m.param_names, map(float, cm.params()))),
+        **dataclasses.asdict(opts),
+        "starts": [{"gait": o.gait, "apex": o.apex, "controls": o.controls, "params": o.params}
+                   for o in seeds]})
     failures: list = []
     skipped: list = []
     entries = build_atlas(cm, gait, (opts.y_min, opts.y_max), opts.depth, opts.max_points,
@@ -257,6 +279,32 @@ def atlas(cm, gait: str | None, out_dir: Path, opts: AtlasDefaults = ATLAS,
                           workers=workers, seeds=tuple(seeds))
     return write_atlas(entries, Path(out_dir), m.name, m.role("forward_rate"),
                        m.role("vertical"), failures, skipped)
+
+
+ATLAS_OPTIONS = "atlas_options.json"
+
+
+def _check_atlas_options(out: Path, options: dict) -> None:
+    """An atlas resumes only the run that wrote its directory: the options its families were
+    computed with (model, parameters, ranges, point budgets, tolerances, starts) are recorded
+    in out/ATLAS_OPTIONS, and a run with other options is refused with the differences
+    (reusing those families would report them as computed with these)."""
+    from .io import read_json, write_json
+
+    rec = out / ATLAS_OPTIONS
+    if rec.exists():
+        old = read_json(rec)
+        diff = [f"{k} {old.get(k)!r} there, {v!r} here" for k, v in options.items()
+                if old.get(k) != v] if isinstance(old, dict) else ["unreadable record"]
+        if diff:
+            raise ModelError(f"{out} holds an atlas computed with other options "
+                             f"({'; '.join(diff)[:300]}): give another --out, or the same "
+                             "options to resume it")
+    elif out.is_dir() and any(out.glob("*.json")):
+        raise ModelError(f"{out} holds files but no {ATLAS_OPTIONS} (not an atlas of this "
+                         "version, or not an atlas): give another --out")
+    else:
+        write_json(rec, options)
 
 
 def design(out_dir: Path, opts: DesignDefaults = DESIGN, progress: bool = False) -> dict:

@@ -273,7 +273,9 @@ class GaitNLP:
         if gait not in m.gaits:
             raise ModelError(f"unknown gait {gait!r} for model {m.name}; known: "
                              f"{', '.join(m.gaits) or 'none'}")
-        for name in free:
+        for i, name in enumerate(free):
+            if name in free[:i]:
+                raise ModelError(f"--free {name}: given more than once")
             if name in m.state_names:
                 raise ModelError(f"--free {name}: a state is not a design variable (free "
                                  f"names are parameters and controls)")

@@ -515,6 +515,22 @@ class OrbitSolver:
                              f"of {self.model.name} on its mesh has {prob.nw}")
         return prob
 
+    def check_solution(self, orbit: Orbit, source: str = "orbit", tol: float = 1e-8) -> None:
+        """Refuse an orbit whose unknowns do not solve its gait's shooting equations (each
+        phase's continuity, guards at the events, periodicity) to tol, in max |R|: a record
+        edited, truncated or made with other parameters is not a periodic orbit."""
+        prob = self.problem_of(orbit, source)
+        w = np.array(orbit.unknowns, float)
+        R = np.atleast_1d(np.asarray(self.residual_only(prob, [])(
+            w, orbit.param_vector(self.model), np.zeros(0)), float))
+        bad = float(np.max(np.abs(R))) if R.size else 0.0
+        if not bad <= tol:
+            where = prob.equation_names([])[int(np.argmax(np.abs(R)))] if np.all(
+                np.isfinite(R)) else "a non-finite residual"
+            raise SolveError(f"{source} is not a periodic orbit of {self.model.name} "
+                             f"{self.gait}: shooting residual {bad:.3g} > {tol:g} (largest in "
+                             f"{where}); solve it again (slipgen solve --seed)")
+
     def untied(self, prob: ShootingProblem):
         """The untied problem of a tied gait's problem (symmetry.Untied), once per mesh."""
         from .symmetry import Untied
@@ -617,7 +633,8 @@ class OrbitSolver:
             new_prob, w0 = self.from_state(x0, p)
             stats = orbit.stats
             orbit = self.solve(w0, new_prob, p, fixes)
-            orbit.stats.update(iterations_before_refinement=stats.get("iterations"))
+            orbit.stats.update(iterations_before_refinement=stats.get("iterations", 0) +
+                               stats.get("iterations_before_refinement", 0))
             err = self.mesh_error(new_prob, np.array(orbit.unknowns, float), p)
             if self.accuracy < err <= 1e-4:
                 orbit, err = self._polished(orbit, new_prob, p, fixes, err)
@@ -724,7 +741,9 @@ def solve_gait(cm: CompiledModel, gait: str, fixes: dict[str, float] | None = No
                **options) -> Orbit:
     """Solve a gait (shipped, or an event list) from a neighbouring orbit `seed`, from an apex
     state `apex` (simulated once for the event times), or from the gait's declared seed.
-    Without a --fix the gait's declared fix is used, else the apex height given."""
+    Without fixes: a seed orbit's own fixes; else the gait's declared fix names, at the
+    values an apex (or controls) given names and the declared values otherwise; a gait
+    without a declared fix holds the apex height."""
     model = cm.model
     solver = orbit_solver(cm, gait, **options)
     solver.refine = 1.0            # each solve starts from the default mesh step
@@ -738,10 +757,14 @@ def solve_gait(cm: CompiledModel, gait: str, fixes: dict[str, float] | None = No
         prob = solver.problem_of(seed)
         w0 = np.array(seed.unknowns, float)
         w0[prob.i_u] = p[prob.free_idx]
-        default_fix = dict(spec["seed"].get("fix", {})) if spec and spec.get("seed") else \
-            dict(seed.fixes)
+        # the seed's own fixes (an orbit chosen at y = 1.3 is solved at y = 1.3), else the
+        # gait's fix names at the seed's values
+        default_fix = dict(seed.fixes) or _fixes_at(
+            spec, {**seed.apex, **seed.params, **seed.controls})
     else:
+        given = {**(apex or {}), **(controls or {})}
         if apex is None:
+            given = {}
             if spec is None or not spec.get("seed"):
                 raise ModelError(f"gait {gait} of model {model.name} has no seed: give --apex, "
                                  f"--seed, or find one with `slipgen seed {model.name} --gait "
@@ -752,8 +775,8 @@ def solve_gait(cm: CompiledModel, gait: str, fixes: dict[str, float] | None = No
         x0 = apex_state(model, apex, p)
         prob, w0 = solver.from_state(x0, p)
         vert = model.role("vertical")
-        default_fix = dict(spec["seed"].get("fix", {})) if spec and spec.get("seed") else \
-            {vert: float(x0[model.state_names.index(vert)])}
+        # the gait's fix names, at the values given with the apex where it names them
+        default_fix = _fixes_at(spec, given) or {vert: float(x0[model.state_names.index(vert)])}
     fixes = default_fix if fixes is None else dict(fixes)
     # a fixed value that is also an unknown starts at its target
     for name, val in fixes.items():
@@ -762,6 +785,12 @@ def solve_gait(cm: CompiledModel, gait: str, fixes: dict[str, float] | None = No
         elif name in prob.free:
             w0[prob.i_u.start + prob.free.index(name)] = val
     return solver.accurate(solver.solve(w0, prob, p, fixes), fixes)
+
+
+def _fixes_at(spec: dict | None, values: dict[str, float]) -> dict[str, float]:
+    """The gait's declared fix (its seed's), each name at values[name] where given."""
+    declared = dict(spec["seed"].get("fix", {})) if spec and spec.get("seed") else {}
+    return {k: float(values.get(k, v)) for k, v in declared.items()}
 
 
 def apex_state(model: Model, given: dict[str, float], p: np.ndarray) -> np.ndarray:

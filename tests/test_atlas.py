@@ -143,3 +143,30 @@ def test_an_orbit_found_by_seed_starts_a_family_of_the_atlas(compiled, tmp_path)
     again = build_atlas(cm, "HP", (1.05, 1.1), **kw)          # resumed from the files
     w2 = next(e for e in again if e.parent == "seed")
     assert w2.name == w.name and len(w2.branch.points) == len(w.branch.points)
+
+
+def test_an_atlas_resumes_only_the_options_it_was_computed_with(tmp_path, capsys):
+    """A second `slipgen atlas` on the same --out with the same options resumes (the same
+    families); with other options (here y_max) it is refused, exit 2, naming the difference,
+    and the directory is left as it was; a directory of other files is not taken for one."""
+    from slipgen.cli import main
+
+    out = tmp_path / "a"
+    args = ["atlas", "nc_hopper", "--gait", "HP", "--depth", "0", "--y-min", "1.1", "--y-max",
+            "1.2", "--max-points", "4", "--workers", "1", "--json", "--out", str(out)]
+    assert main(args) == 0
+    first = json.loads(capsys.readouterr().out)
+    files = sorted(p.name for p in out.iterdir())
+    assert main(args) == 0
+    assert json.loads(capsys.readouterr().out)["branches"] == first["branches"]
+    bad = [a if a != "1.2" else "1.25" for a in args]
+    assert main(bad) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "holds an atlas computed with other options (y_max 1.2 there, " \
+        "1.25 here)" in err[0]
+    assert sorted(p.name for p in out.iterdir()) == files
+    other = tmp_path / "other"
+    other.mkdir()
+    (other / "notes.json").write_text("{}")
+    assert main(args[:-1] + [str(other)]) == 2
+    assert "holds files but no atlas_options.json" in capsys.readouterr().err

@@ -44,6 +44,8 @@ def write(tmp_path, text, name="jobs.toml"):
      "field to: must name exactly one"),
     ('command = "solve"\nmodel = "nc_hopper"\ngait = "HP"\nmax_points = 3',
      "field max_points: unknown for command solve"),
+    ('command = "optimize"\nmodel = "nc_hopper"\ngait = "G2"\nminimize = "cost_of_transport"'
+     '\nfree = ["alpha_0", "alpha_0"]\nfix = { dx = 2 }', "field free.alpha_0: given more than once"),
 ])
 def test_bad_job_files_name_job_and_field(tmp_path, body, needle, capsys):
     f = write(tmp_path, "[[jobs]]\n" + body + "\n")

@@ -75,6 +75,27 @@ def test_solve_then_floquet_json_roundtrip(tmp_path, capsys):
     assert max(abs(a - b) for a, b in zip(mu_ex, mu_fd)) < 1e-5
 
 
+def test_a_solve_without_fix_holds_the_seeds_or_the_apex_value(tmp_path, capsys):
+    """Without --fix a seed orbit's own fix holds (found at y = 1.3, solved at 1.3, not at the
+    gait's declared 1.5), --apex y=1.3 holds y = 1.3, the text says what was held, and a seed
+    of another gait is named in a warning."""
+    seed = tmp_path / "s.json"
+    code, _, _ = run(["solve", "nc_hopper", "--gait", "HP", "--fix", "y=1.3", "--out",
+                      str(seed)], capsys)
+    assert code == 0
+    code, out, _ = run(["solve", "nc_hopper", "--gait", "HP", "--seed", str(seed), "--json"],
+                       capsys)
+    assert code == 0 and json.loads(out)["apex"]["y"] == pytest.approx(1.3, abs=1e-12)
+    code, out, _ = run(["solve", "nc_hopper", "--gait", "HP", "--apex", "y=1.3"], capsys)
+    assert code == 0 and "held (no --fix given): y=1.3\n" in out and "y=1.3 " in out
+    g2 = tmp_path / "g2.json"
+    assert run(["solve", "nc_hopper", "--gait", "G2", "--fix", "dx=2", "--out", str(g2)],
+               capsys)[0] == 0
+    code, out, err = run(["solve", "nc_hopper", "--gait", "HP", "--seed", str(g2)], capsys)
+    assert code == 0 and "held (no --fix given): dx=2" in out
+    assert "warning: the seed is an orbit of gait G2, solved here as HP" in err
+
+
 def test_simulate_json_plot_and_animation(tmp_path, capsys):
     png, gif = tmp_path / "s.png", tmp_path / "s.gif"
     code, out, _ = run(["simulate", "nc_hopper", "--apex", "y=1.3", "--control",

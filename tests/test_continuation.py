@@ -51,7 +51,7 @@ def test_branch_point_located_and_confirmed_by_fd_multipliers(hp_branches, compi
 
 
 def test_forward_hopping_found_from_branch_point_without_seed(hp_branches):
-    _, branches = hp_branches
+    cm, branches = hp_branches
     switched = [b for b in branches[1:] if "branch_point" in b.provenance["label"]]
     assert len(switched) == 2
     ends = sorted(br.values("dx")[-1] for br in switched)
@@ -60,6 +60,18 @@ def test_forward_hopping_found_from_branch_point_without_seed(hp_branches):
     o = fwd.points[-1]
     assert o.apex["alpha"] < 0 < o.apex["dalpha"]    # leg behind, swinging forward (G2)
     assert o.controls["l_thrust"] > 0.12
+    # backward hopping mirrors forward hopping: the same positive cost of transport (work
+    # over m g |distance|) at the same |dx|, as the event-based ledger gives it
+    from slipgen.energetics import orbit_energetics
+
+    bwd = min(switched, key=lambda b: b.values("dx")[-1])
+    pattern = orbit_solver(cm, "HP").pattern
+    for br in (fwd, bwd):
+        pt = br.points[-1]
+        e, ref = pt.energetics, orbit_energetics(cm, pattern, pt)
+        assert np.sign(e["distance"]) == np.sign(pt.apex["dx"]) != 0
+        assert e["cost_of_transport"] > 0
+        assert abs(e["cost_of_transport"] - ref["cost_of_transport"]) < 1e-7
 
 
 def test_special_point_fields_and_branch_file(hp_branches, tmp_path):

@@ -58,6 +58,8 @@ def inputs(tmp_path_factory):
     write_json(d / "short.json", {**orbit, "unknowns": orbit["unknowns"][:-3]})
     write_json(d / "swapped.json", {**orbit, "model": "nc_biped"})
     write_json(d / "nan_apex.json", {**orbit, "apex": {**orbit["apex"], "y": "high"}})
+    write_json(d / "edited.json", {**orbit, "unknowns": [u * 1.05 for u in orbit["unknowns"]]})
+    write_json(d / "other_b.json", {**orbit, "params": {**orbit["params"], "b_l": 0.3}})
     (d / "notjson.json").write_text("{ not json")
     (d / "afile").write_text("a file, not a directory\n")
     (d / "models").mkdir()
@@ -132,6 +134,17 @@ CASES = [
      "unknowns, but gait HP", None),
     (["floquet", f"{I}/swapped.json"], 2, "do not match model nc_biped", None),
     (["floquet", f"{I}/nan_apex.json"], 2, "field 'apex' must be an object of finite", None),
+    # a record that does not solve its shooting equations is refused, not analysed
+    (["floquet", f"{I}/edited.json"], 1, "is not a periodic orbit of nc_hopper HP: shooting "
+     "residual", None),
+    (["floquet", f"{I}/other_b.json"], 1, "is not a periodic orbit", None),
+    (["optimize", "nc_hopper", "--gait", "G2", "--minimize", "cost_of_transport", "--free",
+      "alpha_0,alpha_0", "--fix", "dx=2"], 2, "--free alpha_0: given more than once", None),
+    # a design target that has no swing eigenfrequencies, or is not a one-legged SLIP
+    (["design", "pantograph", "--target-model", "slip", "--out", "d"], 2,
+     "target model slip: its leg angle and length carry no mass", None),
+    (["design", "pantograph", "--target-model", "extended_slip_biped", "--out", "d"], 2,
+     "the targets need a one-legged SLIP", None),
     (["solve", "nc_biped", "--gait", "HP", "--fix", "y=1.5", "--seed", f"{I}/orbit.json"], 2,
      "of model nc_hopper, not nc_biped", None),
     (["simulate", "nc_biped", "--orbit", f"{I}/orbit.json"], 2, "not nc_biped", None),

@@ -292,3 +292,32 @@ def test_graded_steps_reach_the_equal_step(T, rho):
     assert np.allclose(steps[1:ramp] / steps[:ramp - 1], rk.GROWTH, rtol=1e-12)
     assert h0 / rk.GROWTH < steps[0] < h0 * rk.GROWTH
     assert steps[ramp - 1] < eq[0] <= steps[ramp - 1] * rk.GROWTH ** 2
+
+
+def test_the_pantograph_ledger_resolves_the_damped_foot_mode(implicit_orbit, monkeypatch):
+    """The ledger's damper work (Gauss panels graded from each phase's start, where the foot
+    mode decays at rho ~ 1250) sums with the switch work and touchdown loss to the energy
+    change (residual < 1e-9) and equals the simulator's own dissipation integral E_d and the
+    shooting graph's balance; on equal panels (the earlier quadrature) it missed 0.0022 of
+    0.066, and a solve whose ledger does not close that way is refused."""
+    from slipgen import energetics, jobs
+    from slipgen.energetics import orbit_energetics, shooting_energetics
+    from slipgen.errors import SolveError
+
+    cm, solver, o = implicit_orbit
+    e = orbit_energetics(cm, solver.pattern, o)
+    assert abs(e["balance_residual"]) < 1e-9
+    st = Simulator(cm, solver.pattern).stride(o.apex_vector(cm.model), o.param_vector(cm.model))
+    assert abs(e["dissipated"] - st.energy["dissipated"]) < 1e-9
+    prob = solver.problem_of(o)
+    sh = shooting_energetics(prob, np.array(o.unknowns), o.param_vector(cm.model))
+    assert abs(e["dissipated"] - sh["dissipated"]) < 1e-7
+    edges = energetics.panel_edges(0.5, 0.045, 1250.0)
+    assert edges[1] == pytest.approx(1 / 1250) and edges[-1] == 0.5
+    assert np.all(np.diff(edges) <= 0.045 + 1e-15) and np.all(np.diff(edges) > 0)
+    monkeypatch.setattr(energetics, "panel_edges",
+                        lambda T, h, rho: np.linspace(0.0, T, max(2, int(np.ceil(T / h)) + 1)))
+    coarse = orbit_energetics(cm, solver.pattern, o)
+    assert abs(coarse["balance_residual"]) > 1e-3
+    with pytest.raises(SolveError, match="energy ledger does not close"):
+        jobs.solve(cm, "HP", seed=o)

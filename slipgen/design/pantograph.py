@@ -315,6 +315,13 @@ def slip_targets(model_name: str = "nc_hopper", params: dict | None = None) -> d
     """Target eigenfrequencies of the SLIP template (thesis Table 3.1), derived from its model:
     swing = joint block (alpha, l) with the body fixed, stance = body with the foot pinned."""
     m = load_model(model_name)
+    leg = m.legs[0] if len(m.legs) == 1 else None
+    if m.nq != 4 or leg is None or [str(c) for c in m.q] != [
+            str(m.forward), str(m.vertical), str(leg.angle), str(leg.length)]:
+        raise ModelError(f"target model {m.name}: the targets need a one-legged SLIP on the "
+                         "coordinates (forward, vertical, leg angle, leg length); its "
+                         f"coordinates are ({', '.join(map(str, m.q))}) with "
+                         f"{len(m.legs)} leg(s)")
     me = Mechanics(m)
     p = np.array(m.param_vector(params), float)
     args = [list(me.q), me.p, me.thrust]
@@ -327,6 +334,10 @@ def slip_targets(model_name: str = "nc_hopper", params: dict | None = None) -> d
     import scipy.linalg as sl
 
     b, j = slice(0, 2), slice(2, 4)
+    if not np.all(np.linalg.eigvalsh(M[j, j]) > 1e-12 * np.max(np.abs(M))):
+        raise ModelError(f"target model {m.name}: its leg angle and length carry no mass (a "
+                         "massless leg), so it has no swing eigenfrequencies; use a SLIP with "
+                         "a foot mass (nc_hopper)")
     lam_sw, V = sl.eigh(K[j, j], M[j, j])
     Phi = np.linalg.solve(J[:, j], J[:, b])
     Mst = M[b, b] - M[b, j] @ Phi - Phi.T @ M[b, j].T + Phi.T @ M[j, j] @ Phi
