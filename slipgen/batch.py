@@ -197,9 +197,12 @@ def _validate(n: int, s: dict) -> None:
             fail("gait", "missing")
         if g is not None and g not in m.gaits:
             fail("gait", f"unknown gait {g!r}; known: {', '.join(m.gaits)}")
-    fixable = set(m.state_names) | set(m.param_names) | {"energy"}
-    for table, names in (("fix", fixable), ("set", set(m.param_names) - set(m.control_names)),
-                         ("control", set(m.control_names)), ("from", fixable), ("to", fixable)):
+    free = s.get("free") if cmd == "optimize" and isinstance(s.get("free"), list) else []
+    fixes = set(recipes.fixable(m, free))
+    continued = set(recipes.fixable(m, m.param_names))      # continue frees its parameter
+    for table, names in (("fix", fixes), ("set", set(m.param_names) - set(m.control_names)),
+                         ("control", set(m.control_names)), ("from", continued),
+                         ("to", continued)):
         v = s.get(table)
         if v is None:
             continue
@@ -207,7 +210,10 @@ def _validate(n: int, s: dict) -> None:
             fail(table, "must be a table of NAME = number")
         for k, x in v.items():
             if k not in names:
-                fail(f"{table}.{k}", f"unknown name; allowed: {', '.join(sorted(names))}")
+                what = ("a parameter, not fixable here (give it in set, or continue in it)"
+                        if table == "fix" and k in m.param_names else
+                        "not on the apex section" if k in m.state_names else "unknown name")
+                fail(f"{table}.{k}", f"{what}; allowed: {', '.join(sorted(names))}")
             if isinstance(x, bool) or not isinstance(x, (int, float)):
                 fail(f"{table}.{k}", f"must be a number, got {type(x).__name__}")
             if not math.isfinite(x):

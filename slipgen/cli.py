@@ -649,7 +649,8 @@ def continue_cmd(name, gait, from_, to, fix, set_, seed_file, max_points, ds, ds
     (param, v0), = a.items()
     v1 = b[param]
     fixes, params = parse_pairs(fix, "--fix"), parse_pairs(set_, "--set")
-    jobs.check_fixes(m, {param: v0, **fixes})
+    jobs.check_fixes(m, {param: v0}, free=(param,))
+    jobs.check_fixes(m, fixes)
     jobs.check_params(m, params)
     seed = _read_orbit(seed_file, m) if seed_file else None
     opts = _options("continue", {"max_points": max_points, "ds": ds, "ds_max": ds_max,

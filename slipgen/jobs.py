@@ -150,14 +150,33 @@ def check_values(what: str, values: dict) -> dict:
     return values
 
 
-def check_fixes(model, fixes: dict) -> dict:
-    """Fix names are section states, parameters or controls, or 'energy'; values finite."""
+def fixable(model, free=()) -> list[str]:
+    """The names a fix may hold: the apex section's states (every state but the forward
+    coordinate, a translation, and the vertical rate, zero at the apex), the controls, the
+    parameters a computation frees (`free`: continuation in it, optimize's --free) and the
+    apex 'energy'."""
+    off = {model.role("forward"), model.role("vertical_rate")}
+    return ([n for n in model.state_names if n not in off] + list(model.control_names)
+            + [f for f in free if f in model.param_names and f not in model.control_names]
+            + ["energy"])
+
+
+def check_fixes(model, fixes: dict, free=()) -> dict:
+    """Fix names are fixable ones (above); values finite."""
     check_values("--fix", fixes)
-    allowed = [*model.state_names, *model.param_names, "energy"]
+    allowed = fixable(model, free)
     for k in fixes:
-        if k not in allowed:
-            raise ModelError(f"cannot fix {k!r} for model {model.name}: choose from "
+        if k in allowed:
+            continue
+        if k in model.param_names:
+            raise ModelError(f"cannot fix {k!r}: a parameter of {model.name}, set with --set "
+                             f"(continue in it with --from {k}=V, or free it in optimize)")
+        if k in model.state_names:
+            raise ModelError(f"cannot fix {k!r}: not on the apex section (the forward "
+                             f"coordinate and the vertical rate are not); choose from "
                              f"{', '.join(allowed)}")
+        raise ModelError(f"cannot fix {k!r} for model {model.name}: choose from "
+                         f"{', '.join(allowed)}")
     return fixes
 
 

@@ -46,6 +46,10 @@ def write(tmp_path, text, name="jobs.toml"):
      "field max_points: unknown for command solve"),
     ('command = "optimize"\nmodel = "nc_hopper"\ngait = "G2"\nminimize = "cost_of_transport"'
      '\nfree = ["alpha_0", "alpha_0"]\nfix = { dx = 2 }', "field free.alpha_0: given more than once"),
+    ('command = "solve"\nmodel = "nc_hopper"\ngait = "HP"\nfix = { m_b = 0.9 }',
+     "field fix.m_b: a parameter, not fixable here"),
+    ('command = "solve"\nmodel = "nc_hopper"\ngait = "HP"\nfix = { dy = 0 }',
+     "field fix.dy: not on the apex section; allowed: "),
 ])
 def test_bad_job_files_name_job_and_field(tmp_path, body, needle, capsys):
     f = write(tmp_path, "[[jobs]]\n" + body + "\n")
