@@ -277,4 +277,5 @@ def pattern_for(model: Model, kind: str) -> HybridPattern:
         if tokens and tokens[-1] in ("swap", "tied"):
             sym = tokens.pop()
         return HybridPattern.from_events(model, "custom", tokens, sym)
-    raise ModelError(f"unknown pattern {kind!r}")
+    raise ModelError(f"unknown pattern {kind!r} (model {model.name}): 'hop', 'single_stance' or "
+                     "an event list 'events:...'")

@@ -181,6 +181,7 @@ class Template:
     def torque(self, name: str, value, coordinate) -> None:
         """A joint torque `value` (parameters and controls) on the angle `coordinate` (an
         expression of q, e.g. alpha - phi for a hip between trunk and leg)."""
+        self._check_element("torque", name, [*self.dampers, *self.torques])
         self.torques.append(Torque(name, sp.sympify(value), sp.sympify(coordinate)))
 
     def servo(self, name: str, stiffness, damping, coordinate, target) -> None:
@@ -218,20 +219,24 @@ class Template:
         self.gravity = sp.sympify(g)
 
     def point_mass(self, name: str, mass, position: Sequence) -> tuple[sp.Expr, sp.Expr]:
+        self._check_element("mass", name, [*self.point_masses, *self.rigid_bodies])
         pos = (sp.sympify(position[0]), sp.sympify(position[1]))
         self.point_masses.append(PointMass(name, sp.sympify(mass), pos))
         return pos
 
     def rigid_body(self, name: str, mass, inertia, position: Sequence, angle) -> None:
+        self._check_element("body", name, [*self.point_masses, *self.rigid_bodies])
         pos = (sp.sympify(position[0]), sp.sympify(position[1]))
         self.rigid_bodies.append(RigidBody(name, sp.sympify(mass), sp.sympify(inertia), pos,
                                            sp.sympify(angle)))
 
     def spring(self, name: str, stiffness, coordinate, rest) -> None:
+        self._check_element("spring", name, self.springs)
         self.springs.append(Spring(name, sp.sympify(stiffness), sp.sympify(coordinate),
                                    sp.sympify(rest)))
 
     def damper(self, name: str, coefficient, coordinate) -> None:
+        self._check_element("damper", name, [*self.dampers, *self.torques])
         self.dampers.append(Damper(name, sp.sympify(coefficient), sp.sympify(coordinate)))
 
     def leg(self, name: str, foot: Sequence, hip: Sequence, length=None, angle=None) -> Leg:
@@ -269,6 +274,12 @@ class Template:
 
         seed: {"apex": {state: value}, "controls": {...}, "fix": {...}}
         """
+        if name in self.gaits:
+            raise ModelError(f"gait {name!r} declared twice")
+        if not isinstance(pattern, str) or not (pattern in ("hop", "single_stance") or
+                                                pattern.startswith("events:")):
+            raise ModelError(f"gait {name!r}: unknown pattern {pattern!r}: 'hop', "
+                             "'single_stance' or an event list 'events:...'")
         self.gaits[name] = dict(pattern=pattern, seed=seed, summary=summary, options=options)
 
     # -- helpers --------------------------------------------------------------------------------
@@ -278,10 +289,26 @@ class Template:
         taken = {str(s) for s in self._q + self._qd} | {p.name for p in self.params}
         if name in taken or ("d" + name) in taken:
             raise ModelError(f"name {name!r} is declared twice")
+        thrusts = {str(l.thrust): l.name for l in self.legs}
+        if name in thrusts:
+            raise ModelError(f"name {name!r} is reserved: it is leg {thrusts[name]}'s thrust "
+                             "switch (0 or 1)")
+
+    @staticmethod
+    def _check_element(kind: str, name: str, existing) -> None:
+        if not isinstance(name, str) or not NAME_RE.match(name):
+            raise ModelError(f"{kind} name {name!r} is not a valid name")
+        if any(e.name == name for e in existing):
+            raise ModelError(f"{kind} {name!r} declared twice (its energy or power would be "
+                             "reported under one name)")
 
     def _add_leg(self, leg: Leg) -> None:
         if any(l.name == leg.name for l in self.legs):
             raise ModelError(f"leg {leg.name!r} declared twice")
+        taken = {str(s) for s in self._q + self._qd} | {p.name for p in self.params}
+        if str(leg.thrust) in taken:
+            raise ModelError(f"name '{leg.thrust}' is reserved: it is leg {leg.name}'s thrust "
+                             "switch (0 or 1)")
         self.legs.append(leg)
 
     def finish(self, source: str = "") -> "Model":
@@ -339,6 +366,27 @@ class Model(NumericModel):
         constrained: those its position depends on (a model without a horizontal coordinate
         has feet that cannot move sideways, so no horizontal contact force)."""
         return [r for r in (0, 1) if any(sp.diff(leg.foot[r], q) != 0 for q in self.q)]
+
+    @property
+    def flight_springs(self) -> list[str]:
+        """Springs whose energy a massless leg's flight does not carry: any spring on its
+        coordinates (angle, length) but one on its length alone resting at its flight length
+        (zero at liftoff, where its force vanishes, and held at zero in flight). The flight
+        sets those coordinates by the leg's swing law, not by the Lagrangian, so such a
+        spring's energy changes without work: energy is no first integral."""
+        out = []
+        for s in self.springs:
+            syms = sp.sympify(s.coordinate).free_symbols
+            for leg in self.legs:
+                if not leg.massless or not syms & {leg.angle, leg.length}:
+                    continue
+                thrust_off = {l.thrust: 0 for l in self.legs}
+                at_rest = sp.sympify(s.coordinate) == leg.length and sp.simplify(
+                    sp.sympify(s.rest).subs(thrust_off) - leg.flight_length) == 0
+                if not at_rest:
+                    out.append(s.name)
+                    break
+        return out
 
     @property
     def thrust_legs(self) -> list[str]:
@@ -543,6 +591,40 @@ class Model(NumericModel):
             if sp.sympify(t.value).free_symbols & set(self.q):
                 raise ModelError(f"model {self.name}: torque {t.name} must depend on parameters "
                                  "and controls only (use a spring or servo for feedback)")
+        self._validate_bodies()
+
+
+    def _validate_bodies(self) -> None:
+        """Masses and inertias positive at the parameters' defaults; every coordinate moves
+        some mass or is a massless leg's (else its row of M is zero, no equation of motion: a
+        leg's coordinates when its foot's mass is not declared); every leg's length depends on
+        the coordinates."""
+        defaults = {p.symbol: p.default for p in self.params}
+        moved = set()
+        for b in [*self.point_masses, *self.rigid_bodies]:
+            for what in ("mass", "inertia"):
+                e = getattr(b, what, None)
+                if e is None:
+                    continue
+                v = sp.sympify(e).subs(defaults)
+                if not (v.is_number and v.is_real and float(v) > 0):
+                    shown = f"{float(v):g}" if v.is_number and v.is_real else str(v)
+                    raise ModelError(f"model {self.name}: {what} of {b.name} is {shown} at the "
+                                     "parameters' defaults (must be positive)")
+            for e in (*b.position, getattr(b, "angle", 0)):
+                moved |= sp.sympify(e).free_symbols
+        for leg in self.legs:            # a massless leg's coordinates follow its swing law
+            if leg.massless:
+                moved |= {leg.angle, leg.length}
+        idle = [str(c) for c in self.q if c not in moved]
+        if idle:
+            raise ModelError(f"model {self.name}: coordinate(s) {', '.join(idle)} move no mass "
+                             "(they appear in no mass's position or body's angle): no equation "
+                             "of motion")
+        for leg in self.legs:
+            if not sp.sympify(leg.length).free_symbols & set(self.q):
+                raise ModelError(f"model {self.name}: the length of leg {leg.name} "
+                                 f"({leg.length}) does not depend on the coordinates")
 
 
 # -- loading ------------------------------------------------------------------------------------
@@ -616,6 +698,10 @@ def load_model_file(path: str | Path) -> Model:
     tpl = getattr(module, "model", None)
     if not isinstance(tpl, Template):
         raise ModelError(f"{path}: defines no `model = Template(...)`")
+    if tpl.name != path.stem:
+        raise ModelError(f"{path}: declares Template({tpl.name!r}); a model file is named after "
+                         f"its model (models are found by file name): rename it "
+                         f"{tpl.name}.py or the template {path.stem!r}")
     try:
         model = tpl.finish(source)
     except ModelError as e:

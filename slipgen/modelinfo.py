@@ -23,7 +23,7 @@ LENGTH_SCALE = "l_0"   # the parameter that sets a model's length unit (1 when i
 LEG_FIELDS = ("foot_x", "foot_y", "foot_dx", "foot_dy", "length", "length_rate", "angle")
 
 ROLES = ("forward", "vertical", "forward_rate", "vertical_rate")
-FORMAT = 3          # of the described data; part of the metadata's validity
+FORMAT = 4          # of the described data; part of the metadata's validity
 
 
 def leg_index(i: int, field: str) -> int:
@@ -230,6 +230,10 @@ class NumericModel:
         massive = [l.name for l in self.legs if not l.massless]
         if massive:
             why.append("touchdown losses of the foot mass of leg(s) " + ", ".join(massive))
+        lossy = self.flight_springs
+        if lossy:
+            why.append("springs on a massless leg's coordinates whose energy the flight does "
+                       "not carry (" + ", ".join(lossy) + ")")
         return why
 
     @property
@@ -317,6 +321,7 @@ class ModelInfo(NumericModel):
         self.legs = [LegInfo(**{**l, "rows": tuple(l["rows"])}) for l in data["legs"]]
         self.dampers = [DamperInfo(n) for n in data["dampers"]]
         self.torques = [TorqueInfo(n) for n in data["torques"]]
+        self.flight_springs = list(data["flight_springs"])
         self.gaits = data["gaits"]
         self.hash = data["hash"]
         self.content = data["content"]
@@ -487,6 +492,7 @@ def describe(model) -> dict:
                   "flight_length": None if l.flight_length is None else str(l.flight_length)}
                  for l in model.legs],
         "dampers": [d.name for d in model.dampers], "torques": [t.name for t in model.torques],
+        "flight_springs": list(model.flight_springs),
         "gaits": model.gaits, "hash": model.hash, "content": content_hash(model),
         "switch_controls": switch, "swing_through": bool(model.swing_through),
         "swing_through_massive": bool(model.swing_through_massive),

@@ -98,7 +98,9 @@ def newton(fun, w0: np.ndarray, tol: float = 1e-10, max_iter: int = 30,
             if ok and np.isfinite(n1) and n1 <= (1 - 1e-4 * alpha) * n0:
                 break
             alpha *= 0.5
-            if alpha < 1e-6 or (chord and not fresh and alpha < 0.3):
+            # a Jacobian from elsewhere (J0: a neighbour's) whose full step fails is
+            # replaced at once; an updated one of this solve gets one halving first
+            if alpha < 1e-6 or (chord and not fresh and alpha < (0.6 if it == 1 else 0.3)):
                 break
         accepted = ok and np.isfinite(n1) and n1 <= (1 - 1e-4 * alpha) * n0
         if chord and (not accepted or n1 > 0.5 * n0):

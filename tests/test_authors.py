@@ -411,3 +411,67 @@ def test_show_simplifies_trigonometry_and_wraps(capsys, monkeypatch):
     assert "sin(alpha)**2" not in T and "dalpha**2*l**2*m_f/2" in T
     assert main(["show", "nc_hopper"]) == 0
     assert max(len(line) for line in capsys.readouterr().out.splitlines()) <= 80
+
+
+# -- author mistakes caught when the file is loaded ---------------------------------------------
+
+NC = (Path(__file__).resolve().parent.parent / "models" / "nc_hopper.py").read_text()
+EXT = (Path(__file__).resolve().parent.parent / "models" / "extended_slip_hopper.py").read_text()
+
+
+@pytest.mark.parametrize("change,needle", [
+    # a parameter named like the leg's thrust switch would be replaced by the 0/1 switch
+    (('model.parameter("k_alpha"', 'model.parameter("thrust_leg"'),
+     "name 'thrust_leg' is reserved: it is leg leg's thrust switch"),
+    # two elements of one name: the ledger would report one of them
+    (('model.spring("hip_spring"', 'model.spring("leg_spring"'),
+     "spring 'leg_spring' declared twice"),
+    (('model.gait("G2"', 'model.gait("HP"'), "gait 'HP' declared twice"),
+    (('"hop", summary="hopping in place"', '"hopp", summary="hopping in place"'),
+     "unknown pattern 'hopp'"),
+    # masses checked at their defaults, not only when --set overrides them
+    (('"m_f", 0.1,', '"m_f", -0.2,'), "mass of foot is -0.2 at the parameters' defaults"),
+    # a coordinate no mass depends on has no equation of motion
+    (('x, y, alpha, l = model.coordinates("x y alpha l")',
+      'x, y, alpha, l, z = model.coordinates("x y alpha l z")'),
+     "coordinate(s) z move no mass"),
+])
+def test_author_mistakes_are_refused_when_the_model_loads(tmp_path, change, needle):
+    old, new = change
+    assert old in NC, old
+    with pytest.raises(ModelError, match=re.escape(needle)):
+        load_model_file(write_model(tmp_path, "nc_hopper", NC.replace(old, new, 1)))
+
+
+def test_a_template_named_unlike_its_file_is_refused(tmp_path):
+    with pytest.raises(ModelError, match=r"declares Template\('nc_hopper'\); a model file is "
+                                         "named after its model"):
+        load_model_file(write_model(tmp_path, "my_hopper", NC))
+
+
+def test_a_spring_on_a_massless_legs_angle_makes_the_model_nonconservative(tmp_path, compiled):
+    """A hip spring on a massless leg's angle: the flight sets the angle by the swing law, so
+    the spring's energy changes without work (lost at liftoff, changing in flight). The model
+    is not conservative: the stride's energy is not conserved, and the multipliers are the
+    monodromy's own eigenvalues (no projection on an energy level that does not exist)."""
+    src = EXT.replace('Template("extended_slip_hopper"', 'Template("torsion_slip"').replace(
+        'model.spring("leg_spring", k, l, rest=l_0)',
+        'model.spring("leg_spring", k, l, rest=l_0)\n'
+        'k_h = model.parameter("k_h", 0.5, "m_tot g l_0", "hip spring")\n'
+        'model.spring("hip_spring", k_h, alpha, rest=0)')
+    m = load_model_file(write_model(tmp_path, "torsion_slip", src))
+    assert m.flight_springs == ["hip_spring"] and not m.conservative
+    assert any("hip_spring" in r for r in m.nonconservative_reasons())
+    assert load_model("extended_slip_hopper").conservative     # its leg spring rests at l_0
+    cm = compile_model(m)
+    from slipgen.orbit import apex_state, gait_pattern
+    from slipgen.simulate import Simulator
+
+    p = cm.params()
+    st = Simulator(cm, gait_pattern(m, "HP")).stride(
+        apex_state(m, {"y": 1.2, "dx": 0.3, "alpha": 0.1}, p), p)
+    E = st.energy
+    assert abs(E["end"] - E["start"]) > 1e-3           # energy is not a first integral
+    M = np.diag([0.5, 0.2, 1e-3])
+    mu, labels, _ = classify(m, M, np.array([1.0, 0.0, 0.0]))
+    assert "trivial: energy" not in labels and sorted(abs(mu)) == pytest.approx([1e-3, 0.2, 0.5])
