@@ -14,9 +14,14 @@ def test_extended_slip_hopper_atlas_finds_g1_to_g6(compiled):
     cm = compiled("extended_slip_hopper")
     entries = build_atlas(cm, "HP", (1.001, 5.6), depth=1, max_points=400, branch_points=60,
                           ds_max=0.03)
-    names = [e.name for e in entries]
-    assert names == ["HP", "G1", "G2", "G3", "G4", "G5", "G6"]
-    ys = [e.bifurcation["value"] for e in entries[1:]]
+    # the atlas follows period doublings too: their families (x2) come besides, each from a
+    # multiplier through -1; the branch points' families are the thesis's six
+    bp = [e for e in entries[1:] if e.bifurcation["type"] == "branch_point"]
+    assert entries[0].name == "HP" and [e.name for e in bp] == ["G1", "G2", "G3", "G4", "G5",
+                                                                "G6"]
+    assert all(e.name.endswith("x2") and e.bifurcation["type"] == "period_doubling"
+               for e in entries[1:] if e not in bp)
+    ys = [e.bifurcation["value"] for e in bp]
     assert np.all(np.diff(ys) > 0) and 1.1 < ys[0] < 1.15
     assert 5.3 < entries[0].branch.values("y").max() < 5.56       # k / (2 m g) = 5.56
 
