@@ -168,8 +168,15 @@ class Simulator:
 
     def _timescale(self, x, p) -> float:
         legs = self.cm.call("legs", x, p)
-        L = max(abs(legs[leg_index(k, "length")]) for k in range(len(self.legs))) or 1.0
-        return self.model.scales(p, length=L)["time"]
+        lengths = [float(legs[leg_index(k, "length")]) for k in range(len(self.legs))]
+        short = [(n, l) for n, l in zip(self.legs, lengths) if not l > 0]
+        if short:         # a state no stride can start from (a leg at zero length)
+            e = SimulationError(f"invalid start: leg {short[0][0]} has length "
+                                f"{short[0][1]:.3g} (give its coordinates a posture with a "
+                                "positive leg length)")
+            e.at_start = True
+            raise e
+        return self.model.scales(p, length=max(lengths))["time"]
 
     def _check_inputs(self, x0, p):
         x = np.asarray(x0, dtype=float)

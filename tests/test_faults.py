@@ -67,6 +67,7 @@ def inputs(tmp_path_factory):
                                                .replace('Template("slip"',
                                                         'Template("good_slip"'))
     (d / "models" / "bad.py").write_text("from slipgen.model import Template\nmodel = (\n")
+    (d / "models" / "cart_hop.py").write_text(CART_HOP)
     (d / "broken.py").write_text("from slipgen.model import Template\nmodel = Template('b', "
                                  "'x')\nx, y = model.coordinates('x y')\nmodel.point_mass('b', "
                                  "1, (x, y + zz))\n")
@@ -75,6 +76,20 @@ def inputs(tmp_path_factory):
     (d / "failing.toml").write_text(SOLVES.format(ys="100.0, 1.5"))
     return d
 
+
+# a hopper whose foot is placed by Cartesian offsets (u, v): its leg length sqrt(u^2 + v^2)
+# is zero at an apex that leaves them out
+CART_HOP = '''from sympy import sqrt
+from slipgen.model import Template
+model = Template("cart_hop", "foot at (x + u, y + v)")
+x, y, u, v = model.coordinates("x y u v")
+model.set_gravity(model.parameter("g", 1.0, "g", "gravity"))
+model.point_mass("body", 0.9, (x, y))
+foot = model.point_mass("foot", 0.1, (x + u, y + v))
+model.leg("leg", foot=foot, hip=(x, y))
+model.spring("leg_spring", 10, sqrt(u**2 + v**2), rest=1)
+model.gait("HP", "hop")
+'''
 
 I = "{I}"      # placeholder for the inputs directory in the table below
 
@@ -175,6 +190,8 @@ CASES = [
     (["solve", "nc_hopper", "--gait", "HP", "--models-dir", "/nonexistent/models"], 2,
      "no such directory", None),
     (["models", "--models-dir", f"{I}/models"], 0, "bad.py: SyntaxError", "good_slip "),
+    (["solve", "cart_hop", "--gait", "HP", "--apex", "y=1.4", "--models-dir", f"{I}/models"], 1,
+     "invalid start: leg leg has length 0", None),
     # computations that fail: exit 1, the reason, nothing written (items 6, 8)
     (["solve", "nc_hopper", "--gait", "HP", "--fix", "y=100", "--out", "o.json"], 1,
      "did not converge", None),
