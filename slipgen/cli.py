@@ -401,10 +401,10 @@ def simulate(name, apex, set_, control, gait, orbit_file, strides, tol, plot, an
         en = s["energy"]
         lines.append(f"stride {i + 1}: {ev}\n  apex_end: " +
                      " ".join(f"{k}={v:.6g}" for k, v in s["apex_end"].items()) +
-                     f"\n  energy {en['start']:.6g} -> {en['end']:.6g}  (touchdown loss "
-                     f"{en['touchdown_loss']:.3g}, dissipated {en['dissipated']:.3g}, thrust "
-                     f"{en['thrust_input']:.3g}, liftoff {en['liftoff_input']:.3g}; balance "
-                     f"residual {en['balance_residual']:.2g})")
+                     f"\n  energy {en['start']:.6g} -> {en['end']:.6g}  (lost: touchdown "
+                     f"{en['touchdown_loss']:.3g}, dampers {en['dissipated']:.3g}; put in: "
+                     f"thrust {en['thrust_input']:.3g}, liftoff {en['liftoff_input']:.3g}; "
+                     f"balance residual {en['balance_residual']:.2g})")
     emit(out, as_json, "\n".join(lines) if lines else None)
     if failure is not None:
         raise ComputationFailed(str(failure))
