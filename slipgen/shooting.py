@@ -40,6 +40,7 @@ from .modelinfo import leg_index
 from .steps import compiled_steps, compiled_xdot, split_params
 
 FULLY_COMPRESSED = 0.01   # a stance leg shorter than this fraction of l_0 is fully compressed
+HERMITE_SAMPLES = (0.25, 0.5, 0.75)   # fractions of an RK step where the leg length is bounded
 SWING_REPORT = "swing foot height"    # a margin reported, not enforced (swing through ground)
 
 @dataclasses.dataclass
@@ -337,7 +338,7 @@ class ShootingProblem:
         return [(_in_sequence(steps[mode, meth]), N)
                 for mode, meth, N in zip(modes, methods, self.disc.steps)]
 
-    def path_conditions(self, phase, X, p, last_segment, segment=None):
+    def path_conditions(self, phase, X, p, last_segment, segment=None, start=None):
         """Physical margins at the RK states X (nx x N) of one segment, one row vector per
         condition (name, values); < 0 is a violation.
 
@@ -350,6 +351,12 @@ class ShootingProblem:
         leg's own touchdown: a foot swinging through the ground lands at its phase's touchdown
         only if it does not cross the ground downwards earlier, after that fraction of the
         phase (hybrid.MIN_SWING_FRACTION, the event-based stride's schedule).
+
+        With start = (x_a, H), the segment's start state and its steps' sizes (1 x N), a stance
+        leg's length is also bounded between the RK states: the cubic Hermite interpolant of
+        (l, dl/dt) on each step, sampled at HERMITE_SAMPLES of it (the shortest length falls
+        between states; on a steep stance near full compression the states alone had passed
+        a leg through zero, l = -3e-4 with every state above 1%).
         """
         c, s = phase.flags(self.legs)
         legs = self.cm.functions["legs"].map(X.shape[1])(X, p)
@@ -358,8 +365,10 @@ class ShootingProblem:
         lg = self.cm.functions["legs"].map(inner.shape[1])(inner, p) if inner.shape[1] else None
         for i, leg in enumerate(self.legs):
             if leg in phase.contact:
-                out.append(("leg length " + leg, legs[leg_index(i, "length"), :] /
-                            self.scales["length"] - FULLY_COMPRESSED))
+                length = legs[leg_index(i, "length"), :] / self.scales["length"]
+                if start is not None:
+                    length = ca.horzcat(length, self._between_states(i, X, p, *start))
+                out.append(("leg length " + leg, length - FULLY_COMPRESSED))
                 if inner.shape[1]:
                     lam = self.cm.mode("contact_force", c).map(inner.shape[1])(inner, p, s)
                     out.append(("contact force " + leg,
@@ -381,6 +390,22 @@ class ShootingProblem:
                          / self.scales["length"]) for leg in event.legs]
         return out
 
+    def _between_states(self, i, X, p, x_a, H):
+        """Leg i's length / l_0 on each RK step of a segment (states x_a, then X's columns),
+        from the cubic Hermite interpolant of its length and rate at the step's ends, at the
+        fractions HERMITE_SAMPLES of the step (1 x N * len(HERMITE_SAMPLES))."""
+        A = ca.horzcat(x_a, X)
+        lg = self.cm.functions["legs"].map(A.shape[1])(A, p)
+        L = self.scales["length"]
+        l, dl = lg[leg_index(i, "length"), :] / L, lg[leg_index(i, "length_rate"), :] / L
+        la, lb = l[:, :-1], l[:, 1:]
+        da, db = dl[:, :-1] * H, dl[:, 1:] * H
+        out = []
+        for t in HERMITE_SAMPLES:
+            out.append((2 * t ** 3 - 3 * t ** 2 + 1) * la + (t ** 3 - 2 * t ** 2 + t) * da
+                       + (3 * t ** 2 - 2 * t ** 3) * lb + (t ** 3 - t ** 2) * db)
+        return ca.horzcat(*out)
+
     def _touchdown_margins(self, phase, xe, p):
         """A touchdown crosses its guard downwards: foot vertical velocity dy_f < 0 at the
         event (margin -dy_f / sqrt(g l)). At dy_f = 0 the touchdown grazes; past it the orbit
@@ -398,10 +423,10 @@ class ShootingProblem:
         """Is a foot below the ground in flight a violation for this leg?"""
         return not self.model.swings_through_ground(leg)
 
-    def _path_margins(self, phase, X, p, last_segment, segment):
+    def _path_margins(self, phase, X, p, last_segment, segment, start=None):
         """The smallest margin of each path condition over one segment."""
         return [(n, ca.mmin(v))
-                for n, v in self.path_conditions(phase, X, p, last_segment, segment)]
+                for n, v in self.path_conditions(phase, X, p, last_segment, segment, start)]
 
     # -- the system -----------------------------------------------------------------------------
     @cached_property
@@ -434,7 +459,8 @@ class ShootingProblem:
                 segments.append((k, j, x, Xs))
                 xe = Xs[:, -1]
                 last_in_phase = j == mk - 1
-                for name, val in self._path_margins(phase, Xs, p, last_in_phase, (j, mk)):
+                for name, val in self._path_margins(phase, Xs, p, last_in_phase, (j, mk),
+                                                    (x, U[0, :])):
                     margins.append((f"{name} in phase {k + 1}", val))
                 if last_in_phase:
                     guards.append(self.pattern.guard(self.cm, k, xe, p)

@@ -433,3 +433,25 @@ def test_a_special_points_location_builds_only_the_orbits_it_keeps(compiled, mon
         "branch_point", "mu=+1", "period_doubling", "period_doubling", "branch_point", "mu=+1"]
     for s in br.special_points:          # each special point's orbit is complete
         assert s["multipliers"] and s["orbit"]["energetics"] is not None
+
+
+def test_a_branch_stops_where_the_leg_is_fully_compressed_between_rk_states(compiled):
+    """extended_slip_hopper HP near full compression: the stance is steep and short, and the
+    shortest leg falls between RK states. The branch stops at the 1% limit where energy puts
+    it (m g y = m g l + k (l_0 - l)^2 / 2 at l = 0.01, body at rest: y = 5.4551), not at the
+    parameter bound 5.56 with the leg through zero (its states alone had stayed above 1%);
+    its last orbit's event-based stride keeps the leg above 1% less a sliver."""
+    from slipgen.modelinfo import leg_index
+    from slipgen.simulate import Simulator
+
+    cm = compiled("extended_slip_hopper")
+    br = continue_gait(cm, "HP", "y", 5.2, 5.56)[0]
+    p = br.points[0].param_vector(cm.model)
+    k, m, g = (p[cm.model.param_names.index(n)] for n in ("k", "m", "g"))
+    y_end = 0.01 + k * 0.99 ** 2 / (2 * m * g)
+    assert br.stop_reason.startswith("physical limit: leg length")
+    assert y_end - 5e-3 < br.values("y")[-1] <= y_end + 1e-6
+    o = br.points[-1]
+    st = Simulator(cm, orbit_solver(cm, "HP").pattern).stride(o.apex_vector(cm.model), p)
+    lengths = [cm.call("legs", x, p)[leg_index(0, "length")] for x in st.states]
+    assert min(lengths) > 0.01 - 2e-4
