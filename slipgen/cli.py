@@ -396,10 +396,13 @@ def simulate(name, apex, set_, control, gait, orbit_file, strides, tol, plot, an
         animate_strides(cm, pairs, p, animate)
         out["animation"] = animate
     lines = []
+    half = pattern.symmetry == "swap"      # a half stride and its mirror image per stride
     for i, s in enumerate(out["strides"]):
         ev = ", ".join(f"{e['name']}@{e['time']:.4f}" for e in s["events"])
         en = s["energy"]
-        lines.append(f"stride {i + 1}: {ev}\n  apex_end: " +
+        what = f"stride {i // 2 + 1}, {'first' if i % 2 == 0 else 'second'} half" if half \
+            else f"stride {i + 1}"
+        lines.append(f"{what}: {ev}\n  apex_end: " +
                      " ".join(f"{k}={v:.6g}" for k, v in s["apex_end"].items()) +
                      f"\n  energy {en['start']:.6g} -> {en['end']:.6g}  (lost: touchdown "
                      f"{en['touchdown_loss']:.3g}, dampers {en['dissipated']:.3g}; put in: "

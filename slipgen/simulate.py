@@ -692,8 +692,8 @@ def ground_forces(sim: Simulator, stride: Stride, p) -> np.ndarray:
 
 def simulate_strides(cm: CompiledModel, pattern: HybridPattern, x0, p, strides: int = 1,
                      tol: float = 1e-12, max_step: float | None = None) -> list[Stride]:
-    """N full strides; a half-stride ('swap') pattern is followed by its mirror image. A
-    failing stride raises StridesFailed with the strides before it."""
+    """N full strides; a half-stride ('swap') pattern is followed by its mirror image (2N
+    half strides). A failing stride raises StridesFailed with the strides before it."""
     seq = [Simulator(cm, pattern, tol, max_step)]
     if pattern.symmetry == "swap":
         seq.append(Simulator(cm, mirrored(pattern), tol, max_step))
@@ -703,7 +703,10 @@ def simulate_strides(cm: CompiledModel, pattern: HybridPattern, x0, p, strides: 
             try:
                 st = sim.stride(x, p)
             except SimulationError as e:
-                raise StridesFailed(f"stride {len(out) + 1}: {e}", out,
+                n = len(out)
+                what = (f"stride {n // 2 + 1}, {'first' if n % 2 == 0 else 'second'} half"
+                        if len(seq) == 2 else f"stride {n + 1}")
+                raise StridesFailed(f"{what}: {e}", out,
                                     not out and getattr(e, "at_start", False)) from None
             out.append(st)
             x = st.end

@@ -115,3 +115,13 @@ def test_console_script_exit_code():
                         "HP", "--fix", "y=1.5,dx=0"], capture_output=True, text=True)
     # the wrong number of fixes is bad input (2), not a failed computation (1)
     assert r.returncode == 2 and "needs exactly 1 --fix" in r.stderr and r.stdout == ""
+
+
+def test_simulate_names_the_half_strides_of_a_swap_pattern(capsys):
+    """A half-stride ('swap') pattern is simulated as a half stride and its mirror image per
+    stride: --strides 1 prints two records, named as the two halves of stride 1."""
+    code, out, _ = run(["simulate", "extended_slip_biped", "--apex", "y=1.3", "--strides", "1"],
+                       capsys)
+    assert code == 0
+    assert "stride 1, first half: TD_R@" in out and "stride 1, second half: TD_L@" in out
+    assert "stride 2" not in out
