@@ -187,7 +187,8 @@ def optlevel_section(quick: bool):
         for name in names:
             m = load_model(name)
             for lev in levels:
-                cm = CompiledModel(m, {"cflags": ["-fPIC", "-shared", lev]}, directory=Path(d))
+                cm = CompiledModel(m, {"cflags": ["-fPIC", "-shared", lev],
+                                       "library_cflags": [lev]}, directory=Path(d))
                 ev = _jac_eval_time(cm)
                 rows.append([name, lev, f"{cm.timings['compile']:.2f}", f"{ev * 1e6:.2f}"])
     return ("Compiler optimisation level",

@@ -227,7 +227,8 @@ def models(as_json, models_dir):
 @command()
 @click.argument("names", nargs=-1)
 @click.option("--opt", default="-O1", show_default=True,
-              help="compiler optimisation flag (the impact maps stay at -O0)")
+              help="compiler optimisation flag of the phase flows (the model library and its "
+                   "impact maps are built at -O0: called a few times per point)")
 @json_opt
 @models_opt
 def generate(names, opt, as_json, models_dir):

@@ -28,8 +28,14 @@ from ..errors import CodegenError
 from ..modelinfo import ModelInfo, NumericModel, info, model_path, template
 from .names import function_names, has_jacobian, mode_bits, unoptimised
 
+# cflags: the phase flows (and the -O level replaced by options_at_level); library_cflags: the
+# model library's functions, called from Python a few times per continuation point and once per
+# event in the shooting graph (its RK steps, the run time, live in their own libraries at
+# steps.OPTIMISATION): at -O0 quad_bound's library compiles in 1.9 s of compiler time against
+# 5.4 at -O1, continuation per point on four models the same within noise; event_cflags: the
+# impact maps (names.UNOPTIMISED), the largest code
 DEFAULT_OPTIONS = {"cflags": ["-O1", "-fPIC", "-shared"], "compiler": "gcc",
-                   "event_cflags": ["-O0"]}     # the optimisation level of names.UNOPTIMISED
+                   "library_cflags": ["-O0"], "event_cflags": ["-O0"]}
 
 
 def cache_dir() -> Path:
@@ -195,9 +201,10 @@ class CompiledModel:
     def _compile_parallel(self, sources: list[Path]) -> list[Path]:
         from concurrent.futures import ThreadPoolExecutor
 
-        flags = [f for f in self.options["cflags"] if f != "-shared"]
-        once = [f for f in flags if not f.startswith("-O")] + \
-            list(self.options.get("event_cflags", []))
+        base = [f for f in self.options["cflags"] if f != "-shared" and not f.startswith("-O")]
+        level = [f for f in self.options["cflags"] if f.startswith("-O")]
+        flags = base + list(self.options.get("library_cflags", level))
+        once = base + list(self.options.get("event_cflags", []))
 
         def cost(i):            # compiler time grows with the code and its optimisation
             return sources[i].stat().st_size * (0.2 if unoptimised(sources[i].stem) else 1.0)
