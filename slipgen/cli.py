@@ -328,7 +328,7 @@ def simulate(name, apex, set_, control, gait, orbit_file, strides, tol, plot, an
     """Simulate strides from an apex state with event detection. A stride that fails is
     reported after the strides before it (exit 1)."""
     from .orbit import apex_state
-    from .simulate import Simulator, StridesFailed, mirrored, simulate_strides
+    from .simulate import Simulator, StridesFailed, mirrored, simulate_strides, stride_label
 
     _output_path(plot, "--plot", suffixes=_figure_suffixes() if plot else None)
     _output_path(animate, "--animate", suffixes=_animation_suffixes() if animate else None)
@@ -397,13 +397,10 @@ def simulate(name, apex, set_, control, gait, orbit_file, strides, tol, plot, an
         animate_strides(cm, pairs, p, animate)
         out["animation"] = animate
     lines = []
-    half = pattern.symmetry == "swap"      # a half stride and its mirror image per stride
     for i, s in enumerate(out["strides"]):
         ev = ", ".join(f"{e['name']}@{e['time']:.4f}" for e in s["events"])
         en = s["energy"]
-        what = f"stride {i // 2 + 1}, {'first' if i % 2 == 0 else 'second'} half" if half \
-            else f"stride {i + 1}"
-        lines.append(f"{what}: {ev}\n  apex_end: " +
+        lines.append(f"{stride_label(i, pattern.symmetry == 'swap')}: {ev}\n  apex_end: " +
                      " ".join(f"{k}={v:.6g}" for k, v in s["apex_end"].items()) +
                      f"\n  energy {en['start']:.6g} -> {en['end']:.6g}  (lost: touchdown "
                      f"{en['touchdown_loss']:.3g}, dampers {en['dissipated']:.3g}; put in: "

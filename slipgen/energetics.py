@@ -23,7 +23,6 @@ distance = forward displacement per stride, cost of transport = positive control
 """
 from __future__ import annotations
 
-import functools
 import math
 
 import casadi as ca
@@ -100,10 +99,7 @@ def panel_edges(T: float, h_max: float, rho: float) -> np.ndarray:
 def _damper_work(sim: Simulator, k: int, z0: np.ndarray, p, T: float, power, nx: int,
                  ts: float) -> np.ndarray:
     """int_0^T P_i(x(t)) dt on phase k's flow from z0, by Gauss-Legendre panels (panel_edges)."""
-    c, s = sim.pattern.phases[k].flags(sim.legs)
-    rho = float(np.max(np.abs(np.linalg.eigvals(
-        np.asarray(sim.cm.mode("dfdx", c)(z0[:nx], p, s), float)))))
-    edges = panel_edges(T, PANEL * ts, rho)
+    edges = panel_edges(T, PANEL * ts, sim.fastest_rate(k, z0[:nx], p))
     tn, wn = _gauss(GAUSS_NODES)
     total = None
     z, t_now = np.array(z0, float), 0.0

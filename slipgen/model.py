@@ -21,6 +21,7 @@ import hashlib
 import importlib.util
 import re
 import sys
+from functools import cached_property
 from pathlib import Path
 from typing import ClassVar, Sequence
 
@@ -286,13 +287,17 @@ class Template:
     def _check_new(self, name: str) -> None:
         if not NAME_RE.match(name):
             raise ModelError(f"{name!r} is not a valid name")
-        taken = {str(s) for s in self._q + self._qd} | {p.name for p in self.params}
+        taken = self._taken()
         if name in taken or ("d" + name) in taken:
             raise ModelError(f"name {name!r} is declared twice")
         thrusts = {str(l.thrust): l.name for l in self.legs}
         if name in thrusts:
             raise ModelError(f"name {name!r} is reserved: it is leg {thrusts[name]}'s thrust "
                              "switch (0 or 1)")
+
+    def _taken(self) -> set[str]:
+        """The symbol names declared: coordinates, their rates, parameters and controls."""
+        return {str(s) for s in self._q + self._qd} | {p.name for p in self.params}
 
     @staticmethod
     def _check_element(kind: str, name: str, existing) -> None:
@@ -305,8 +310,7 @@ class Template:
     def _add_leg(self, leg: Leg) -> None:
         if any(l.name == leg.name for l in self.legs):
             raise ModelError(f"leg {leg.name!r} declared twice")
-        taken = {str(s) for s in self._q + self._qd} | {p.name for p in self.params}
-        if str(leg.thrust) in taken:
+        if str(leg.thrust) in self._taken():
             raise ModelError(f"name '{leg.thrust}' is reserved: it is leg {leg.name}'s thrust "
                              "switch (0 or 1)")
         self.legs.append(leg)
@@ -367,7 +371,7 @@ class Model(NumericModel):
         has feet that cannot move sideways, so no horizontal contact force)."""
         return [r for r in (0, 1) if any(sp.diff(leg.foot[r], q) != 0 for q in self.q)]
 
-    @property
+    @cached_property
     def flight_springs(self) -> list[str]:
         """Springs whose energy a massless leg's flight does not carry: any spring on its
         coordinates (angle, length) but one on its length alone resting at its flight length
@@ -375,12 +379,12 @@ class Model(NumericModel):
         sets those coordinates by the leg's swing law, not by the Lagrangian, so such a
         spring's energy changes without work: energy is no first integral."""
         out = []
+        thrust_off = {l.thrust: 0 for l in self.legs}
         for s in self.springs:
             syms = sp.sympify(s.coordinate).free_symbols
             for leg in self.legs:
                 if not leg.massless or not syms & {leg.angle, leg.length}:
                     continue
-                thrust_off = {l.thrust: 0 for l in self.legs}
                 at_rest = sp.sympify(s.coordinate) == leg.length and sp.simplify(
                     sp.sympify(s.rest).subs(thrust_off) - leg.flight_length) == 0
                 if not at_rest:
@@ -592,7 +596,6 @@ class Model(NumericModel):
                 raise ModelError(f"model {self.name}: torque {t.name} must depend on parameters "
                                  "and controls only (use a spring or servo for feedback)")
         self._validate_bodies()
-
 
     def _validate_bodies(self) -> None:
         """Masses and inertias positive at the parameters' defaults; every coordinate moves

@@ -13,7 +13,6 @@ from typing import Any
 import numpy as np
 
 from . import __version__, rk
-from .calls import NumericFunction
 from .codegen import CompiledModel
 from .errors import ModelError, SimulationError, SolveError
 from .hybrid import HybridPattern, pattern_for
@@ -204,7 +203,6 @@ class OrbitSolver:
         self._problems: dict = {}
         self._functions: dict = {}
         self._rates: np.ndarray | None = None
-        self._jac = None
         self._jacobians: dict = {}
         self.sim = Simulator(cm, self.pattern)
         self._stride_sim = self.sim          # the seed's stride: with the last mesh's schemes
@@ -320,20 +318,10 @@ class OrbitSolver:
 
     def _phase_rates(self, stride, p) -> np.ndarray:
         """Spectral radius of the dynamics Jacobian at the start and end of every phase."""
-        if self._jac is None:
-            self._jac = {}
         starts = [stride.start] + [e.state_after for e in stride.events[:-1]]
         ends = [e.state for e in stride.events]
-        rates = []
-        for ph, a, b in zip(self.pattern.phases, starts, ends):
-            c, s = ph.flags(self.model.leg_names)
-            key = tuple(c)
-            if key not in self._jac:
-                self._jac[key] = NumericFunction(self.cm.mode("dfdx", c))
-            r = max(float(np.max(np.abs(np.linalg.eigvals(self._jac[key](x, p, s)))))
-                    for x in (a, b))
-            rates.append(r)
-        return np.array(rates)
+        return np.array([max(self.sim.fastest_rate(k, x, p) for x in (a, b))
+                         for k, (a, b) in enumerate(zip(starts, ends))])
 
     def forget(self, orbit: "Orbit | None" = None) -> None:
         """Start over as a new solver would, the compiled functions kept: the default mesh
@@ -762,9 +750,8 @@ def solve_gait(cm: CompiledModel, gait: str, fixes: dict[str, float] | None = No
         default_fix = dict(seed.fixes) or _fixes_at(
             spec, {**seed.apex, **seed.params, **seed.controls})
     else:
-        given = {**(apex or {}), **(controls or {})}
+        given = {} if apex is None else {**apex, **(controls or {})}
         if apex is None:
-            given = {}
             if spec is None or not spec.get("seed"):
                 raise ModelError(f"gait {gait} of model {model.name} has no seed: give --apex, "
                                  f"--seed, or find one with `slipgen seed {model.name} --gait "

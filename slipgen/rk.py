@@ -92,6 +92,21 @@ def stages(f, x, h, method: str, f0=None):
     return out, ks
 
 
+def hermite_cubic(ya, da, yb, db, h):
+    """(a, b, c, e) of p(s) = a + b s + c s^2 + e s^3, s in [0, 1]: the cubic Hermite
+    interpolant of y(0) = ya, y(h) = yb with slopes da, db (dense output between the ends of
+    a step; numbers, arrays or CasADi expressions)."""
+    return (ya, da * h, -3 * ya - 2 * da * h + 3 * yb - db * h,
+            2 * ya + da * h - 2 * yb + db * h)
+
+
+def hermite_basis(u):
+    """(h00, h10, h01, h11)(u): the cubic Hermite basis on [0, 1], p(u) = h00 y0 + h10 h y0'
+    + h01 y1 + h11 h y1' for ends y0, y1 and slopes y0', y1' a step h apart."""
+    return (2 * u ** 3 - 3 * u ** 2 + 1, u ** 3 - 2 * u ** 2 + u, -2 * u ** 3 + 3 * u ** 2,
+            u ** 3 - u ** 2)
+
+
 def step(f, x, h, method: str):
     """One step of x' = f(x) with step h; f maps a state expression to its derivative."""
     return stages(f, x, h, method)[0]

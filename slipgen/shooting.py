@@ -367,7 +367,7 @@ class ShootingProblem:
             if leg in phase.contact:
                 length = legs[leg_index(i, "length"), :] / self.scales["length"]
                 if start is not None:
-                    length = ca.horzcat(length, self._between_states(i, X, p, *start))
+                    length = ca.horzcat(length, self._between_states(i, legs, p, *start))
                 out.append(("leg length " + leg, length - FULLY_COMPRESSED))
                 if inner.shape[1]:
                     lam = self.cm.mode("contact_force", c).map(inner.shape[1])(inner, p, s)
@@ -390,20 +390,20 @@ class ShootingProblem:
                          / self.scales["length"]) for leg in event.legs]
         return out
 
-    def _between_states(self, i, X, p, x_a, H):
-        """Leg i's length / l_0 on each RK step of a segment (states x_a, then X's columns),
-        from the cubic Hermite interpolant of its length and rate at the step's ends, at the
-        fractions HERMITE_SAMPLES of the step (1 x N * len(HERMITE_SAMPLES))."""
-        A = ca.horzcat(x_a, X)
-        lg = self.cm.functions["legs"].map(A.shape[1])(A, p)
+    def _between_states(self, i, legs_X, p, x_a, H):
+        """Leg i's length / l_0 on each RK step of a segment (states x_a, then the RK states
+        whose leg quantities legs_X are), from the cubic Hermite interpolant of its length and
+        rate at the step's ends, at the fractions HERMITE_SAMPLES of the step (1 x N *
+        len(HERMITE_SAMPLES))."""
+        lg = ca.horzcat(self.cm.functions["legs"](x_a, p), legs_X)
         L = self.scales["length"]
         l, dl = lg[leg_index(i, "length"), :] / L, lg[leg_index(i, "length_rate"), :] / L
         la, lb = l[:, :-1], l[:, 1:]
         da, db = dl[:, :-1] * H, dl[:, 1:] * H
         out = []
         for t in HERMITE_SAMPLES:
-            out.append((2 * t ** 3 - 3 * t ** 2 + 1) * la + (t ** 3 - 2 * t ** 2 + t) * da
-                       + (3 * t ** 2 - 2 * t ** 3) * lb + (t ** 3 - t ** 2) * db)
+            h00, h10, h01, h11 = rk.hermite_basis(t)
+            out.append(h00 * la + h10 * da + h01 * lb + h11 * db)
         return ca.horzcat(*out)
 
     def _touchdown_margins(self, phase, xe, p):

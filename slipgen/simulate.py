@@ -37,7 +37,7 @@ import threading
 import numpy as np
 
 from . import rk
-from .codegen import CompiledModel
+from .codegen import CompiledModel, mode_bits
 from .deadline import check
 from .errors import SimulationError
 from .flow import CHUNKS, PhaseFlow, build_flows
@@ -202,11 +202,15 @@ class Simulator:
         if not self.graded[k]:
             return 0.0
         if k not in self._h0:
-            c, s = self.pattern.phases[k].flags(self.legs)
-            J = np.asarray(self.cm.mode("dfdx", c)(x, p, s), float)
-            self._h0[k] = rk.TRANSIENT_RATE / max(float(np.max(np.abs(np.linalg.eigvals(J)))),
-                                                  1e-300)
+            self._h0[k] = rk.TRANSIENT_RATE / max(self.fastest_rate(k, x, p), 1e-300)
         return self._h0[k]
+
+    def fastest_rate(self, k: int, x, p) -> float:
+        """rho: the spectral radius of df/dx of phase k's mode at state x (its fastest local
+        rate, in 1 / time)."""
+        c, s = self.pattern.phases[k].flags(self.legs)
+        J = np.asarray(self.cm.numeric(f"dfdx_{mode_bits(c)}")(x, p, s), float)
+        return float(np.max(np.abs(np.linalg.eigvals(J))))
 
     def _ramp(self, k: int, h0: float, h: float, T: float) -> list[float]:
         """The first steps of a graded phase, min(h0 GROWTH^i, h), over its transient (at
@@ -574,17 +578,10 @@ class Simulator:
                       {"dissipated": float(z[self.nx])}, residuals)
 
 
-def _hermite_cubic(ga: float, gpa: float, gb: float, gpb: float, h: float):
-    """(a, b, c, e) of p(s) = a + b s + c s^2 + e s^3, s in [0, 1]: the cubic Hermite
-    interpolant of g(0) = ga, g(h) = gb with slopes gpa, gpb."""
-    return (ga, gpa * h, -3 * ga - 2 * gpa * h + 3 * gb - gpb * h,
-            2 * ga + gpa * h - 2 * gb + gpb * h)
-
-
 def _hermite_root(ga: float, gpa: float, gb: float, gpb: float, h: float) -> float:
     """A root in (0, h) of the cubic Hermite interpolant of g(0) = ga > 0 >= g(h) = gb with
     slopes gpa, gpb: Newton on s in [0, 1] from the secant root, kept in the bracket."""
-    a, b, c, e = _hermite_cubic(ga, gpa, gb, gpb, h)
+    a, b, c, e = rk.hermite_cubic(ga, gpa, gb, gpb, h)
     lo, hi = 0.0, 1.0
     s = ga / (ga - gb) if ga != gb else 1.0
     for _ in range(12):
@@ -607,7 +604,7 @@ def _hermite_root(ga: float, gpa: float, gb: float, gpb: float, h: float) -> flo
 def _hermite_minimum(ga: float, gpa: float, gb: float, gpb: float, h: float) -> float:
     """The interior minimum s in (0, 1) of the cubic Hermite interpolant p of g(0) = ga,
     g(h) = gb with slopes gpa < 0 < gpb (p'(s) = 0 between them)."""
-    _, b, c, e = _hermite_cubic(ga, gpa, gb, gpb, h)
+    _, b, c, e = rk.hermite_cubic(ga, gpa, gb, gpb, h)
     lo, hi = 0.0, 1.0                 # p'(0) = b < 0 < p'(1): bisection-safeguarded Newton
     s = 0.5
     for _ in range(40):
@@ -690,6 +687,14 @@ def ground_forces(sim: Simulator, stride: Stride, p) -> np.ndarray:
     return out
 
 
+def stride_label(i: int, halves: bool) -> str:
+    """The name of simulate_strides' i-th record (from 0): 'stride n', or for a half-stride
+    pattern 'stride n, first half' / 'second half'."""
+    if not halves:
+        return f"stride {i + 1}"
+    return f"stride {i // 2 + 1}, {'first' if i % 2 == 0 else 'second'} half"
+
+
 def simulate_strides(cm: CompiledModel, pattern: HybridPattern, x0, p, strides: int = 1,
                      tol: float = 1e-12, max_step: float | None = None) -> list[Stride]:
     """N full strides; a half-stride ('swap') pattern is followed by its mirror image (2N
@@ -703,10 +708,7 @@ def simulate_strides(cm: CompiledModel, pattern: HybridPattern, x0, p, strides: 
             try:
                 st = sim.stride(x, p)
             except SimulationError as e:
-                n = len(out)
-                what = (f"stride {n // 2 + 1}, {'first' if n % 2 == 0 else 'second'} half"
-                        if len(seq) == 2 else f"stride {n + 1}")
-                raise StridesFailed(f"{what}: {e}", out,
+                raise StridesFailed(f"{stride_label(len(out), len(seq) == 2)}: {e}", out,
                                     not out and getattr(e, "at_start", False)) from None
             out.append(st)
             x = st.end

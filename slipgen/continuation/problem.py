@@ -133,6 +133,7 @@ class ContinuationProblem:
         self._coarse_until = 0      # no coarser mesh tried before this point (predictor)
         self.on_point = None
         self._last = None
+        self._last_lam = None       # (key, lambda, d lambda / dw) of the last point asked
 
     # -- functions of a problem ----------------------------------------------------------------
     def _fun(self, prob: ShootingProblem):
@@ -164,7 +165,7 @@ class ContinuationProblem:
         """The continuation parameter's value at w and its gradient d lambda / dw (the last
         one kept: the main loop and make_point ask for the same point's)."""
         key = (prob.disc.key(), np.asarray(w, float).tobytes())
-        last = self.__dict__.get("_last_lam")
+        last = self._last_lam
         if last is None or last[0] != key:
             _, L = self._fun(prob)
             v, g = L(w, self.p)

@@ -20,6 +20,7 @@ import numpy as np
 
 from ..energetics import shooting_energetics
 from ..floquet import SYMMETRY_TOL, classify, implicit_monodromy, trivial_zeros
+from ..rk import hermite_basis
 
 ILL_CONDITIONED = 1e4    # a special point whose largest multiplier exceeds this (a stride map
                          # near a coordinate singularity, e.g. a fully compressed leg) is
@@ -274,12 +275,11 @@ def _bracket_guess(a: Point, p0: Point, p1: Point, s: float) -> np.ndarray:
     c0, c1 = float(t @ p0.t), float(t @ p1.t)
     if not s1 != s0:
         return a.w + s * t
-    h = s1 - s0
-    u = (s - s0) / h
+    u = (s - s0) / (s1 - s0)
     if min(abs(c0), abs(c1)) < 0.5:
         return p0.w + u * (p1.w - p0.w)
-    h00, h10 = 2 * u ** 3 - 3 * u ** 2 + 1, u ** 3 - 2 * u ** 2 + u
-    h01, h11 = -2 * u ** 3 + 3 * u ** 2, u ** 3 - u ** 2
+    h = s1 - s0
+    h00, h10, h01, h11 = hermite_basis(u)
     return h00 * p0.w + h10 * h * p0.t / c0 + h01 * p1.w + h11 * h * p1.t / c1
 
 
