@@ -59,6 +59,9 @@ class NumericFunction:
         if len(args) != len(ins):
             raise TypeError(f"{self.name} takes {len(ins)} arguments, got {len(args)}")
         for i, (a, x) in enumerate(zip(ins, args)):
+            if type(x) is np.ndarray and x.ndim == 1 and x.size == a.size:
+                a[:] = x                  # the common case: a vector of the right size
+                continue
             v = np.ravel(np.asarray(x, float), order="F")
             if v.size != a.size:
                 raise ValueError(f"{self.name}: argument {i} has {v.size} values, "

@@ -62,9 +62,9 @@ def pairs(mu) -> list[list[float]]:
 def implicit_monodromy(prob, JG: np.ndarray, JZ: np.ndarray) -> np.ndarray:
     """dP/dz = Z_z - Z_v G_v^-1 G_z from the Jacobians (w.r.t. all unknowns) of the internal
     equations G and of the section end state Z."""
-    iz = np.arange(prob.i_z.start, prob.i_z.stop)
-    iv = np.r_[np.arange(prob.i_T.start, prob.i_T.stop),
-               np.arange(prob.i_nodes.start, prob.i_nodes.stop)].astype(int)
+    iz = prob.i_z
+    iv = np.concatenate([np.arange(prob.i_T.start, prob.i_T.stop),
+                         np.arange(prob.i_nodes.start, prob.i_nodes.stop)])
     return JZ[:, iz] - JZ[:, iv] @ np.linalg.solve(JG[:, iv], JG[:, iz])
 
 

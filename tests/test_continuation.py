@@ -200,7 +200,7 @@ def raff_remy(compiled):
 def test_raff_remy_special_points_are_located_and_no_converged_point_is_wasted(raff_remy):
     """HP of the k = 40 SLIP over y in [1.01, 2]: the branch point at the closed-form
     y = 1 + pi^2 / 40 (flight time half a swing period), the period doublings there and at
-    y = 1.2828093 (HP stable above it) and the branch point at 1.6144333, each located to 1e-6
+    y = 1.2828093 (HP stable above it) and the branch point at 1.6144333, each located to 1e-8
     (values as before the step-control changes, which found them with 73 and then 52-55
     points against 27: multipliers paired crosswise made spurious jumps that halved the step).
     A point a multiplier jump rejects is used once the points before it pass the same test:
@@ -215,8 +215,10 @@ def test_raff_remy_special_points_are_located_and_no_converged_point_is_wasted(r
     assert [t for t, _ in sp] == ["branch_point", "mu=+1", "period_doubling",
                                   "period_doubling", "branch_point", "mu=+1"]
     for (_, v), ref in zip(sp, [y_bp, y_bp, y_bp, 1.2828093248, 1.6144332847, 1.6144332847]):
-        assert v == pytest.approx(ref, abs=1e-6)
-    assert all(s["located_to"] < 1e-6 for s in br.special_points)
+        assert v == pytest.approx(ref, abs=1e-8)
+    # Brent's method to a bracket of 1e-8 (ContinuationOptions.locate_tol): the closed form
+    # to that, not just the 1e-6 reported
+    assert all(s["located_to"] < 1e-8 for s in br.special_points)
     assert br.stop_reason == "parameter bound y = 2"
     assert br.stats["discarded_points"] <= 3 and len(br.points) <= 32
     # 371 when rejected points were redone, 253 when the period doubling at the branch

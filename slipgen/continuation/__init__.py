@@ -12,8 +12,8 @@ only when convergence slows); ds grows by 1.5 after an easy corrector (no refres
 iterations) and halves after a failure or when a non-trivial multiplier moves by more than 0.3
 (so that closely spaced crossings are resolved, not stepped over; the point rejected so is kept
 and taken once the points before it pass the same test). Test
-functions along the branch (a sign change brackets a special point, located by a bracketing
-secant (Illinois) in arclength until the continuation parameter is known to 1e-6):
+functions along the branch (a sign change brackets a special point, located by Brent's method
+(scipy.optimize.brentq) in arclength until the continuation parameter is known to 1e-8):
 
     fold            d(lambda)/ds                 (the tangent's parameter component)
     branch point    det [J; t^T]                 (J loses rank: another family crosses)

@@ -54,16 +54,16 @@ class PredictorCorrector:
 
         def fun(w):
             R, J = self.residual(prob, np.asarray(w, float))
-            return np.r_[R, t @ (w - w_pred)], np.vstack([J, t])
+            return np.append(R, t @ (w - w_pred)), np.vstack([J, t])
 
         def fun_r(w):
             R = np.array(Fr(w, self.p, v), float).ravel()
-            return np.r_[R, t @ (w - w_pred)]
+            return np.append(R, t @ (w - w_pred))
 
         def fun_last(w):        # the step predicted to converge: the summary with it
             R, *summary = RS(w, self.p, v)
             prob.remember_summary(w, self.p, summary)
-            return np.r_[np.array(R, float).ravel(), t @ (w - w_pred)]
+            return np.append(np.asarray(R, float), t @ (w - w_pred))
 
         res = newton(fun, w_pred if w0 is None else w0, tol=self.opt.tol,
                      max_iter=2 * self.opt.max_corrector,

@@ -26,7 +26,8 @@ class ContinuationOptions:
     max_corrector: int = 8
     floquet: bool = True
     locate: bool = True
-    locate_tol: float = 1e-6
+    locate_tol: float = 1e-8     # special points' bracket in the parameter (located to 1e-6
+                                 # the atlas switched at two clustered points fewer)
     limits: bool = True          # stop at physical limits (off: the thesis's unchecked search)
     limit_step: float = 1e-3     # a limit ends the branch once steps this short still cross it
     max_mu_jump: float = 0.3     # largest change of a non-trivial multiplier in one step

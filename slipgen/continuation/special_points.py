@@ -1,5 +1,5 @@
 """Test functions along a branch; a sign change between two points brackets a special point,
-located by a bracketing secant (Illinois) in arclength until lambda is known to locate_tol:
+located by Brent's method in arclength until lambda is known to locate_tol:
 
     fold            d(lambda)/ds                 (the tangent's parameter component)
     branch point    det [J; t^T]                 (J loses rank: another family crosses)
@@ -196,72 +196,94 @@ class SpecialPoints:
                             "discretisation": o.discretisation, "orbit": point_dict(o)})
 
     def _locate(self, a: Point, b: Point, key: str, seen: list | None = None) -> Point:
-        """Bracketing secant (Illinois) in arclength on test function `key` between a and b,
-        until the continuation parameter is known to locate_tol (folds: the arclength). The
-        points made while locating another test function between a and b (`seen`, extended
-        with this location's) narrow the starting bracket: the nearest of them on either side
-        of the first sign change (where two special points coincide, as HP's branch point and
-        period doubling at y = 1 + pi^2 / 40, the second is located at once)."""
+        """Brent's method (scipy.optimize.brentq: inverse quadratic interpolation, secant and
+        bisection) in arclength s on test function `key` between a and b, each of its
+        evaluations a corrector solve in the plane a.t . (w - a.w) = s, until the bracket is
+        narrower than locate_tol in the continuation parameter (folds: 1e-8 in s). The points
+        made while locating another test function between a and b (`seen`, extended with
+        this location's) narrow the starting bracket: the nearest of them on either side of
+        the first sign change (where two special points coincide, as HP's branch point and
+        period doubling at y = 1 + pi^2 / 40, the second is located at once). The result is
+        the bracket's end with the smaller |test|; self.located_to the bracket's width in the
+        parameter."""
+        from scipy.optimize import brentq
+
         prob = a.prob
         s_lo, s_hi = 0.0, float(np.linalg.norm(b.w - a.w))
         lo_pt, hi_pt = a, b
-        f_lo, f_hi = a.tests[key], b.tests[key]
         seen = [a, b] if seen is None else seen
         known = sorted((float(a.t @ (pt.w - a.w)), pt) for pt in seen
                        if pt.tests.get(key) is not None and pt.prob is prob)
         for (s0, p0), (s1, p1) in zip(known, known[1:]):
-            if 0.0 <= s0 < s1 <= s_hi and np.sign(p0.tests[key]) == np.sign(f_lo) and \
-                    np.sign(p1.tests[key]) == np.sign(f_hi):
-                s_lo, lo_pt, f_lo, s_hi, hi_pt, f_hi = s0, p0, p0.tests[key], s1, p1, \
-                    p1.tests[key]
+            if 0.0 <= s0 < s1 <= s_hi and np.sign(p0.tests[key]) == np.sign(a.tests[key]) \
+                    and np.sign(p1.tests[key]) == np.sign(b.tests[key]):
+                s_lo, lo_pt, s_hi, hi_pt = s0, p0, s1, p1
                 break
-        side = 0
-        stalled = 0
-        for _ in range(40):
-            width = abs(hi_pt.lam - lo_pt.lam)
-            if width < self.opt.locate_tol and (key != "fold" or s_hi - s_lo < 1e-8):
-                break
-            if stalled == 3:
-                # the corrector lands on the same two orbits whatever s is (near a branch
-                # point the arclength plane cuts both crossing families): as far as it goes
-                break
-            s = s_hi - f_hi * (s_hi - s_lo) / (f_hi - f_lo) if f_hi != f_lo else 0.5 * (
-                s_lo + s_hi)
-            if not (s_lo < s < s_hi) or stalled:
-                s = 0.5 * (s_lo + s_hi)       # bisection after a step without progress
-            near = lo_pt if s - s_lo <= s_hi - s else hi_pt
+        made = {s_lo: lo_pt, s_hi: hi_pt}       # s -> point, every evaluation
+        g = self.lam(prob, a.w)[1]
+        # |d lambda / ds| <= |g|: a bracket narrower than this in s is narrower than
+        # locate_tol in lambda
+        xtol = self.opt.locate_tol / max(1.0, float(np.linalg.norm(g)))
+        if key == "fold":
+            xtol = min(xtol, 1e-8)
+        stalled = [0]
+
+        def test(s):
+            if s in made:
+                return made[s].tests[key]
+            lo_, hi_ = _bracket(made, s)
+            near = min(made.items(), key=lambda kv: abs(kv[0] - s))[1]
             res = self.correct(prob, a.w + s * a.t, a.t,
                                near.J if near.J is not None else a.J,
-                               _bracket_guess(a, lo_pt, hi_pt, s))
+                               _bracket_guess(a, lo_, hi_, s))
             if not res.converged:
-                break
+                raise _Stop
             mid = self.make_point(prob, res.w, self.tangent(prob, res.w, a.t))
-            if key not in mid.tests:     # undefined there (a kink of the untied map): as far
-                break                    # as it goes
+            if key not in mid.tests:     # undefined there (a kink of the untied map)
+                raise _Stop
+            made[s] = mid
             seen.append(mid)
-            fm = mid.tests[key]
-            # no progress: outside the bracket, or next to one of its ends with a test value
-            # not much smaller than there (near a root close to an end the secant lands next
-            # to that end every time, with test values falling fast: that is progress)
-            near = min((pt for pt in (lo_pt, hi_pt)), key=lambda pt: abs(mid.lam - pt.lam))
-            if not (min(lo_pt.lam, hi_pt.lam) < mid.lam < max(lo_pt.lam, hi_pt.lam)) or (
-                    abs(mid.lam - near.lam) < 0.05 * width and
-                    abs(fm) > 0.5 * abs(near.tests[key])):
-                stalled += 1
+            # outside the bracket three times running: the corrector lands on the same
+            # orbits whatever s is (near a branch point the arclength plane cuts both
+            # crossing families), as far as it goes
+            if min(lo_.lam, hi_.lam) < mid.lam < max(lo_.lam, hi_.lam):
+                stalled[0] = 0
             else:
-                stalled = 0
-            if np.sign(fm) == np.sign(f_lo):
-                s_lo, lo_pt, f_lo = s, mid, fm
-                if side == -1:
-                    f_hi /= 2
-                side = -1
-            else:
-                s_hi, hi_pt, f_hi = s, mid, fm
-                if side == 1:
-                    f_lo /= 2
-                side = 1
+                stalled[0] += 1
+                if stalled[0] == 3:
+                    raise _Stop
+            return mid.tests[key]
+
+        try:
+            brentq(test, s_lo, s_hi, xtol=xtol, rtol=4 * np.finfo(float).eps, maxiter=40)
+        except (_Stop, RuntimeError):
+            pass
+        lo_pt, hi_pt = _final_bracket(made, key)
         self.located_to = abs(hi_pt.lam - lo_pt.lam)
         return hi_pt if abs(hi_pt.tests.get(key, 1)) < abs(lo_pt.tests.get(key, 1)) else lo_pt
+
+
+class _Stop(Exception):
+    """A location that cannot go on (corrector failure, an undefined test, a stall)."""
+
+
+def _bracket(made: dict, s: float):
+    """(lo, hi): the made points nearest s on its two sides (brentq keeps a sign change
+    between them)."""
+    lo = max((t for t in made if t < s), default=min(made))
+    hi = min((t for t in made if t > s), default=max(made))
+    return made[lo], made[hi]
+
+
+def _final_bracket(made: dict, key: str):
+    """The two adjacent made points (in s) of opposite test signs that are nearest each other."""
+    pts = sorted(made.items(), key=lambda kv: kv[0])
+    best = None
+    for (s0, p0), (s1, p1) in zip(pts, pts[1:]):
+        if np.sign(p0.tests[key]) * np.sign(p1.tests[key]) <= 0 and (
+                best is None or abs(p1.lam - p0.lam) < abs(best[1].lam - best[0].lam)):
+            best = (p0, p1)
+    return best if best is not None else (pts[0][1], pts[-1][1])
 
 
 def _bracket_guess(a: Point, p0: Point, p1: Point, s: float) -> np.ndarray:
