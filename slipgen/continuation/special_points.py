@@ -256,7 +256,7 @@ class SpecialPoints:
 
         try:
             brentq(test, s_lo, s_hi, xtol=xtol, rtol=4 * np.finfo(float).eps, maxiter=40)
-        except (_Stop, RuntimeError):
+        except (_Stop, RuntimeError, ValueError):   # ValueError: an end's test value is 0
             pass
         lo_pt, hi_pt = _final_bracket(made, key)
         self.located_to = abs(hi_pt.lam - lo_pt.lam)
