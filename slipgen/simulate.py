@@ -428,7 +428,7 @@ class Simulator:
             if i == j and not end < h:
                 continue
             slope = abs(gpa) + abs(gpb)
-            if min(ga, abs(gb)) >= slope * h or (gpa * gpb > 0 and 0.25 * slope * h
+            if min(ga, abs(gb)) >= slope * h or (gpa * gpb >= 0 and 0.25 * slope * h
                                                   <= abs(ga - gb)):
                 continue                # far from zero, or monotone as its end slopes say
             za = z if i == 0 else Z[i - 1]
