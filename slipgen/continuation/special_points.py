@@ -245,8 +245,9 @@ class SpecialPoints:
             seen.append(mid)
             # outside the bracket three times running: the corrector lands on the same
             # orbits whatever s is (near a branch point the arclength plane cuts both
-            # crossing families), as far as it goes
-            if min(lo_.lam, hi_.lam) < mid.lam < max(lo_.lam, hi_.lam):
+            # crossing families), as far as it goes; not for a fold, where lambda turns
+            # inside the bracket
+            if key == "fold" or min(lo_.lam, hi_.lam) < mid.lam < max(lo_.lam, hi_.lam):
                 stalled[0] = 0
             else:
                 stalled[0] += 1
