@@ -420,7 +420,7 @@ def continuation_section(quick: bool):
             ["branch", "range", "points", "time s", "points/s", "Newton its/point",
              "special points"], rows, "Best of 3 runs. Each point: corrector (Broyden-updated chord Newton), "
             "exact Jacobian, tangent, monodromy and Floquet multipliers, fold / branch-point / "
-            "multiplier test functions; special points located by bisection. Steps at most "
+            "multiplier test functions; special points located by Brent's method. Steps at most "
             "ds = 0.1. Goal: a 100-point nc_hopper HP branch in about 1 s.")
 
 

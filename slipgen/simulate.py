@@ -412,11 +412,12 @@ class Simulator:
 
         A step is searched where the guard could reach zero inside it by its end slopes
         (min(g_a, |g_b|) < (|g'_a| + |g'_b|) h) and is not monotone as they say (g' changes
-        sign, or the end slopes are steeper than twice the secant): the guard is sampled at
-        DIP_SAMPLES interior points, and a dip narrower than that (g' < 0 < g' end to end) has
-        its minimum found by Illinois false position on g' from the cubic Hermite
-        interpolant's minimum (the interpolant alone errs by O(h^4), more than a grazing dip's
-        depth)."""
+        sign, the secant's sign is not the end slopes', or the end slopes are steeper than
+        twice the secant; a zero end slope, as at an apex, takes the other's sign): the guard
+        is sampled at DIP_SAMPLES interior points, and a dip narrower than that (g' < 0 < g'
+        end to end) has its minimum found by Illinois false position on g' from the cubic
+        Hermite interpolant's minimum (the interpolant alone errs by O(h^4), more than a
+        grazing dip's depth)."""
         n = min(j, K - 1) + 1
         reach = 2.0 * h * float(np.max(np.abs(Gd[:n + 1])))   # >= (|g'_a| + |g'_b|) h
         near = np.flatnonzero((G[:n] < reach) | (np.abs(G[1:n + 1]) < reach))
@@ -428,9 +429,11 @@ class Simulator:
             if i == j and not end < h:
                 continue
             slope = abs(gpa) + abs(gpb)
-            if min(ga, abs(gb)) >= slope * h or (gpa * gpb >= 0 and 0.25 * slope * h
-                                                  <= abs(ga - gb)):
-                continue                # far from zero, or monotone as its end slopes say
+            if min(ga, abs(gb)) >= slope * h or (
+                    gpa * gpb >= 0 and gpa * (gb - ga) >= 0 and gpb * (gb - ga) >= 0
+                    and 0.25 * slope * h <= abs(ga - gb)):
+                continue                # far from zero, or monotone as its end slopes and
+                                        # its secant say (a zero slope: an apex)
             za = z if i == 0 else Z[i - 1]
             for k in range(1, DIP_SAMPLES):
                 d = k * h / DIP_SAMPLES

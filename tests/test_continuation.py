@@ -1,4 +1,6 @@
 """Continuation: the nc_hopper HP branch, its bifurcation, branch switching, stops."""
+import itertools
+
 import numpy as np
 import pytest
 
@@ -457,3 +459,67 @@ def test_a_branch_stops_where_the_leg_is_fully_compressed_between_rk_states(comp
     st = Simulator(cm, orbit_solver(cm, "HP").pattern).stride(o.apex_vector(cm.model), p)
     lengths = [cm.call("legs", x, p)[leg_index(0, "length")] for x in st.states]
     assert min(lengths) > 0.01 - 2e-4
+
+
+class _CurveLocation:
+    """SpecialPoints._locate on a known branch w(q) = (q, lambda(q)) in R^2: the corrector
+    solves the arclength plane exactly, test functions are functions of q."""
+
+    def __init__(self, curve, tests):
+        from slipgen.continuation.problem import ContinuationOptions
+        from slipgen.continuation.special_points import SpecialPoints
+
+        self.curve, self.tests, self.solves = curve, tests, 0
+        self.sp = type("Located", (SpecialPoints,), {})()
+        self.sp.opt = ContinuationOptions()
+        self.sp.lam = lambda prob, w: (w[1], np.array([0.0, 1.0]))
+        self.sp.correct = self._correct
+        self.sp.make_point = lambda prob, w, t: self._point(self._q)
+        self.sp.tangent = lambda prob, w, t: t
+
+    def _point(self, q):
+        from slipgen.continuation.problem import Point
+
+        w = self.curve(q)
+        d = self.curve(q + 1e-7) - self.curve(q - 1e-7)
+        return Point(w, d / np.linalg.norm(d), float(w[1]),
+                     None, {k: f(q) for k, f in self.tests.items()}, None, np.eye(1))
+
+    def _correct(self, prob, w_pred, t, J, guess):
+        from scipy.optimize import brentq
+
+        self.solves += 1
+        s = float(t @ (w_pred - self.a.w))
+        self._q = brentq(lambda q: t @ (self.curve(q) - self.a.w) - s, self.qa - 0.5,
+                         self.qb + 0.5, xtol=1e-15)
+        return type("Res", (), {"converged": True, "w": self.curve(self._q)})()
+
+    def locate(self, qa, qb, key):
+        self.qa, self.qb = qa, qb
+        self.a, self.b = self._point(qa), self._point(qb)
+        pt = self.sp._locate(self.a, self.b, key)
+        return pt, self.sp.located_to
+
+
+def test_a_branch_point_past_a_fold_inside_its_step_is_located_to_its_bracket():
+    """A branch point (its test through zero at q = r) in a step that also passes a fold
+    (lambda = -(q - 0.4)^2 turns at q = 0.4): the iterates' lambda lies outside the ends'
+    lambda interval without any stall, so the stall rule keeps out of it (it stopped there
+    after 3 solves with an error of 1.5e-3 at r = 0.41, reporting 1e-4); a test undefined at an iterate
+    (NaN) ends the location with its bracket, and a test exactly zero at an iterate is a
+    bracket of width 0."""
+    lam = lambda q: -(q - 0.4) ** 2                                   # noqa: E731
+    curve = lambda q: np.array([q, lam(q)])                          # noqa: E731
+    for r, sharp in itertools.product((0.3, 0.41, 0.45, 0.6), (1.0, 4.0, 30.0)):
+        c = _CurveLocation(curve, {"fold": lambda q: -2 * (q - 0.4), "branch_point":
+                                   lambda q, r=r, k=sharp: np.tanh(k * (q - r))})
+        pt, located_to = c.locate(0.0, 0.7, "branch_point")
+        assert abs(pt.lam - lam(r)) < 1e-8 and located_to < 1e-8 and c.solves < 20
+    nan = _CurveLocation(curve, {"branch_point": lambda q: np.tanh(q - 0.3) if q in (0.0, 0.7)
+                                 else np.nan})
+    pt, located_to = nan.locate(0.0, 0.7, "branch_point")
+    assert nan.solves == 1 and located_to == pytest.approx(abs(lam(0.7) - lam(0.0)))
+    zero = _CurveLocation(curve, {"branch_point": lambda q: 0.0 if abs(q - 0.35) < 1e-12
+                                  else q - 0.35})
+    pt, located_to = zero.locate(0.0, 0.7, "branch_point")
+    assert located_to == 0.0 and pt.tests["branch_point"] == 0.0

@@ -173,6 +173,39 @@ def test_a_crossing_step_holding_an_earlier_root_pair_yields_its_first_root():
                                    0.0) == (1, None)
 
 
+def test_a_step_from_an_apex_is_sampled_only_where_its_secant_disagrees_with_its_slopes():
+    """A flight step from the apex (guard slope 0 there) falling to a touchdown at its end is
+    monotone: no sample of the guard (it had cost Raff & Remy's check 7 calls a stride). The
+    same zero slope with the guard ending barely positive and rising (g: 1 -> 0.02, g' 0 ->
+    +1 in a step of 1) hides a dip below zero (its cubic Hermite interpolant reaches -0.034
+    at u = 0.89): sampled, and the dip found."""
+    from slipgen.rk import hermite_cubic
+    from slipgen.simulate import Simulator
+
+    def flow(ga, gpa, gb, gpb, h):
+        class Flow:
+            calls = 0
+
+            def event(self, z, d, hmax, newton=True):
+                Flow.calls += 1
+                u = d / h
+                c0, c1, c2, c3 = hermite_cubic(ga, gpa, gb, gpb, h)
+                g = c0 + c1 * u + c2 * u ** 2 + c3 * u ** 3
+                dg = (c1 + 2 * c2 * u + 3 * c3 * u ** 2) / h
+                return None, None, (d, g, dg, 0.0, 0.0)
+        return Flow()
+
+    z, Z = np.zeros(1), np.ones((1, 1))
+    fall = flow(0.5, 0.0, 0.0, -1.0, 1.0)            # y - l cos(alpha) from apex to TD
+    assert Simulator._dip_crossing(fall, Z, z, np.array([0.5, 0.0]), np.array([0.0, -1.0]),
+                                   0, 1, 0.0, 1.0, 0.0) == (0, None)
+    assert fall.calls == 0
+    hidden = flow(1.0, 0.0, 0.02, 1.0, 1.0)
+    j, dip = Simulator._dip_crossing(hidden, Z, z, np.array([1.0, 0.02]),
+                                     np.array([0.0, 1.0]), 1, 1, 0.0, 1.0, 0.0)
+    assert hidden.calls > 0 and j == 0 and dip is not None and dip[0] <= 0
+
+
 def _counting_chunks(sim):
     """Wrap the simulator's phase flows so that their chunk calls are counted."""
     calls = []

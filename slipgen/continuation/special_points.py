@@ -221,8 +221,9 @@ class SpecialPoints:
                 break
         made = {s_lo: lo_pt, s_hi: hi_pt}       # s -> point, every evaluation
         g = self.lam(prob, a.w)[1]
-        # |d lambda / ds| <= |g|: a bracket narrower than this in s is narrower than
-        # locate_tol in lambda
+        # |d lambda / ds| <= |g| / (a.t . t), about |g| over a continuation step: a bracket
+        # narrower than this in s is (about) narrower than locate_tol in lambda; located_to
+        # reports the bracket reached
         xtol = self.opt.locate_tol / max(1.0, float(np.linalg.norm(g)))
         if key == "fold":
             xtol = min(xtol, 1e-8)
@@ -239,15 +240,16 @@ class SpecialPoints:
             if not res.converged:
                 raise _Stop
             mid = self.make_point(prob, res.w, self.tangent(prob, res.w, a.t))
-            if key not in mid.tests:     # undefined there (a kink of the untied map)
-                raise _Stop
+            if key not in mid.tests or not np.isfinite(mid.tests[key]):
+                raise _Stop              # undefined there (a kink of the untied map)
             made[s] = mid
             seen.append(mid)
             # outside the bracket three times running: the corrector lands on the same
             # orbits whatever s is (near a branch point the arclength plane cuts both
-            # crossing families), as far as it goes; not for a fold, where lambda turns
-            # inside the bracket
-            if key == "fold" or min(lo_.lam, hi_.lam) < mid.lam < max(lo_.lam, hi_.lam):
+            # crossing families), as far as it goes; not where lambda turns inside the
+            # bracket (a fold there: the fold test's sign differs at its ends)
+            turns = np.sign(lo_.tests.get("fold", 1.0)) != np.sign(hi_.tests.get("fold", 1.0))
+            if turns or min(lo_.lam, hi_.lam) < mid.lam < max(lo_.lam, hi_.lam):
                 stalled[0] = 0
             else:
                 stalled[0] += 1
@@ -257,7 +259,7 @@ class SpecialPoints:
 
         try:
             brentq(test, s_lo, s_hi, xtol=xtol, rtol=4 * np.finfo(float).eps, maxiter=40)
-        except (_Stop, RuntimeError, ValueError):   # ValueError: an end's test value is 0
+        except (_Stop, RuntimeError):    # RuntimeError: no convergence in maxiter
             pass
         lo_pt, hi_pt = _final_bracket(made, key)
         self.located_to = abs(hi_pt.lam - lo_pt.lam)
@@ -277,8 +279,12 @@ def _bracket(made: dict, s: float):
 
 
 def _final_bracket(made: dict, key: str):
-    """The two adjacent made points (in s) of opposite test signs that are nearest each other."""
+    """The two adjacent made points (in s) of opposite test signs that are nearest each other
+    in the parameter; a point where the test is exactly 0 twice (a bracket of width 0)."""
     pts = sorted(made.items(), key=lambda kv: kv[0])
+    zero = next((pt for _, pt in pts if pt.tests[key] == 0), None)
+    if zero is not None:
+        return zero, zero
     best = None
     for (s0, p0), (s1, p1) in zip(pts, pts[1:]):
         if np.sign(p0.tests[key]) * np.sign(p1.tests[key]) <= 0 and (
