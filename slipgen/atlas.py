@@ -43,7 +43,7 @@ from .shooting import Discretisation
 
 IN_PLACE = 1e-6          # |dx| below this (in sqrt(g l_0)) is in place
 SAME_ORBIT = 1e-4        # special points whose apex states and controls differ by less than
-                         # this (relative, max norm) are one orbit (located to 1e-6 in y)
+                         # this (relative, max norm) are one orbit (each located to 1e-8 in y)
 
 
 @dataclasses.dataclass
