@@ -429,9 +429,9 @@ class Simulator:
             if i == j and not end < h:
                 continue
             slope = abs(gpa) + abs(gpb)
-            if min(ga, abs(gb)) >= slope * h or (
-                    gpa * gpb >= 0 and gpa * (gb - ga) >= 0 and gpb * (gb - ga) >= 0
-                    and 0.25 * slope * h <= abs(ga - gb)):
+            rise = gb - ga
+            if min(ga, abs(gb)) >= slope * h or (gpa * rise >= 0 and gpb * rise >= 0
+                                                  and 0.25 * slope * h <= abs(rise)):
                 continue                # far from zero, or monotone as its end slopes and
                                         # its secant say (a zero slope: an apex)
             za = z if i == 0 else Z[i - 1]

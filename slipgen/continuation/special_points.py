@@ -209,17 +209,16 @@ class SpecialPoints:
         from scipy.optimize import brentq
 
         prob = a.prob
-        s_lo, s_hi = 0.0, float(np.linalg.norm(b.w - a.w))
-        lo_pt, hi_pt = a, b
+        made = {0.0: a, float(np.linalg.norm(b.w - a.w)): b}    # s -> point, every evaluation
         seen = [a, b] if seen is None else seen
         known = sorted((float(a.t @ (pt.w - a.w)), pt) for pt in seen
                        if pt.tests.get(key) is not None and pt.prob is prob)
         for (s0, p0), (s1, p1) in zip(known, known[1:]):
-            if 0.0 <= s0 < s1 <= s_hi and np.sign(p0.tests[key]) == np.sign(a.tests[key]) \
+            if 0.0 <= s0 < s1 <= max(made) and np.sign(p0.tests[key]) == np.sign(a.tests[key]) \
                     and np.sign(p1.tests[key]) == np.sign(b.tests[key]):
-                s_lo, lo_pt, s_hi, hi_pt = s0, p0, s1, p1
+                made = {s0: p0, s1: p1}
                 break
-        made = {s_lo: lo_pt, s_hi: hi_pt}       # s -> point, every evaluation
+        s_lo, s_hi = min(made), max(made)
         g = self.lam(prob, a.w)[1]
         # |d lambda / ds| <= |g| / (a.t . t), about |g| over a continuation step: a bracket
         # narrower than this in s is (about) narrower than locate_tol in lambda; located_to
@@ -227,9 +226,10 @@ class SpecialPoints:
         xtol = self.opt.locate_tol / max(1.0, float(np.linalg.norm(g)))
         if key == "fold":
             xtol = min(xtol, 1e-8)
-        stalled = [0]
+        stalled = 0
 
         def test(s):
+            nonlocal stalled
             if s in made:
                 return made[s].tests[key]
             lo_, hi_ = _bracket(made, s)
@@ -250,10 +250,10 @@ class SpecialPoints:
             # bracket (a fold there: the fold test's sign differs at its ends)
             turns = np.sign(lo_.tests.get("fold", 1.0)) != np.sign(hi_.tests.get("fold", 1.0))
             if turns or min(lo_.lam, hi_.lam) < mid.lam < max(lo_.lam, hi_.lam):
-                stalled[0] = 0
+                stalled = 0
             else:
-                stalled[0] += 1
-                if stalled[0] == 3:
+                stalled += 1
+                if stalled == 3:
                     raise _Stop
             return mid.tests[key]
 
@@ -271,8 +271,8 @@ class _Stop(Exception):
 
 
 def _bracket(made: dict, s: float):
-    """(lo, hi): the made points nearest s on its two sides (brentq keeps a sign change
-    between them)."""
+    """(lo, hi): the made points nearest s on its two sides (brentq's bracket: it keeps a
+    sign change between them, and every point it made outside)."""
     lo = max((t for t in made if t < s), default=min(made))
     hi = min((t for t in made if t > s), default=max(made))
     return made[lo], made[hi]
