@@ -469,7 +469,7 @@ def _seed_branch(cm, orbit, branch_points, ds_max, limits, mesh=None):
     p = orbit.param_vector(m)
     v = float(orbit.apex.get(fwd, 0.0))
     opt = ContinuationOptions(max_points=branch_points, ds=0.02, ds_max=max(ds_max, 0.2),
-                              limits=limits)
+                              limits=limits, ds_near=None)
     halves = [Continuation(solver, fwd, {}, p, opt).run(orbit, v, end, label="seed")
               for end in (-1e3, 1e3)]
     br = _join(*halves)
@@ -492,7 +492,7 @@ def _switch(cm, solver, parent: Branch, sp: dict, max_points: int, ds_max: float
     fixes = parent.provenance.get("fixes", {})
     p = parent.points[0].param_vector(cm.model)
     opt = ContinuationOptions(max_points=max_points, ds=0.02, ds_max=max(ds_max, 0.2),
-                              limits=limits)
+                              limits=limits, ds_near=None)
     base = Continuation(solver, parent.parameter, fixes, p, opt)
     label = f"from {parent.provenance.get('label') or parent.gait} ({sp['type']}) at " \
             f"{sp['parameter']}={sp['value']:.6g}"

@@ -623,6 +623,9 @@ def floquet_cmd(orbit_file, method, step, as_json, models_dir):
               type=click.IntRange(2, 100000))
 @click.option("--ds", default=CONTINUE.ds, show_default=True, type=FINITE, help="initial step")
 @click.option("--ds-max", default=CONTINUE.ds_max, show_default=True, type=FINITE)
+@click.option("--ds-near", default=CONTINUE.ds_near, show_default=True, type=FINITE,
+              help="largest step where a non-trivial multiplier lies within 0.1 of +1 or -1, "
+                   "so that a crossing and its return are not stepped over (0: no cap)")
 @click.option("--switch/--no-switch", default=CONTINUE.switch, show_default=True,
               help="also follow the branches leaving each branch point")
 @click.option("--out", type=click.Path(), help="branch file (JSON)")
@@ -634,8 +637,8 @@ def floquet_cmd(orbit_file, method, step, as_json, models_dir):
 @step_opt
 @json_opt
 @models_opt
-def continue_cmd(name, gait, from_, to, fix, set_, seed_file, max_points, ds, ds_max, switch,
-                 out, plot, quiet, ignore_limits, tol, mesh_step, as_json, models_dir):
+def continue_cmd(name, gait, from_, to, fix, set_, seed_file, max_points, ds, ds_max, ds_near,
+                 switch, out, plot, quiet, ignore_limits, tol, mesh_step, as_json, models_dir):
     """Follow a gait family by pseudo-arclength continuation; locate its special points."""
     from .io import write_json
     from .orbit import gait_pattern
@@ -655,7 +658,7 @@ def continue_cmd(name, gait, from_, to, fix, set_, seed_file, max_points, ds, ds
     jobs.check_params(m, params)
     seed = _read_orbit(seed_file, m) if seed_file else None
     opts = _options("continue", {"max_points": max_points, "ds": ds, "ds_max": ds_max,
-                                 "switch": switch, "limits": not ignore_limits,
+                                 "ds_near": ds_near, "switch": switch, "limits": not ignore_limits,
                                  **mesh_fields(tol, mesh_step)})
     cm = _compiled(m)
     command = "slipgen continue " + " ".join(sys.argv[2:]) if len(sys.argv) > 2 else ""

@@ -75,6 +75,8 @@ class ContinueDefaults(_Checked):
     max_points: int = _opt(200, 2)
     ds: float = _opt(0.05, 0, open_lo=True)
     ds_max: float = _opt(0.5, 0, open_lo=True)
+    ds_near: float = _opt(0.05, 0)   # largest step where a multiplier is within 0.1 of +-1
+                                     # (ContinuationOptions.ds_near; 0: no such cap)
     switch: bool = False
     limits: bool = True
     tol: float = 1e-9            # accuracy against the event-based re-simulation (relative)
@@ -266,7 +268,8 @@ def continue_(cm, gait: str, parameter: str, start: float, end: float,
 
     branches = continue_gait(cm, gait, parameter, start, end, fixes or {}, params or {},
                              seed=seed, max_points=opts.max_points, ds=opts.ds,
-                             ds_max=opts.ds_max, switch=opts.switch, progress=progress,
+                             ds_max=opts.ds_max, ds_near=opts.ds_near or None,
+                             switch=opts.switch, progress=progress,
                              limits=opts.limits, step=opts.step, accuracy=opts.tol)
     data = branches_document(cm.model.name, gait, parameter, branches)
     if command is not None:

@@ -204,7 +204,8 @@ def test_raff_remy_special_points_are_located_and_no_converged_point_is_wasted(r
     y = 1 + pi^2 / 40 (flight time half a swing period), the period doublings there and at
     y = 1.2828093 (HP stable above it) and the branch point at 1.6144333, each located to 1e-8
     (values as before the step-control changes, which found them with 73 and then 52-55
-    points against 27: multipliers paired crosswise made spurious jumps that halved the step).
+    points against 27: multipliers paired crosswise made spurious jumps that halved the step;
+    30 since steps near +-1 are held to ds_near).
     A point a multiplier jump rejects is used once the points before it pass the same test:
     almost none of them is thrown away (about one in three was: 38 corrector solves for 73
     points), and every accepted step passes it."""
@@ -232,6 +233,31 @@ def test_raff_remy_special_points_are_located_and_no_converged_point_is_wasted(r
     jumps = [multiplier_jump(a, b) for a, b in zip(pt, pt[1:])]
     steps = np.abs(np.diff(br.values("y")))
     assert all(j <= 0.3 or s < 1e-4 for j, s in zip(jumps, steps))
+
+
+def test_steps_near_plus_or_minus_one_are_short_enough_to_see_a_crossing_and_its_return(
+        compiled):
+    """extended_slip_hopper HP from y = 1.01 at the default ds_max 0.5: a multiplier crosses
+    -1 and returns within dy = 0.024 (period doublings at 1.12337 / 1.14733) and again within
+    0.056 (4.08425 / 4.14026, inside a cluster with branch points at 4.08425 and 4.16904). Steps
+    from a point with a multiplier within 0.1 of +-1 are held to ds_near = 0.05: all 18
+    special points are found, where without the cap (ds_near None) steps of up to 0.5 leave
+    both pairs' test signs unchanged (10 found), and a converged point a multiplier jump kept
+    for later is not taken from farther than the cap (it had stepped over the pair at
+    2.11033 / 2.15854)."""
+    cm = compiled("extended_slip_hopper")
+    br = continue_gait(cm, "HP", "y", 1.01, 5.56)[0]
+    sp = [(s["type"], s["value"]) for s in br.special_points]
+    pd = [v for t, v in sp if t == "period_doubling"]
+    assert len(sp) == 18
+    for ref in (1.12337, 1.14733, 2.11033, 2.15854, 4.08425, 4.14026):
+        assert min(abs(v - ref) for v in pd) < 1e-5
+    bp = [v for t, v in sp if t == "branch_point"]
+    for ref in (1.12337, 1.19086, 2.11033, 2.23382, 4.08425, 4.16904):
+        assert min(abs(v - ref) for v in bp) < 1e-5
+    wide = continue_gait(cm, "HP", "y", 1.01, 5.56, ds_near=None)[0]
+    pd_wide = [s["value"] for s in wide.special_points if s["type"] == "period_doubling"]
+    assert not any(abs(v - 1.14733) < 1e-3 or abs(v - 4.14026) < 1e-3 for v in pd_wide)
 
 
 def test_a_multiplier_jump_pairs_each_multiplier_with_its_nearest_move():

@@ -169,7 +169,10 @@ def test_fast_forward_hopping_agrees_with_an_independent_integration(compiled):
     from slipgen.reference import ReferenceModel, ReferenceSimulator
 
     cm = compiled("extended_slip_biped")
-    brs = continue_gait(cm, "HP", "y", 1.58, 1.65, ds_max=0.2, max_points=90, switch=True)
+    # without the step cap near +-1 (a multiplier of the forward family is within 0.1 of +1
+    # over dx 1.1-1.9: at ds_near it reaches dx 2.7 in these 90 points)
+    brs = continue_gait(cm, "HP", "y", 1.58, 1.65, ds_max=0.2, max_points=90, switch=True,
+                        ds_near=None)
     fwd = next(b for b in brs[1:] if b.special_points is not None and
                max(b.values("dx")) > 4.0)
     checked = [o for o in fwd.points if o.stats.get("mesh_error") is not None]

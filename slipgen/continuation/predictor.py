@@ -164,11 +164,12 @@ class PredictorCorrector:
                 discarded += 1                    # not ahead of cur (the branch turned)
                 pending.pop()
                 continue
+            cap = self._near_unit_step(cur)
             if pending:
                 cand, easy = pending[-1]
                 dist = float(cur.t @ (cand.w - cur.w))
-                if dist <= 4 * self.opt.ds_min or \
-                        multiplier_jump(cur, cand) <= self.opt.max_mu_jump:
+                if dist <= 4 * self.opt.ds_min or (
+                        dist <= cap and multiplier_jump(cur, cand) <= self.opt.max_mu_jump):
                     pending.pop()
                     failed = self._accept(cur, cand, pts, specials)
                     if failed:
@@ -177,6 +178,7 @@ class PredictorCorrector:
                     ds = min(dist * 1.5, self.opt.ds_max) if easy else dist
                     continue
                 ds = min(ds, 0.5 * dist)          # a point between cur and it first
+            ds = min(ds, cap)
             if self.opt.pattern_changes:
                 key = pattern_change.ahead(cur.prob, cur.w, cur.t, ds, self.p,
                                            skip=self.failed_changes)
@@ -245,6 +247,19 @@ class PredictorCorrector:
                        "points_per_second": len(pts) / max(time.perf_counter() - t0, 1e-9),
                        **({"pattern_change_failures": dict(self.failed_changes)}
                           if self.failed_changes else {})})
+
+    def _near_unit_step(self, cur: Point) -> float:
+        """The largest step from cur: ds_near where one of its non-trivial multipliers lies
+        within near_unit of +1 or -1 (two crossings of +-1 closer than a step, a period
+        doubling and its return, leave the test functions' signs as they were), else inf."""
+        if self.opt.ds_near is None or not self.opt.floquet:
+            return np.inf
+        o = cur.orbit
+        for m, label in zip(o.multipliers or [], o.multiplier_labels or []):
+            if not label and min(abs(complex(*m) - 1), abs(complex(*m) + 1)) < \
+                    self.opt.near_unit:
+                return self.opt.ds_near
+        return np.inf
 
     @staticmethod
     def _guess(pts: list, ds: float) -> np.ndarray | None:

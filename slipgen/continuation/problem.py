@@ -31,6 +31,10 @@ class ContinuationOptions:
     limits: bool = True          # stop at physical limits (off: the thesis's unchecked search)
     limit_step: float = 1e-3     # a limit ends the branch once steps this short still cross it
     max_mu_jump: float = 0.3     # largest change of a non-trivial multiplier in one step
+    ds_near: float | None = 0.05  # largest step from a point with a non-trivial multiplier
+                                 # within near_unit of +1 or -1: a multiplier that crosses and
+                                 # returns within one step changes no test's sign (None: no cap)
+    near_unit: float = 0.1
     pattern_changes: bool = True  # locate pattern changes (pattern_change.py) and stop there
     coarsen: bool = True         # a mesh coarser than the default where the error allows
                                  # (predictor.COARSEN_*); off: the default mesh or finer only
