@@ -18,6 +18,7 @@ dimension (trivial_zeros: a foot pinned at touchdown forgets its height and velo
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import numpy as np
 
@@ -62,9 +63,7 @@ def pairs(mu) -> list[list[float]]:
 def implicit_monodromy(prob, JG: np.ndarray, JZ: np.ndarray) -> np.ndarray:
     """dP/dz = Z_z - Z_v G_v^-1 G_z from the Jacobians (w.r.t. all unknowns) of the internal
     equations G and of the section end state Z."""
-    iz = prob.i_z
-    iv = np.concatenate([np.arange(prob.i_T.start, prob.i_T.stop),
-                         np.arange(prob.i_nodes.start, prob.i_nodes.stop)])
+    iz, iv = prob.i_z, prob.i_internal
     return JZ[:, iz] - JZ[:, iv] @ np.linalg.solve(JG[:, iv], JG[:, iz])
 
 
@@ -124,7 +123,15 @@ def monodromy_fd(solver: OrbitSolver, orbit: Orbit, step: float = 1e-5,
 
 def trivial_zeros(prob) -> int:
     """The number of zero multipliers the pattern's structure forces, counted from the model's
-    legs and the pattern's stance phases (Model.reset_deficiency), never read from their size."""
+    legs and the pattern's stance phases (Model.reset_deficiency), never read from their size;
+    counted once per shooting problem (every point of a branch asks)."""
+    known = prob.__dict__.get("_trivial_zeros")
+    if known is None:
+        known = prob.__dict__["_trivial_zeros"] = _count_trivial_zeros(prob)
+    return known
+
+
+def _count_trivial_zeros(prob) -> int:
     pat = prob.pattern
     m = prob.model
     n = m.reset_deficiency([ph.contact for ph in pat.phases], pat.symmetry)
@@ -152,14 +159,15 @@ Householder reflection of g's direction, its other columns) and the
     energy multiplier is trace(M) - their sum (1 up to the integration error). The forward
     translation is not on the section. `scale` is kept for callers' signatures.
     """
-    if model.conservative and energy_gradient is not None and np.any(energy_gradient):
-        g = energy_gradient / np.linalg.norm(energy_gradient)
+    eg = None if energy_gradient is None else np.asarray(energy_gradient, float)
+    if model.conservative and eg is not None and eg.any():
+        g = eg / math.sqrt(eg @ eg)
         # Q: the Householder reflection taking g to -+e_1, its other columns (ker g^T)
         v = g.copy()
         v[0] += 1.0 if g[0] >= 0 else -1.0
         Q = (np.eye(g.size) - np.outer(v, (2.0 / float(v @ v)) * v))[:, 1:]
         red = np.linalg.eigvals(Q.T @ Mono @ Q)
-        mu_e = np.trace(Mono) - np.sum(red)
+        mu_e = Mono.trace() - red.sum()
         mu = np.append(red, mu_e)
         labels = ["" for _ in red] + ["trivial: energy"]
     else:

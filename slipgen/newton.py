@@ -3,6 +3,7 @@ Gauss-Newton for overdetermined ones: the corrector of orbit solves and continua
 from __future__ import annotations
 
 import dataclasses
+import math
 import time
 
 import numpy as np
@@ -48,7 +49,7 @@ def newton(fun, w0: np.ndarray, tol: float = 1e-10, max_iter: int = 30,
         n_jac += 1
     square = J.shape[0] == J.shape[1]
     chord = fun_r is not None and square
-    hist = [float(np.max(np.abs(R)))]
+    hist = [float(np.abs(R).max())]
     it = 0
     msg = ""
     fresh = not (fun_r is not None and J0 is not None)   # J belongs to the current w
@@ -57,17 +58,17 @@ def newton(fun, w0: np.ndarray, tol: float = 1e-10, max_iter: int = 30,
     while hist[-1] > tol and it < max_iter:
         check()
         it += 1
-        if not np.all(np.isfinite(R)):
+        if not np.isfinite(R).all():
             msg = "non-finite residual or Jacobian"
             break
         dw = None
-        if checked or np.all(np.isfinite(J)):
+        if checked or np.isfinite(J).all():
             checked = True
             try:
                 dw = np.linalg.solve(J, -R) if square else np.linalg.lstsq(J, -R, rcond=None)[0]
             except (np.linalg.LinAlgError, ValueError):
                 dw = None
-            if dw is not None and not np.all(np.isfinite(dw)):
+            if dw is not None and not np.isfinite(dw).all():
                 dw = None
         if dw is None:
             if not fresh:      # a reused or updated Jacobian that fails: evaluate it here
@@ -77,10 +78,10 @@ def newton(fun, w0: np.ndarray, tol: float = 1e-10, max_iter: int = 30,
                 checked, rate, fresh = False, None, True
                 it -= 1
                 continue
-            msg = ("singular Jacobian" if np.all(np.isfinite(J))
+            msg = ("singular Jacobian" if np.isfinite(J).all()
                    else "non-finite residual or Jacobian")
             break
-        n0 = float(np.linalg.norm(R))
+        n0 = math.sqrt(R @ R)              # ||R||_2 (numpy's norm of a vector)
         alpha = 1.0
         J_try = None
         last = fun_last is not None and rate is not None and hist[-1] * rate <= tol
@@ -93,7 +94,7 @@ def newton(fun, w0: np.ndarray, tol: float = 1e-10, max_iter: int = 30,
                 R_try = R_try.ravel()
                 n_jac += 1
             with np.errstate(over="ignore", invalid="ignore"):   # a diverging trial step
-                n1 = float(np.linalg.norm(R_try))
+                n1 = math.sqrt(R_try @ R_try)
             ok = feasible is None or feasible(w_try)
             if ok and np.isfinite(n1) and n1 <= (1 - 1e-4 * alpha) * n0:
                 break
@@ -106,7 +107,7 @@ def newton(fun, w0: np.ndarray, tol: float = 1e-10, max_iter: int = 30,
         if chord and (not accepted or n1 > 0.5 * n0):
             if accepted:
                 w, R = w_try, R_try
-                hist.append(float(np.max(np.abs(R))))
+                hist.append(float(np.abs(R).max()))
             if fresh and not accepted:
                 msg = "line search failed (no descent within positive phase durations)"
                 break
@@ -128,12 +129,12 @@ def newton(fun, w0: np.ndarray, tol: float = 1e-10, max_iter: int = 30,
             J += np.outer(R_try - R - J @ s_, s_ / float(s_ @ s_))
             fresh = False
         w, R = w_try, R_try
-        hist.append(float(np.max(np.abs(R))))
+        hist.append(float(np.abs(R).max()))
         rate = hist[-1] / hist[-2] if hist[-2] > 0 else None
     converged = hist[-1] <= tol
     if not converged and not msg:
         msg = f"no convergence in {max_iter} iterations"
-    if not converged and names is not None and np.all(np.isfinite(R)):
+    if not converged and names is not None and np.isfinite(R).all():
         msg += f"; largest residual in {names[int(np.argmax(np.abs(R)))]}"
     return NewtonResult(w, converged, it, hist[-1], hist, time.perf_counter() - t0, msg, n_jac,
                         J)

@@ -616,23 +616,36 @@ class ShootingProblem:
                                            [R, Jall[:nR, :], Jall[nR:nR + nX, :], dE],
                                            ["w", "p", "v"], ["R", "J", "JX", "dE"]))
 
+    @cached_property
+    def i_internal(self) -> np.ndarray:
+        """Indices of the unknowns the internal equations G eliminate: durations and nodes."""
+        return np.concatenate([np.arange(self.i_T.start, self.i_T.stop),
+                               np.arange(self.i_nodes.start, self.i_nodes.stop)])
+
+    @cached_property
+    def _section_end_rows(self) -> list[tuple[int, bool, int]]:
+        """Per free section state r: (r, periodic, k), Z_r from J's periodicity row n + k (and
+        + 1 at z_r) or from JX's row k."""
+        rows = {i: k for k, i in enumerate(self.periodic_rows)}
+        extra = {i: k for k, i in enumerate(self.section_rows)}
+        return [(r, i in rows, self.n_internal + rows[i] if i in rows else extra[i])
+                for r, i in enumerate(self.free_section)]
+
     def monodromy_from(self, J: np.ndarray, JX: np.ndarray, w, p) -> np.ndarray:
         """dP/dz from a point's Jacobians (point_function): its internal rows are G, its
         periodicity rows Z - z (so Z_w = J_per + [I 0]), JX the other section rows of Z; on
         the section's chart when legs stand at the section (floquet.on_chart)."""
         from .floquet import implicit_monodromy, on_chart
 
-        n = self.n_internal
-        rows = {i: k for k, i in enumerate(self.periodic_rows)}
-        extra = {i: k for k, i in enumerate(self.section_rows)}
         JZ = np.empty((len(self.free_section), self.nw))
-        for r, i in enumerate(self.free_section):
-            if i in rows:
-                JZ[r] = J[n + rows[i]]
-                JZ[r, self.i_z.start + r] += 1.0
+        z0 = self.i_z.start
+        for r, periodic, k in self._section_end_rows:
+            if periodic:
+                JZ[r] = J[k]
+                JZ[r, z0 + r] += 1.0
             else:
-                JZ[r] = JX[extra[i]]
-        return on_chart(self, w, p, implicit_monodromy(self, J[:n], JZ))
+                JZ[r] = JX[k]
+        return on_chart(self, w, p, implicit_monodromy(self, J[:self.n_internal], JZ))
 
     @cached_property
     def stride_map_function(self) -> NumericFunction:

@@ -31,6 +31,7 @@ where E = T + U_g + U_e(s) with the thrust switches s of the current mode.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import threading
 
@@ -186,7 +187,7 @@ class Simulator:
         if p.shape != (self.np,):
             raise SimulationError(f"parameter vector has {p.size} entries, model needs "
                                   f"{self.np}")
-        if not (np.all(np.isfinite(x)) and np.all(np.isfinite(p))):
+        if not (np.isfinite(x).all() and np.isfinite(p).all()):
             e = SimulationError("state or parameters are not finite")
             e.at_start = True
             raise e
@@ -419,10 +420,11 @@ class Simulator:
         Hermite interpolant's minimum (the interpolant alone errs by O(h^4), more than a
         grazing dip's depth)."""
         n = min(j, K - 1) + 1
-        reach = 2.0 * h * float(np.max(np.abs(Gd[:n + 1])))   # >= (|g'_a| + |g'_b|) h
-        near = np.flatnonzero((G[:n] < reach) | (np.abs(G[1:n + 1]) < reach))
-        for i in near.tolist():
-            ga, gb, gpa, gpb = float(G[i]), float(G[i + 1]), float(Gd[i]), float(Gd[i + 1])
+        reach = 2.0 * h * float(np.abs(Gd[:n + 1]).max())   # >= (|g'_a| + |g'_b|) h
+        g_, gd_ = G[:n + 1].tolist(), Gd[:n + 1].tolist()   # (floats: a chunk is short)
+        near = [i for i in range(n) if g_[i] < reach or abs(g_[i + 1]) < reach]
+        for i in near:
+            ga, gb, gpa, gpb = g_[i], g_[i + 1], gd_[i], gd_[i + 1]
             if not ga > 0 or t0 + (i + 1) * h < t_min:
                 continue
             end = h if gb > 0 else _hermite_root(ga, gpa, gb, gpb, h)
@@ -581,9 +583,11 @@ class Simulator:
                       {"dissipated": float(z[self.nx])}, residuals)
 
 
+@functools.lru_cache(maxsize=8)
 def _hermite_root(ga: float, gpa: float, gb: float, gpb: float, h: float) -> float:
     """A root in (0, h) of the cubic Hermite interpolant of g(0) = ga > 0 >= g(h) = gb with
-    slopes gpa, gpb: Newton on s in [0, 1] from the secant root, kept in the bracket."""
+    slopes gpa, gpb: Newton on s in [0, 1] from the secant root, kept in the bracket (the
+    crossing step's is asked for by the dip search and again by the event's location)."""
     a, b, c, e = rk.hermite_cubic(ga, gpa, gb, gpb, h)
     lo, hi = 0.0, 1.0
     s = ga / (ga - gb) if ga != gb else 1.0
@@ -630,8 +634,9 @@ def _hermite_minimum(ga: float, gpa: float, gb: float, gpb: float, h: float) -> 
 def _crossing_from_above(G, K: int, t0: float, h: float, t_min: float) -> int:
     """Steps before the first step i of a chunk whose guard goes from > 0 to <= 0 and ends
     at t0 + i h >= t_min (K: none)."""
+    g = G[:K + 1].tolist()
     for i in range(1, K + 1):
-        if G[i - 1] > 0 >= G[i] and t0 + i * h >= t_min:
+        if g[i - 1] > 0 >= g[i] and t0 + i * h >= t_min:
             return i - 1
     return K
 
