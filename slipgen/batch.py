@@ -137,7 +137,49 @@ def load_jobs(path: str | Path) -> list[Job]:
     if dup:
         first = next(j for j in jobs if j.key in dup)
         raise JobFileError(f"job {first.index} ({first.describe()}) appears more than once")
+    check_fix_counts(jobs)
     return jobs
+
+
+def check_fix_counts(jobs: list[Job]) -> None:
+    """Every solve job that names its fixes, and every continue job (its fixes and the
+    quantity it follows), gives as many as its gait takes (orbit.fix_count_check), before any
+    job runs: each model named is compiled, or loaded from the cache, for it (a local batch
+    does so anyway before forking its workers). A model that does not compile is left to its
+    jobs to report."""
+    from .codegen import compile_model, open_model
+    from .orbit import fix_count_check
+
+    checked, models = set(), {}
+    for j in jobs:
+        s = j.spec
+        if s["command"] == "solve" and s.get("fix"):
+            names, free = list(s["fix"]), ()
+        elif s["command"] == "continue":
+            q = next(iter(s["from"]))
+            m = open_model(s["model"])
+            names = list({**(s.get("fix") or {}), q: 0.0})
+            free = (q,) if q in m.param_names and q not in m.control_names else ()
+        else:
+            continue
+        key = (s["model"], s["gait"], tuple(names), free)
+        if key in checked:
+            continue
+        checked.add(key)
+        if s["model"] not in models:
+            try:
+                models[s["model"]] = compile_model(open_model(s["model"]))
+            except SlipgenError:
+                models[s["model"]] = None
+        if models[s["model"]] is None:
+            continue
+        try:
+            fix_count_check(models[s["model"]], s["gait"], names, free)
+        except ModelError as e:
+            also = " (the quantity continued counts as one)" if s["command"] == "continue" \
+                else ""
+            raise JobFileError(f"job {j.index} ({j.describe().strip()}): field fix: {e}{also}") \
+                from None
 
 
 def _expand(n: int, spec: dict) -> list[dict]:

@@ -417,12 +417,7 @@ class OrbitSolver:
     def solve(self, w0: np.ndarray, prob: ShootingProblem, p: np.ndarray,
               fixes: dict[str, float], tol: float = 1e-10, max_iter: int = 30) -> Orbit:
         names = list(fixes)
-        n_eq = prob.n_eq_base + len(names)
-        if n_eq != prob.nw:
-            need = prob.nw - prob.n_eq_base
-            raise ModelError(f"gait {self.gait} needs exactly {need} --fix "
-                             f"(got {len(names)}: {', '.join(names) or 'none'}); "
-                             f"choose from {', '.join(prob.z_names + prob.free + ['energy'])}")
+        check_fix_count(prob, self.gait, names)
         F = self.residual(prob, names)
         Fr = self.residual_only(prob, names)
         RS = self.residual_summary(prob, names)
@@ -680,6 +675,27 @@ def implied_mismatch(prob: ShootingProblem, w, p_fixed) -> tuple[str, float]:
     k = rows.index(iy) if iy in rows and err[rows.index(iy)] > IMPLIED_TOL else \
         int(np.argmax(err))
     return prob.model.state_names[rows[k]], float(err[k])
+
+
+def check_fix_count(prob: ShootingProblem, gait: str, names: list[str]) -> None:
+    """A gait is a one-parameter family per free unknown beyond the shooting equations: it
+    takes exactly nw - n_eq_base fixes (the section states, controls and freed parameters
+    less the periodicity and foot rows), whatever the mesh."""
+    need = prob.nw - prob.n_eq_base
+    if len(names) != need:
+        raise ModelError(f"gait {gait} needs exactly {need} --fix (got {len(names)}: "
+                         f"{', '.join(names) or 'none'}); choose from "
+                         f"{', '.join(prob.z_names + prob.free + ['energy'])}")
+
+
+def fix_count_check(cm: CompiledModel, gait: str, names: list[str],
+                    free_params: tuple[str, ...] = ()) -> None:
+    """check_fix_count before any solve, on the coarsest mesh of the gait's pattern (the
+    count does not depend on the mesh)."""
+    pattern = gait_pattern(cm.model, gait)
+    P = len(pattern.phases)
+    prob = ShootingProblem(cm, pattern, Discretisation([1] * P, [4] * P), tuple(free_params))
+    check_fix_count(prob, gait, list(names))
 
 
 def orbit_solver(cm: CompiledModel, gait: str, **options) -> OrbitSolver:

@@ -86,7 +86,7 @@ def seed_search(cm, gait: str, fixes: dict, params: dict | None = None, samples:
     from scipy.optimize import least_squares
     from scipy.stats import qmc
 
-    from .orbit import apex_state, orbit_solver
+    from .orbit import apex_state, check_fix_count, orbit_solver
 
     model = cm.model
     solver = orbit_solver(cm, gait)
@@ -96,11 +96,7 @@ def seed_search(cm, gait: str, fixes: dict, params: dict | None = None, samples:
 
     prob0 = ShootingProblem(cm, solver.pattern, Discretisation([1] * len(solver.pattern.phases),
                                                                [4] * len(solver.pattern.phases)))
-    need = prob0.nw - prob0.n_eq_base
-    if len(fixes) != need:
-        raise ModelError(f"gait {gait} needs exactly {need} --fix (got {len(fixes)}: "
-                         f"{', '.join(fixes) or 'none'}); choose from "
-                         f"{', '.join(prob0.z_names + prob0.free + ['energy'])}")
+    check_fix_count(prob0, gait, list(fixes))
     for k in fixes:
         if k not in prob0.z_names + prob0.free:
             raise ModelError(f"--fix {k}: not a section state or control of gait {gait} "

@@ -60,6 +60,59 @@ def test_bad_job_files_name_job_and_field(tmp_path, body, needle, capsys):
     assert not (tmp_path / "out").exists()            # nothing started
 
 
+@pytest.mark.parametrize("body,needle", [
+    ('command = "solve"\nmodel = "nc_hopper"\ngait = "HP"\n[jobs.sweep]\n"fix.y" = [1.2, 1.5]'
+     '\n"fix.l_thrust" = [0.2]', "job 1 (solve nc_hopper HP fix={'y': 1.2, 'l_thrust': 0.2}): "
+     "field fix: gait HP needs exactly 1 --fix (got 2: y, l_thrust)"),
+    ('command = "continue"\nmodel = "nc_hopper"\ngait = "HP"\nfrom = { y = 1.2 }\n'
+     'to = { y = 2 }\nfix = { l_thrust = 0.2 }', "field fix: gait HP needs exactly 1 --fix "
+     "(got 2: l_thrust, y); choose from y, alpha, l, dx, dalpha, dl, l_thrust, energy (the "
+     "quantity continued counts as one)"),
+    ('command = "continue"\nmodel = "extended_slip_hopper"\ngait = "HP"\nfrom = { k = 20 }\n'
+     'to = { k = 40 }', "needs exactly 2 --fix (got 1: k)"),
+])
+def test_a_job_with_the_wrong_number_of_fixes_is_refused_before_any_job_runs(tmp_path, body,
+                                                                            needle, capsys):
+    """The count a gait takes (the shooting unknowns beyond its equations; a parameter
+    continued is freed, so it takes one more) is checked for every job at load, on the
+    compiled model: not as a failed job after the others have run."""
+    f = write(tmp_path, "[[jobs]]\n" + body + "\n")
+    with pytest.raises(JobFileError, match=needle.replace("(", r"\(").replace(")", r"\)")
+                       .replace("{", r"\{").replace("}", r"\}")):
+        load_jobs(f)
+    assert main(["batch", str(f), "--out", str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err
+    assert needle in err and len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "out").exists()
+
+
+def test_jobs_with_as_many_fixes_as_their_gait_takes_load():
+    """Continuing in a parameter with one section fix, in a section state with none, and a
+    fix naming the continued quantity itself (replaced by the continuation's start)."""
+    import tempfile
+    from pathlib import Path
+
+    body = """
+[[jobs]]
+command = "continue"
+model = "extended_slip_hopper"
+gait = "HP"
+from = { k = 20 }
+to = { k = 40 }
+fix = { y = 1.2 }
+
+[[jobs]]
+command = "continue"
+model = "nc_hopper"
+gait = "HP"
+from = { y = 1.2 }
+to = { y = 2 }
+fix = { y = 1.3 }
+"""
+    with tempfile.TemporaryDirectory() as d:
+        assert len(load_jobs(write(Path(d), body))) == 2
+
+
 def test_sweep_expands_cartesian_product(tmp_path):
     f = write(tmp_path, SOLVES.format(ys="1.2, 1.5") + '"set.b_l" = [0.5, 1.0, 2.0]\n')
     jobs = load_jobs(f)
