@@ -517,7 +517,21 @@ def _switch(cm, solver, parent: Branch, sp: dict, max_points: int, ds_max: float
     try:
         return c2.run_from(prob, w, t, (-1e3, 1e3), label=label)
     except SolveError as e:
-        raise SolveError(f"forward: {first}; backward: {e}") from None
+        second = str(e)
+    # where both directions run a zero phase backwards: the forward one with that phase's
+    # events swapped
+    swapped = []
+    for w, t in starts:
+        try:
+            alt = base.reordered_start(sp, w, t, c2.parameter)
+            if alt is not None:
+                cont, prob2, w2, t2 = alt
+                return cont.run_from(prob2, w2, t2, (-1e3, 1e3), label=label)
+        except SolveError as e:
+            swapped.append(str(e))
+    raise SolveError(f"forward: {first}; backward: {second}" +
+                     (f"; with the events around a zero phase swapped: {'; '.join(swapped)}"
+                      if swapped else ""))
 
 
 def _write_branch(out: Path, e: AtlasEntry) -> None:

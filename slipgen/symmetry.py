@@ -92,6 +92,8 @@ class NewPhase:
     source: int
     copy: int = 0
     inserted: bool = False
+    reordered: bool = False     # a zero-duration phase whose two events come in the other
+                                # order (its start: the new first event's reset)
 
 
 class Embedding:
@@ -110,7 +112,8 @@ class Embedding:
         self.phases = phases
         m = prob.model
         pattern = HybridPattern.from_events(m, name, tokens, symmetry)
-        segs = [1 if ph.inserted else prob.disc.segments[ph.source] for ph in phases]
+        segs = [1 if ph.inserted or ph.reordered else prob.disc.segments[ph.source]
+                for ph in phases]
         steps = [1 if ph.inserted else prob.disc.steps[ph.source] for ph in phases]
         methods = [prob.disc.method if ph.inserted else prob.disc.phase_method(ph.source)
                    for ph in phases]
@@ -133,9 +136,12 @@ class Embedding:
         return cls(prob, list(sp_.tokens), symmetry, phases, sp_.pattern.name)
 
     @classmethod
-    def repeat(cls, prob: ShootingProblem):
+    def repeat(cls, prob: ShootingProblem, reorder=frozenset()):
         """Two old strides as one: a 'swap' half stride and its mirror image (the full stride,
-        no symmetry), or a stride twice (period doubling; a tied pattern stays tied)."""
+        no symmetry), or a stride twice (period doubling; a tied pattern stays tied). Each
+        phase j in `reorder` (of the new pattern; one that may vanish, at zero duration here)
+        has its two events swapped: 'TD_R =TD_L' becomes 'TD_L =TD_R', the family leaving with
+        that foot first (the same orbit where the two resets commute)."""
         from .simulate import mirrored
 
         pat = prob.pattern
@@ -144,8 +150,19 @@ class Embedding:
                   if t not in ("swap", "tied")]
         symmetry = None if pat.symmetry == "swap" else pat.symmetry
         phases = [NewPhase(k, c) for c in (0, 1) for k in range(prob.P)]
+        _reorder(tokens, phases, reorder)
         name = pat.name + ("~full" if pat.symmetry == "swap" else "~doubled")
         return cls(prob, tokens, symmetry, phases, name)
+
+    @classmethod
+    def reorder(cls, prob: ShootingProblem, reorder):
+        """The pattern itself with the events around each zero phase j in `reorder` swapped
+        (as in repeat): a family crossing at a branch point with that foot first."""
+        pat = prob.pattern
+        tokens = [t for t in pat.spec[len("events:"):].split() if t not in ("swap", "tied")]
+        phases = [NewPhase(k) for k in range(prob.P)]
+        _reorder(tokens, phases, reorder)
+        return cls(prob, tokens, pat.symmetry, phases, pat.name + "~reordered")
 
     # -- the map of unknowns --------------------------------------------------------------------
     def _copy(self, c: int, x: np.ndarray, shift: float) -> np.ndarray:
@@ -172,20 +189,21 @@ class Embedding:
         first = np.cumsum([0] + list(t.disc.segments))      # first segment of each old phase
         out = np.zeros(u.nw)
         out[u.i_z] = x0[u.free_section]
-        out[u.i_T] = [0.0 if ph.inserted else w[t.i_T][ph.source] for ph in self.phases]
+        out[u.i_T] = [0.0 if ph.inserted or ph.reordered else w[t.i_T][ph.source]
+                      for ph in self.phases]
         out[u.i_u] = w[t.i_u]
         nodes = []
         for j, ph in enumerate(self.phases):
             k, c = ph.source, ph.copy
-            if not ph.inserted:
+            if not (ph.inserted or ph.reordered):
                 for i in range(t.disc.segments[k] - 1):
                     nodes.append(self._copy(c, nodes_t[first[k] + i], shift))
                 x = self._copy(c, ends[k], shift)      # the chain of a split event's resets
             if j == len(self.phases) - 1:
                 break
             nxt = self.phases[j + 1]
-            if nxt.inserted:
-                x = u.reset(j, x, p)
+            if nxt.inserted or nxt.reordered or ph.reordered:
+                x = u.reset(j, x, p)               # the new order's chain of resets
                 nodes.append(x)
             elif nxt.copy == c:
                 nodes.append(self._copy(c, nodes_t[first[k + 1] - 1], shift))
@@ -201,6 +219,19 @@ class Embedding:
                 self.prob.stride_map_function(w_new, p_fixed)[:2])
         z = np.asarray(w_new)[self.prob.i_z]
         return float(max(np.max(np.abs(G), initial=0.0), np.max(np.abs(Z - z))))
+
+
+def _reorder(tokens: list[str], phases: list[NewPhase], reorder) -> None:
+    """Swap, in place, the two events around each zero phase j in `reorder`: 'E1 =E2' (phase
+    j between them) becomes 'E2 =E1', phase j marked reordered."""
+    for j in sorted(reorder):
+        a, b = tokens[j - 1], tokens[j]
+        if not (0 < j < len(tokens) - 1) or a.startswith("=") or not b.startswith("=") \
+                or phases[j - 1].reordered:
+            raise ValueError(f"phase {j} of {' '.join(tokens)} is not a zero phase between an "
+                             f"event and its '=' partner")
+        tokens[j - 1], tokens[j] = b[1:], "=" + a
+        phases[j] = dataclasses.replace(phases[j], reordered=True)
 
 
 def Untied(prob: ShootingProblem) -> Embedding:

@@ -264,3 +264,81 @@ def test_forward_hopping_ends_where_its_touchdown_grazes(hp_branch):
     falling = [v for n, v in zip(names, vals) if "with the foot falling" in n]
     assert falling and 0 <= min(falling) < 2e-3
     assert solver.resimulate(last, tol=1e-12) < 1e-7
+
+
+# -- a family leaving feet that land together with one foot first ------------------------------
+
+def test_a_family_leaving_a_together_gait_with_one_foot_first_is_followed(hp_branch):
+    """GP1 (both feet land together: 'TD_R =TD_L LO_R =LO_L Apex swap', from HP's
+    symmetry breaking at y = 1.17262) has a symmetry breaking of its own at y = 1.15447; the
+    family leaving it (two half strides as one) would run two zero phases backwards (L before
+    R, in one half at touchdown and in the other at liftoff): its corrector failed there, and
+    the atlas listed it as not followed. In the two-stride pattern with those phases' events
+    swapped ('TD_L =TD_R ...') the same orbit is the start, those phases grow along the
+    branch, and every point re-simulates."""
+    from slipgen.continuation import Continuation, ContinuationOptions
+    from slipgen.errors import SolveError
+
+    cm, br = hp_branch
+    sb = next(s for s in br.special_points if s["type"] == "symmetry_breaking"
+              and abs(s["value"] - 1.17262) < 1e-4)
+    p = br.points[0].param_vector(cm.model)
+    opt = ContinuationOptions(max_points=12, ds=0.02, ds_max=0.2, ds_near=None)
+    (gp1,) = Continuation(orbit_solver(cm, "HP"), "y", {}, p, opt).switch(sb, "y", "GP1")
+    assert gp1.gait == "events:TD_R =TD_L LO_R =LO_L Apex swap"
+    sp = next(s for s in gp1.special_points if s["type"] == "symmetry_breaking")
+    assert sp["value"] == pytest.approx(1.15447, abs=1e-4) and sp["switch"] == "repeat"
+    cont = Continuation(orbit_solver(cm, gp1.gait), "y", {}, p, opt)
+    c0, prob0, w0, t0 = cont.embedded_start(sp)            # the pattern as before
+    with pytest.raises(SolveError, match="positive phase durations"):
+        c0.run_from(prob0, w0, t0, (-1e3, 1e3))
+    (new,) = cont.switch(sp, "y", "test")
+    assert new.gait == "events:TD_L =TD_R LO_R =LO_L Apex TD_L =TD_R LO_R =LO_L Apex"
+    solver = orbit_solver(cm, new.gait)
+    first = solver.problem_of(new.points[0])
+    assert new.points[0].apex["y"] == pytest.approx(sp["value"], abs=1e-3)
+    zero = sorted(first.pattern.may_vanish)
+    assert zero == [1, 3, 6, 8]
+    T0, T1 = (np.array(o.unknowns)[first.i_T] for o in (new.points[0], new.points[-1]))
+    assert np.all(T1[zero] > 1e-3) and np.all(T1[zero] > T0[zero])
+    for o in new.points:
+        assert o.stats["mesh_error"] < 1e-9
+
+
+def test_a_branch_point_of_a_together_gait_is_left_with_one_foot_first(hp_branch):
+    """GP1.2 (from HP's symmetry breaking at y = 1.70419) has a branch point at y = 1.65493
+    where the crossing family, followed either way in the forward speed, runs a zero phase
+    backwards (one foot's liftoff before the other's): both directions failed at the
+    corrector. From the pattern with that phase's events swapped (Embedding.reorder: the same
+    orbit, its equations met to 1e-10) the new direction is orthogonal to GP1.2's own there,
+    the phase grows and the points re-simulate."""
+    from slipgen.continuation import Continuation, ContinuationOptions
+    from slipgen.shooting import Discretisation
+    from slipgen.symmetry import Embedding
+
+    cm, br = hp_branch
+    sb = next(s for s in br.special_points if s["type"] == "symmetry_breaking"
+              and abs(s["value"] - 1.70419) < 1e-4)
+    p = br.points[0].param_vector(cm.model)
+    far = ContinuationOptions(max_points=30, ds=0.02, ds_max=0.2, ds_near=None)
+    opt = ContinuationOptions(max_points=12, ds=0.02, ds_max=0.2, ds_near=None)
+    (gp,) = Continuation(orbit_solver(cm, "HP"), "y", {}, p, far).switch(sb, "y", "GP1.2")
+    sp = next(s for s in gp.special_points if s["type"] == "branch_point")
+    assert sp["value"] == pytest.approx(1.65493, abs=1e-4)
+    solver = orbit_solver(cm, gp.gait)
+    base = Continuation(solver, "y", {}, p, opt)
+    c2 = Continuation(solver, "dx", {}, p, opt)
+    prob = solver.problem(Discretisation(**sp["discretisation"]))
+    starts = base.switch_directions(sp)
+    for w, t in starts:                      # the pattern itself, either way: no orbit
+        with pytest.raises(Exception, match="positive phase durations"):
+            c2.run_from(prob, w, t, (-1e3, 1e3))
+    w, t = starts[0]
+    cont, prob2, w2, t2 = base.reordered_start(sp, w, t, "dx")
+    (k,) = [j for j in sorted(prob.pattern.may_vanish) if t[prob.i_T][j] < -1e-8]
+    assert prob2.pattern.spec != prob.pattern.spec
+    assert Embedding.reorder(prob, frozenset([k])).check(w2, p) < 1e-9
+    new = cont.run_from(prob2, w2, t2, (-1e3, 1e3))
+    T = [np.array(o.unknowns)[prob2.i_T][k] for o in new.points]
+    assert T[-1] > 1e-3 and all(b >= a - 1e-12 for a, b in zip(T, T[1:]))
+    assert all(o.stats["mesh_error"] < 1e-9 for o in new.points)

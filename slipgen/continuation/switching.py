@@ -88,9 +88,11 @@ class BranchSwitching:
         to = hi if float(self.lam(prob, res.w)[1] @ t1) >= 0 else lo
         return self.run(orbit, lam, to, t1, label)
 
-    def embedded_start(self, special: dict):
+    def embedded_start(self, special: dict, reorder: bool = False):
         """(continuation in the new pattern, its problem, w, t) for a family leaving a
-        symmetry-breaking or period-doubling point, from the orbit written in the new pattern."""
+        symmetry-breaking or period-doubling point, from the orbit written in the new pattern.
+        With `reorder`, two strides as one take the events around each zero phase that the new
+        direction would run backwards in the other order (Embedding.repeat)."""
         from ..orbit import orbit_solver
         from ..symmetry import Embedding
         from . import Continuation
@@ -100,9 +102,9 @@ class BranchSwitching:
         t_old = np.array(special["tangent"], float)
         kind = special["switch"]
 
-        def embed(orders=None):
+        def embed(orders=None, reorder=frozenset()):
             if kind == "repeat":
-                return Embedding.repeat(prob)
+                return Embedding.repeat(prob, reorder)
             return Embedding.untie(prob, orders, "swap" if kind == "untie_swap" else None)
 
         _, J_old = self.residual(prob, w)
@@ -139,12 +141,51 @@ class BranchSwitching:
             wrong = [k for k, d in zip(vanish, dT) if d < -1e-8]
             if not wrong or attempt == 1:
                 break
+            if kind == "repeat" and reorder:
+                # a zero phase the new family would run backwards: its events the other way
+                E = embed(reorder=frozenset(wrong))
+                continue
             # a group whose later leg would go first: reverse that group's order
             orders = {}
             for k in wrong:
                 src = E.phases[k].source
                 orders[src] = tuple(reversed(prob.pattern.events[src].legs))
             E = embed(orders)
+        return cont, new_prob, w_new, t_new
+
+    def reordered_start(self, special: dict, w, t, parameter: str):
+        """(continuation in `parameter`, problem, w, t) for the family leaving branch point
+        `special` along t, where t runs a zero phase that may vanish backwards (feet landing
+        together; the family has one foot first): in the pattern with that phase's events
+        swapped (Embedding.reorder), the direction orthogonal to the old family there, that
+        phase growing; None where t runs no zero phase backwards."""
+        from ..orbit import orbit_solver
+        from ..symmetry import Embedding
+        from . import Continuation
+
+        prob = self.solver.problem(Discretisation(**special["discretisation"]))
+        T, dT = w[prob.i_T], t[prob.i_T]
+        scale = max(1.0, float(np.sum(np.abs(T))))
+        wrong = [k for k in sorted(prob.pattern.may_vanish)
+                 if abs(T[k]) <= 1e-9 * scale and dT[k] < -1e-8]
+        if not wrong:
+            return None
+        E = Embedding.reorder(prob, frozenset(wrong))
+        w_new = E.unknowns(w, self.p)
+        h = 1e-6
+        t_old = np.array(special["tangent"], float)
+        t_emb = (E.unknowns(w + h * t_old, self.p) - E.unknowns(w - h * t_old, self.p)) / (2 * h)
+        free = tuple(self.solver.free_params)
+        mesh = self.solver.mesh_options
+        solver = orbit_solver(self.solver.cm, E.prob.pattern.spec, free_params=free, **mesh) \
+            if free else orbit_solver(self.solver.cm, E.prob.pattern.spec, **mesh)
+        new_prob = solver.problem(E.prob.disc)
+        cont = Continuation(solver, parameter, self.fixes, self.p, self.opt)
+        _, J = cont.residual(new_prob, w_new)
+        t_new = new_direction(null_space(J), [t_emb],
+                              f"branch point into {new_prob.pattern.name}")
+        if float(np.sum(t_new[new_prob.i_T][wrong])) < 0:
+            t_new = -t_new
         return cont, new_prob, w_new, t_new
 
     def follow_pattern_change(self, special: dict, label: str = "",
@@ -179,8 +220,38 @@ class BranchSwitching:
             c2 = Continuation(self.solver, parameter, self.fixes, self.p, self.opt)
             out = []
             for d, (w, t) in enumerate(self.switch_directions(special)):
-                out.append(c2.run_from(prob, w, t, (-1e3, 1e3),
-                                       label=f"{label} ({'+' if d == 0 else '-'})"))
+                out.append(self.run_switched(c2, special, prob, w, t, parameter,
+                                             label=f"{label} ({'+' if d == 0 else '-'})"))
             return out
         cont, prob, w, t = self.embedded_start(special)
-        return [cont.run_from(prob, w, t, (-1e3, 1e3), label=label)]
+        try:
+            return [cont.run_from(prob, w, t, (-1e3, 1e3), label=label)]
+        except SolveError as e:
+            first = e
+        cont2, prob2, w2, t2 = self.embedded_start(special, reorder=True)
+        if prob2.pattern.spec == prob.pattern.spec:
+            raise first
+        try:
+            return [cont2.run_from(prob2, w2, t2, (-1e3, 1e3), label=label)]
+        except SolveError as e:
+            raise SolveError(f"{first}; with the events around its zero phases swapped "
+                             f"({prob2.pattern.spec}): {e}") from None
+
+    def run_switched(self, c2, special: dict, prob, w, t, parameter: str,
+                     label: str = "") -> Branch:
+        """c2.run_from(prob, w, t); where its corrector fails and t runs a zero phase
+        backwards, the family from the pattern with that phase's events swapped
+        (reordered_start)."""
+        try:
+            return c2.run_from(prob, w, t, (-1e3, 1e3), label=label)
+        except SolveError as e:
+            first = e
+            alt = self.reordered_start(special, w, t, parameter)
+            if alt is None:
+                raise
+        cont, prob2, w2, t2 = alt
+        try:
+            return cont.run_from(prob2, w2, t2, (-1e3, 1e3), label=label)
+        except SolveError as e:
+            raise SolveError(f"{first}; with the events around its zero phases swapped "
+                             f"({prob2.pattern.spec}): {e}") from None
