@@ -14,7 +14,7 @@ Job file:
     "fix.y" = [1.2, 1.5, 2.0]
 
     solve:    floquet, check, energetics
-    continue: from = { y = 1.1 }, to = { y = 3.0 }, max_points, ds, ds_max, switch, limits
+    continue: from = { y = 1.1 }, to = { y = 3.0 }, max_points, ds, ds_max, ds_near, switch, limits
     atlas:    depth, y_min, y_max, max_points, branch_points, ds_max, limits,
               start = ["walk.json"] (orbit files whose families start the atlas too, as
               `atlas --start`; relative to the job file; the job's key holds their contents)
@@ -67,6 +67,10 @@ EXTRA = {c: set(recipes.option_fields(c)) | ({"from", "to"} if c == "continue" e
 TYPES = {k: t for c in COMMANDS for k, t in recipes.option_fields(c).items()}
 INT_FIELDS = {k for k, t in TYPES.items() if t == "int"}
 FLOAT_FIELDS = {k for k, t in TYPES.items() if t == "float"} | {"timeout"}
+# float fields whose declared range starts at 0 inclusive (ds_near = 0: no cap); the others
+# must be positive
+NONNEGATIVE = {f.name for c in COMMANDS for f in dataclasses.fields(recipes.DEFAULTS[c])
+               if f.metadata.get("lo") == 0 and not f.metadata.get("open_lo")}
 BOOL_FIELDS = {k for k, t in TYPES.items() if t == "bool"}
 STR_FIELDS = {k for k, t in TYPES.items() if t == "str"}
 
@@ -266,13 +270,19 @@ def _validate(n: int, s: dict) -> None:
                 fail(t, "must name exactly one quantity, e.g. { y = 1.1 }")
         if set(s["from"]) != set(s["to"]):
             fail("to", "must name the same quantity as from")
+        q = next(iter(s["from"]))
+        if q in (s.get("fix") or {}):
+            fail(f"fix.{q}", f"{q} is the quantity continued (from, to); it cannot also be "
+                             f"fixed")
     for k in INT_FIELDS & set(s):
         if isinstance(s[k], bool) or not isinstance(s[k], int) or s[k] < 0:
             fail(k, f"must be a non-negative integer, got {s[k]!r}")
     for k in FLOAT_FIELDS & set(s):
+        zero_ok = k in NONNEGATIVE
         if isinstance(s[k], bool) or not isinstance(s[k], (int, float)) or \
-                not math.isfinite(s[k]) or s[k] <= 0:
-            fail(k, f"must be a positive number, got {s[k]!r}")
+                not math.isfinite(s[k]) or s[k] < 0 or (s[k] == 0 and not zero_ok):
+            fail(k, f"must be a {'non-negative' if zero_ok else 'positive'} number, "
+                    f"got {s[k]!r}")
     for k in BOOL_FIELDS & set(s):
         if not isinstance(s[k], bool):
             fail(k, "must be true or false")

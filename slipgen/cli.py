@@ -653,6 +653,9 @@ def continue_cmd(name, gait, from_, to, fix, set_, seed_file, max_points, ds, ds
     (param, v0), = a.items()
     v1 = b[param]
     fixes, params = parse_pairs(fix, "--fix"), parse_pairs(set_, "--set")
+    if param in fixes:
+        raise ModelError(f"--fix {param}: {param} is the quantity continued (--from/--to); it "
+                         f"cannot also be fixed")
     jobs.check_fixes(m, {param: v0}, free=(param,))
     jobs.check_fixes(m, fixes)
     jobs.check_params(m, params)

@@ -50,6 +50,10 @@ def write(tmp_path, text, name="jobs.toml"):
      "field fix.m_b: a parameter, not fixable here"),
     ('command = "solve"\nmodel = "nc_hopper"\ngait = "HP"\nfix = { dy = 0 }',
      "field fix.dy: not on the apex section; allowed: "),
+    ('command = "continue"\nmodel = "nc_hopper"\ngait = "HP"\nfrom = { y = 1.2 }\n'
+     'to = { y = 2 }\nfix = { y = 1.3 }', "field fix.y: y is the quantity continued"),
+    ('command = "continue"\nmodel = "nc_hopper"\ngait = "HP"\nfrom = { y = 1.2 }\n'
+     'to = { y = 2 }\nds_near = -1', "field ds_near: must be a non-negative number"),
 ])
 def test_bad_job_files_name_job_and_field(tmp_path, body, needle, capsys):
     f = write(tmp_path, "[[jobs]]\n" + body + "\n")
@@ -87,8 +91,8 @@ def test_a_job_with_the_wrong_number_of_fixes_is_refused_before_any_job_runs(tmp
 
 
 def test_jobs_with_as_many_fixes_as_their_gait_takes_load():
-    """Continuing in a parameter with one section fix, in a section state with none, and a
-    fix naming the continued quantity itself (replaced by the continuation's start)."""
+    """Continuing in a parameter with one section fix, and in a section state with none and
+    no cap on the step near +-1 (ds_near = 0, a non-negative option)."""
     import tempfile
     from pathlib import Path
 
@@ -107,10 +111,11 @@ model = "nc_hopper"
 gait = "HP"
 from = { y = 1.2 }
 to = { y = 2 }
-fix = { y = 1.3 }
+ds_near = 0
 """
     with tempfile.TemporaryDirectory() as d:
-        assert len(load_jobs(write(Path(d), body))) == 2
+        jobs = load_jobs(write(Path(d), body))
+        assert len(jobs) == 2 and jobs[1].spec["ds_near"] == 0
 
 
 def test_sweep_expands_cartesian_product(tmp_path):

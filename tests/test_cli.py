@@ -35,6 +35,10 @@ def test_models_lists_all_templates(capsys):
     (["simulate", "nc_hopper", "--apex", "y=abc"], "not a number"),
     (["solve", "nc_hopper", "--gait", "G9"], "unknown gait 'G9'"),
     (["floquet", "/nonexistent/orbit.json"], "no such file"),
+    (["continue", "nc_hopper", "--gait", "HP", "--from", "y=1.2", "--to", "y=1.3", "--fix",
+      "y=1.3"], "--fix y: y is the quantity continued"),      # had been a LinAlgError traceback
+    (["continue", "nc_hopper", "--gait", "HP", "--from", "y=1.2", "--to", "y=1.3",
+      "--ds-near", "-1"], "--ds-near: must be >= 0"),
 ])
 def test_bad_input_gives_one_line_error(args, needle, capsys):
     code, out, err = run(args, capsys)

@@ -258,6 +258,8 @@ def test_steps_near_plus_or_minus_one_are_short_enough_to_see_a_crossing_and_its
     wide = continue_gait(cm, "HP", "y", 1.01, 5.56, ds_near=None)[0]
     pd_wide = [s["value"] for s in wide.special_points if s["type"] == "period_doubling"]
     assert not any(abs(v - 1.14733) < 1e-3 or abs(v - 4.14026) < 1e-3 for v in pd_wide)
+    zero = continue_gait(cm, "HP", "y", 1.01, 5.56, ds_near=0.0)[0]     # 0: no cap either
+    assert [o.unknowns for o in zero.points] == [o.unknowns for o in wide.points]
 
 
 def test_a_multiplier_jump_pairs_each_multiplier_with_its_nearest_move():

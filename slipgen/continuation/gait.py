@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..errors import SimulationError, SolveError
+from ..errors import ModelError, SimulationError, SolveError
 from ..orbit import Orbit
 from .problem import Branch, ContinuationOptions
 from .switching import SWITCHABLE, switch_parameter
@@ -25,6 +25,9 @@ def continue_gait(cm, gait: str, parameter: str, start: float, end: float,
 
     model = cm.model
     fixes = dict(fixes or {})
+    if parameter in fixes:
+        raise ModelError(f"{parameter} is the quantity continued (from {start:g} to {end:g}); "
+                         f"it cannot also be fixed")
     free = ()
     if parameter in model.param_names and parameter not in model.control_names:
         free = (parameter,)

@@ -249,16 +249,18 @@ class PredictorCorrector:
                           if self.failed_changes else {})})
 
     def _near_unit_step(self, cur: Point) -> float:
-        """The largest step from cur: ds_near where one of its non-trivial multipliers lies
-        within near_unit of +1 or -1 (two crossings of +-1 closer than a step, a period
-        doubling and its return, leave the test functions' signs as they were), else inf."""
-        if self.opt.ds_near is None or not self.opt.floquet:
+        """The largest step from cur (arclength in the unknowns): ds_near where one of its
+        non-trivial multipliers lies within near_unit of +1 or -1 (two crossings of +-1 closer
+        than a step, a period doubling and its return, leave the test functions' signs as they
+        were), else inf; None or 0: no cap. Never below 4 ds_min (shorter steps switch the
+        multiplier-jump test off, and a cap of 0 would stall the branch)."""
+        if not self.opt.ds_near or not self.opt.floquet:
             return np.inf
         o = cur.orbit
         for m, label in zip(o.multipliers or [], o.multiplier_labels or []):
             if not label and min(abs(complex(*m) - 1), abs(complex(*m) + 1)) < \
                     self.opt.near_unit:
-                return self.opt.ds_near
+                return max(self.opt.ds_near, 4 * self.opt.ds_min)
         return np.inf
 
     @staticmethod
