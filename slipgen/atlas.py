@@ -531,7 +531,8 @@ def _switch(cm, solver, parent: Branch, sp: dict, max_points: int, ds_max: float
             swapped.append(str(e))
     raise SolveError(f"forward: {first}; backward: {second}" +
                      (f"; with the events around a zero phase swapped: {'; '.join(swapped)}"
-                      if swapped else ""))
+                      if swapped else " (no zero phase runs backwards to first order along "
+                                      "either direction: not reordered)"))
 
 
 def _write_branch(out: Path, e: AtlasEntry) -> None:

@@ -84,6 +84,10 @@ def symmetry_bases(S: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return vecs[:, vals > 0], vecs[:, vals < 0]
 
 
+ZERO_PHASE = 1e-9      # a phase this short (relative to the stride) counts as zero: its two
+                       # events may be swapped (Embedding.repeat / reorder)
+
+
 @dataclasses.dataclass(frozen=True)
 class NewPhase:
     """A phase of an embedding's pattern: from old phase `source` of repetition `copy` of the
@@ -187,6 +191,12 @@ class Embedding:
         shift = float(x_end[m.q.index(m.forward)]) if m.forward is not None else 0.0
         nodes_t = w[t.i_nodes].reshape(t.S - 1, t.nx) if t.S > 1 else np.zeros((0, t.nx))
         first = np.cumsum([0] + list(t.disc.segments))      # first segment of each old phase
+        T_old = w[t.i_T]
+        scale = max(1.0, float(np.sum(np.abs(T_old))))
+        for ph in self.phases:
+            if ph.reordered and abs(T_old[ph.source]) > ZERO_PHASE * scale:
+                raise SolveError(f"phase {ph.source + 1} lasts {T_old[ph.source]:.3g}: its "
+                                 f"events cannot be swapped (only a zero phase's)")
         out = np.zeros(u.nw)
         out[u.i_z] = x0[u.free_section]
         out[u.i_T] = [0.0 if ph.inserted or ph.reordered else w[t.i_T][ph.source]
@@ -228,8 +238,9 @@ def _reorder(tokens: list[str], phases: list[NewPhase], reorder) -> None:
         a, b = tokens[j - 1], tokens[j]
         if not (0 < j < len(tokens) - 1) or a.startswith("=") or not b.startswith("=") \
                 or phases[j - 1].reordered:
-            raise ValueError(f"phase {j} of {' '.join(tokens)} is not a zero phase between an "
-                             f"event and its '=' partner")
+            raise SolveError(f"phase {j + 1} of {' '.join(tokens)} cannot have its events "
+                             f"swapped (not a zero phase between an event and its '=' partner, "
+                             f"inside the stride)")
         tokens[j - 1], tokens[j] = b[1:], "=" + a
         phases[j] = dataclasses.replace(phases[j], reordered=True)
 

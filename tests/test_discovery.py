@@ -303,6 +303,10 @@ def test_a_family_leaving_a_together_gait_with_one_foot_first_is_followed(hp_bra
     assert np.all(T1[zero] > 1e-3) and np.all(T1[zero] > T0[zero])
     for o in new.points:
         assert o.stats["mesh_error"] < 1e-9
+    # only a zero phase's events are swapped: on an open one the start would not be an orbit
+    last = solver.problem_of(new.points[-1])
+    with pytest.raises(SolveError, match="cannot be swapped"):
+        Embedding.reorder(last, frozenset([zero[0]])).unknowns(new.points[-1].unknowns, p)
 
 
 def test_a_branch_point_of_a_together_gait_is_left_with_one_foot_first(hp_branch):

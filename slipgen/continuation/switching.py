@@ -16,6 +16,7 @@ import numpy as np
 
 from ..errors import SolveError
 from ..shooting import Discretisation
+from ..symmetry import ZERO_PHASE
 from .problem import Branch
 
 SWITCHABLE = {"branch_point", "period_doubling", "symmetry_breaking", "pattern_change"}
@@ -142,6 +143,11 @@ class BranchSwitching:
             if not wrong or attempt == 1:
                 break
             if kind == "repeat" and reorder:
+                T = w_new[new_prob.i_T]
+                scale = max(1.0, float(np.sum(np.abs(T))))
+                wrong = [k for k in wrong if abs(T[k]) <= ZERO_PHASE * scale]
+                if not wrong:
+                    break
                 # a zero phase the new family would run backwards: its events the other way
                 E = embed(reorder=frozenset(wrong))
                 continue
@@ -167,7 +173,7 @@ class BranchSwitching:
         T, dT = w[prob.i_T], t[prob.i_T]
         scale = max(1.0, float(np.sum(np.abs(T))))
         wrong = [k for k in sorted(prob.pattern.may_vanish)
-                 if abs(T[k]) <= 1e-9 * scale and dT[k] < -1e-8]
+                 if abs(T[k]) <= ZERO_PHASE * scale and dT[k] < -1e-8]
         if not wrong:
             return None
         E = Embedding.reorder(prob, frozenset(wrong))
@@ -228,9 +234,13 @@ class BranchSwitching:
             return [cont.run_from(prob, w, t, (-1e3, 1e3), label=label)]
         except SolveError as e:
             first = e
-        cont2, prob2, w2, t2 = self.embedded_start(special, reorder=True)
+        try:
+            cont2, prob2, w2, t2 = self.embedded_start(special, reorder=True)
+        except SolveError as e:
+            raise SolveError(f"{first}; with zero phases' events swapped: {e}") from None
         if prob2.pattern.spec == prob.pattern.spec:
-            raise first
+            raise SolveError(f"{first} (no zero phase runs backwards to first order along "
+                             f"the new direction: not reordered)") from None
         try:
             return [cont2.run_from(prob2, w2, t2, (-1e3, 1e3), label=label)]
         except SolveError as e:
@@ -246,9 +256,13 @@ class BranchSwitching:
             return c2.run_from(prob, w, t, (-1e3, 1e3), label=label)
         except SolveError as e:
             first = e
+        try:
             alt = self.reordered_start(special, w, t, parameter)
-            if alt is None:
-                raise
+        except SolveError as e:
+            raise SolveError(f"{first}; with zero phases' events swapped: {e}") from None
+        if alt is None:
+            raise SolveError(f"{first} (no zero phase runs backwards to first order along "
+                             f"this direction: not reordered)")
         cont, prob2, w2, t2 = alt
         try:
             return cont.run_from(prob2, w2, t2, (-1e3, 1e3), label=label)
