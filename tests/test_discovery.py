@@ -325,7 +325,7 @@ def test_a_branch_point_of_a_together_gait_is_left_with_one_foot_first(hp_branch
               and abs(s["value"] - 1.70419) < 1e-4)
     p = br.points[0].param_vector(cm.model)
     far = ContinuationOptions(max_points=30, ds=0.02, ds_max=0.2, ds_near=None)
-    opt = ContinuationOptions(max_points=12, ds=0.02, ds_max=0.2, ds_near=None)
+    opt = ContinuationOptions(max_points=60, ds=0.02, ds_max=0.2, ds_near=None)
     (gp,) = Continuation(orbit_solver(cm, "HP"), "y", {}, p, far).switch(sb, "y", "GP1.2")
     sp = next(s for s in gp.special_points if s["type"] == "branch_point")
     assert sp["value"] == pytest.approx(1.65493, abs=1e-4)
@@ -343,6 +343,12 @@ def test_a_branch_point_of_a_together_gait_is_left_with_one_foot_first(hp_branch
     assert prob2.pattern.spec != prob.pattern.spec
     assert Embedding.reorder(prob, frozenset([k])).check(w2, p) < 1e-9
     new = cont.run_from(prob2, w2, t2, (-1e3, 1e3))
-    T = [np.array(o.unknowns)[prob2.i_T][k] for o in new.points]
+    T = [np.array(o.unknowns)[prob2.i_T][k] for o in new.points[:12]]
     assert T[-1] > 1e-3 and all(b >= a - 1e-12 for a, b in zip(T, T[1:]))
     assert all(o.stats["mesh_error"] < 1e-9 for o in new.points)
+    # the family turns (dx 0.0024 -> 0.287 -> back) and goes on past the speed it left
+    # from: a switched branch is bounded by its lam_bounds, not by its own start (it had
+    # stopped there, 'parameter bound dx = 0.00242826', after 41 orbits)
+    dx = new.values("dx")
+    assert max(dx) > 0.2 and min(dx) < dx[0] - 0.01
+    assert not new.stop_reason.startswith("parameter bound")

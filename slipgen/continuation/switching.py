@@ -76,7 +76,9 @@ class BranchSwitching:
         return [(w, t_new), (w, -t_new)]
 
     def run_from(self, prob, w, t, lam_bounds, label="") -> Branch:
-        """Continue from (w, t) without an initial solve (branch switching)."""
+        """Continue from (w, t) without an initial solve (branch switching), within
+        lam_bounds both ways: a family that turns back past the value it left from goes on
+        (it had stopped there, at a 'parameter bound' equal to its own start)."""
         ds = self.opt.ds
         res = self.correct(prob, w + ds * t, t)
         if not res.converged:
@@ -87,7 +89,7 @@ class BranchSwitching:
         lam, _ = self.lam(prob, res.w)
         lo, hi = lam_bounds
         to = hi if float(self.lam(prob, res.w)[1] @ t1) >= 0 else lo
-        return self.run(orbit, lam, to, t1, label)
+        return self.run(orbit, lo if to == hi else hi, to, t1, label)
 
     def embedded_start(self, special: dict, reorder: bool = False):
         """(continuation in the new pattern, its problem, w, t) for a family leaving a
