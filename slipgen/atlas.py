@@ -523,16 +523,15 @@ def _switch(cm, solver, parent: Branch, sp: dict, max_points: int, ds_max: float
     swapped = []
     for w, t in starts:
         try:
-            alt = base.reordered_start(sp, w, t, c2.parameter)
-            if alt is not None:
-                cont, prob2, w2, t2 = alt
-                return cont.run_from(prob2, w2, t2, (-1e3, 1e3), label=label)
+            new = base.run_reordered(sp, w, t, c2.parameter, label)
+            if new is not None:
+                return new
         except SolveError as e:
             swapped.append(str(e))
     raise SolveError(f"forward: {first}; backward: {second}" +
-                     (f"; with the events around a zero phase swapped: {'; '.join(swapped)}"
-                      if swapped else " (no zero phase runs backwards to first order along "
-                                      "either direction: not reordered)"))
+                     ("".join(f"; {e}" for e in swapped) if swapped else
+                      " (no zero phase runs backwards to first order along either direction: "
+                      "not reordered)"))
 
 
 def _write_branch(out: Path, e: AtlasEntry) -> None:

@@ -154,31 +154,30 @@ def check_fix_counts(jobs: list[Job]) -> None:
     from .codegen import compile_model, open_model
     from .orbit import fix_count_check
 
-    checked, models = set(), {}
+    checked, compiled = set(), {}
     for j in jobs:
         s = j.spec
-        if s["command"] == "solve" and s.get("fix"):
-            names, free = list(s["fix"]), ()
-        elif s["command"] == "continue":
-            q = next(iter(s["from"]))
-            m = open_model(s["model"])
-            names = list({**(s.get("fix") or {}), q: 0.0})
-            free = (q,) if q in m.param_names and q not in m.control_names else ()
-        else:
+        if s["command"] not in ("solve", "continue") or not (s.get("fix") or "from" in s):
             continue
+        m = open_model(s["model"])
+        names, free = list(s.get("fix") or {}), ()
+        if s["command"] == "continue":
+            q = next(iter(s["from"]))       # not also a fix (_validate)
+            names.append(q)
+            free = (q,) if q in m.param_names and q not in m.control_names else ()
         key = (s["model"], s["gait"], tuple(names), free)
         if key in checked:
             continue
         checked.add(key)
-        if s["model"] not in models:
+        if s["model"] not in compiled:
             try:
-                models[s["model"]] = compile_model(open_model(s["model"]))
+                compiled[s["model"]] = compile_model(m)
             except SlipgenError:
-                models[s["model"]] = None
-        if models[s["model"]] is None:
+                compiled[s["model"]] = None
+        if compiled[s["model"]] is None:
             continue
         try:
-            fix_count_check(models[s["model"]], s["gait"], names, free)
+            fix_count_check(compiled[s["model"]], s["gait"], names, free)
         except ModelError as e:
             also = " (the quantity continued counts as one)" if s["command"] == "continue" \
                 else ""

@@ -122,16 +122,14 @@ def monodromy_fd(solver: OrbitSolver, orbit: Orbit, step: float = 1e-5,
 
 
 def trivial_zeros(prob) -> int:
-    """The number of zero multipliers the pattern's structure forces, counted from the model's
-    legs and the pattern's stance phases (Model.reset_deficiency), never read from their size;
-    counted once per shooting problem (every point of a branch asks)."""
-    known = prob.__dict__.get("_trivial_zeros")
-    if known is None:
-        known = prob.__dict__["_trivial_zeros"] = _count_trivial_zeros(prob)
-    return known
+    """The number of zero multipliers the pattern's structure forces (counted once per
+    shooting problem: ShootingProblem.trivial_zeros, every point of a branch asks)."""
+    return prob.trivial_zeros
 
 
-def _count_trivial_zeros(prob) -> int:
+def count_trivial_zeros(prob) -> int:
+    """The zero multipliers counted from the model's legs and the pattern's stance phases
+    (Model.reset_deficiency), never read from their size."""
     pat = prob.pattern
     m = prob.model
     n = m.reset_deficiency([ph.contact for ph in pat.phases], pat.symmetry)

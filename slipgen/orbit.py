@@ -688,13 +688,18 @@ def check_fix_count(prob: ShootingProblem, gait: str, names: list[str]) -> None:
                          f"{', '.join(prob.z_names + prob.free + ['energy'])}")
 
 
+def coarsest_problem(cm: CompiledModel, pattern: HybridPattern,
+                     free_params: tuple[str, ...] = ()) -> ShootingProblem:
+    """The pattern's shooting problem on its coarsest mesh (one segment of 4 steps a phase):
+    its unknowns' layout and equations, which do not depend on the mesh."""
+    P = len(pattern.phases)
+    return ShootingProblem(cm, pattern, Discretisation([1] * P, [4] * P), tuple(free_params))
+
+
 def fix_count_check(cm: CompiledModel, gait: str, names: list[str],
                     free_params: tuple[str, ...] = ()) -> None:
-    """check_fix_count before any solve, on the coarsest mesh of the gait's pattern (the
-    count does not depend on the mesh)."""
-    pattern = gait_pattern(cm.model, gait)
-    P = len(pattern.phases)
-    prob = ShootingProblem(cm, pattern, Discretisation([1] * P, [4] * P), tuple(free_params))
+    """check_fix_count before any solve."""
+    prob = coarsest_problem(cm, gait_pattern(cm.model, gait), free_params)
     check_fix_count(prob, gait, list(names))
 
 

@@ -86,16 +86,14 @@ def seed_search(cm, gait: str, fixes: dict, params: dict | None = None, samples:
     from scipy.optimize import least_squares
     from scipy.stats import qmc
 
-    from .orbit import apex_state, check_fix_count, orbit_solver
+    from .orbit import apex_state, check_fix_count, coarsest_problem, orbit_solver
 
     model = cm.model
     solver = orbit_solver(cm, gait)
     p0 = np.array(model.param_vector({**(params or {})}), float)
     x_try = apex_state(model, {}, p0)
-    from .shooting import Discretisation, ShootingProblem
 
-    prob0 = ShootingProblem(cm, solver.pattern, Discretisation([1] * len(solver.pattern.phases),
-                                                               [4] * len(solver.pattern.phases)))
+    prob0 = coarsest_problem(cm, solver.pattern)
     check_fix_count(prob0, gait, list(fixes))
     for k in fixes:
         if k not in prob0.z_names + prob0.free:

@@ -617,6 +617,13 @@ class ShootingProblem:
                                            ["w", "p", "v"], ["R", "J", "JX", "dE"]))
 
     @cached_property
+    def trivial_zeros(self) -> int:
+        """The zero multipliers the pattern's structure forces (floquet.count_trivial_zeros)."""
+        from .floquet import count_trivial_zeros
+
+        return count_trivial_zeros(self)
+
+    @cached_property
     def i_internal(self) -> np.ndarray:
         """Indices of the unknowns the internal equations G eliminate: durations and nodes."""
         return np.concatenate([np.arange(self.i_T.start, self.i_T.stop),

@@ -88,6 +88,13 @@ ZERO_PHASE = 1e-9      # a phase this short (relative to the stride) counts as z
                        # events may be swapped (Embedding.repeat / reorder)
 
 
+def zero_phases(T, phases) -> list[int]:
+    """Those of `phases` whose duration in T is zero (|T_k| <= ZERO_PHASE max(1, sum |T|))."""
+    T = np.asarray(T, float)
+    bound = ZERO_PHASE * max(1.0, float(np.sum(np.abs(T))))
+    return [k for k in phases if abs(T[k]) <= bound]
+
+
 @dataclasses.dataclass(frozen=True)
 class NewPhase:
     """A phase of an embedding's pattern: from old phase `source` of repetition `copy` of the
@@ -192,11 +199,10 @@ class Embedding:
         nodes_t = w[t.i_nodes].reshape(t.S - 1, t.nx) if t.S > 1 else np.zeros((0, t.nx))
         first = np.cumsum([0] + list(t.disc.segments))      # first segment of each old phase
         T_old = w[t.i_T]
-        scale = max(1.0, float(np.sum(np.abs(T_old))))
-        for ph in self.phases:
-            if ph.reordered and abs(T_old[ph.source]) > ZERO_PHASE * scale:
-                raise SolveError(f"phase {ph.source + 1} lasts {T_old[ph.source]:.3g}: its "
-                                 f"events cannot be swapped (only a zero phase's)")
+        swapped = [ph.source for ph in self.phases if ph.reordered]
+        for k in sorted(set(swapped) - set(zero_phases(T_old, swapped))):
+            raise SolveError(f"phase {k + 1} lasts {T_old[k]:.3g}: its events cannot be "
+                             f"swapped (only a zero phase's)")
         out = np.zeros(u.nw)
         out[u.i_z] = x0[u.free_section]
         out[u.i_T] = [0.0 if ph.inserted or ph.reordered else w[t.i_T][ph.source]

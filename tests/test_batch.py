@@ -1,6 +1,7 @@
 """Batches: validation, atomic results, SIGKILL and resume, a real Dask cluster, timeouts."""
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -81,8 +82,7 @@ def test_a_job_with_the_wrong_number_of_fixes_is_refused_before_any_job_runs(tmp
     continued is freed, so it takes one more) is checked for every job at load, on the
     compiled model: not as a failed job after the others have run."""
     f = write(tmp_path, "[[jobs]]\n" + body + "\n")
-    with pytest.raises(JobFileError, match=needle.replace("(", r"\(").replace(")", r"\)")
-                       .replace("{", r"\{").replace("}", r"\}")):
+    with pytest.raises(JobFileError, match=re.escape(needle)):
         load_jobs(f)
     assert main(["batch", str(f), "--out", str(tmp_path / "out")]) == 2
     err = capsys.readouterr().err
@@ -90,12 +90,9 @@ def test_a_job_with_the_wrong_number_of_fixes_is_refused_before_any_job_runs(tmp
     assert not (tmp_path / "out").exists()
 
 
-def test_jobs_with_as_many_fixes_as_their_gait_takes_load():
+def test_jobs_with_as_many_fixes_as_their_gait_takes_load(tmp_path):
     """Continuing in a parameter with one section fix, and in a section state with none and
     no cap on the step near +-1 (ds_near = 0, a non-negative option)."""
-    import tempfile
-    from pathlib import Path
-
     body = """
 [[jobs]]
 command = "continue"
@@ -113,9 +110,8 @@ from = { y = 1.2 }
 to = { y = 2 }
 ds_near = 0
 """
-    with tempfile.TemporaryDirectory() as d:
-        jobs = load_jobs(write(Path(d), body))
-        assert len(jobs) == 2 and jobs[1].spec["ds_near"] == 0
+    jobs = load_jobs(write(tmp_path, body))
+    assert len(jobs) == 2 and jobs[1].spec["ds_near"] == 0
 
 
 def test_sweep_expands_cartesian_product(tmp_path):

@@ -16,7 +16,7 @@ import numpy as np
 
 from ..errors import SolveError
 from ..shooting import Discretisation
-from ..symmetry import ZERO_PHASE
+from ..symmetry import zero_phases
 from .problem import Branch
 
 SWITCHABLE = {"branch_point", "period_doubling", "symmetry_breaking", "pattern_change"}
@@ -145,9 +145,7 @@ class BranchSwitching:
             if not wrong or attempt == 1:
                 break
             if kind == "repeat" and reorder:
-                T = w_new[new_prob.i_T]
-                scale = max(1.0, float(np.sum(np.abs(T))))
-                wrong = [k for k in wrong if abs(T[k]) <= ZERO_PHASE * scale]
+                wrong = zero_phases(w_new[new_prob.i_T], wrong)
                 if not wrong:
                     break
                 # a zero phase the new family would run backwards: its events the other way
@@ -172,10 +170,9 @@ class BranchSwitching:
         from . import Continuation
 
         prob = self.solver.problem(Discretisation(**special["discretisation"]))
-        T, dT = w[prob.i_T], t[prob.i_T]
-        scale = max(1.0, float(np.sum(np.abs(T))))
-        wrong = [k for k in sorted(prob.pattern.may_vanish)
-                 if abs(T[k]) <= ZERO_PHASE * scale and dT[k] < -1e-8]
+        dT = t[prob.i_T]
+        wrong = zero_phases(w[prob.i_T], [k for k in sorted(prob.pattern.may_vanish)
+                                          if dT[k] < -1e-8])
         if not wrong:
             return None
         E = Embedding.reorder(prob, frozenset(wrong))
@@ -249,25 +246,36 @@ class BranchSwitching:
             raise SolveError(f"{first}; with the events around its zero phases swapped "
                              f"({prob2.pattern.spec}): {e}") from None
 
+    def run_reordered(self, special: dict, w, t, parameter: str,
+                      label: str = "") -> Branch | None:
+        """The family leaving branch point `special` along t from the pattern with the events
+        around its backward-running zero phases swapped (reordered_start); None where t runs
+        no zero phase backwards. A failure's message says it was the swapped pattern."""
+        try:
+            alt = self.reordered_start(special, w, t, parameter)
+        except SolveError as e:
+            raise SolveError(f"with zero phases' events swapped: {e}") from None
+        if alt is None:
+            return None
+        cont, prob2, w2, t2 = alt
+        try:
+            return cont.run_from(prob2, w2, t2, (-1e3, 1e3), label=label)
+        except SolveError as e:
+            raise SolveError(f"with the events around its zero phases swapped "
+                             f"({prob2.pattern.spec}): {e}") from None
+
     def run_switched(self, c2, special: dict, prob, w, t, parameter: str,
                      label: str = "") -> Branch:
-        """c2.run_from(prob, w, t); where its corrector fails and t runs a zero phase
-        backwards, the family from the pattern with that phase's events swapped
-        (reordered_start)."""
+        """c2.run_from(prob, w, t); where its corrector fails, run_reordered."""
         try:
             return c2.run_from(prob, w, t, (-1e3, 1e3), label=label)
         except SolveError as e:
             first = e
         try:
-            alt = self.reordered_start(special, w, t, parameter)
+            new = self.run_reordered(special, w, t, parameter, label)
         except SolveError as e:
-            raise SolveError(f"{first}; with zero phases' events swapped: {e}") from None
-        if alt is None:
+            raise SolveError(f"{first}; {e}") from None
+        if new is None:
             raise SolveError(f"{first} (no zero phase runs backwards to first order along "
                              f"this direction: not reordered)")
-        cont, prob2, w2, t2 = alt
-        try:
-            return cont.run_from(prob2, w2, t2, (-1e3, 1e3), label=label)
-        except SolveError as e:
-            raise SolveError(f"{first}; with the events around its zero phases swapped "
-                             f"({prob2.pattern.spec}): {e}") from None
+        return new
